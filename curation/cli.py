@@ -1,0 +1,241 @@
+"""The ``curation`` command line: a thin layer over the library (one error boundary).
+
+Every command prints a short human summary on stdout, shows progress on long work
+(stderr, only on a terminal) and, with ``--json``, prints one machine-readable summary line last.
+Exit codes: 0 success, 1 failure, 2 bad usage or configuration (see ``curation.errors``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import logging
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from curation import __version__
+from curation.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, CurationError
+
+log = logging.getLogger("curation")
+
+Handler = Callable[[argparse.Namespace], dict[str, Any]]
+
+
+def _date(value: str) -> dt.date:
+    try:
+        return dt.date.fromisoformat(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a date (YYYY-MM-DD): {value!r}") from None
+
+
+def _positive_int(value: str) -> int:
+    try:
+        n = int(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {value!r}") from None
+    if n <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive: {value!r}")
+    return n
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--json", action="store_true", help="print one JSON summary line last")
+    common.add_argument("--debug", action="store_true", help="show tracebacks and debug logs")
+    common.add_argument("-q", "--quiet", action="store_true", help="no progress bars or human summary")
+
+    p = argparse.ArgumentParser(
+        prog="curation",
+        description="Nightly data-lake curation for autonomous-driving fleets.",
+    )
+    p.add_argument("--version", action="version", version=f"curation {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("synth", parents=[common], help="generate a simulated fleet's drive logs")
+    s.add_argument("--lake", required=True, type=Path, help="lake folder (drive_logs/ is written there)")
+    s.add_argument("--vehicles", type=_positive_int, default=8)
+    s.add_argument("--days", type=_positive_int, default=1)
+    s.add_argument("--start", type=_date, default=dt.date(2024, 1, 1), help="first date (YYYY-MM-DD)")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--rows", type=_positive_int, default=None, help="approximate total rows (sizes the drives)")
+    s.set_defaults(handler=cmd_synth)
+
+    s = sub.add_parser("states", parents=[common], help="build trajectory-states from new partitions")
+    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--date", type=_date, action="append", dest="dates", metavar="YYYY-MM-DD",
+                   help="(re)build exactly this date partition; repeatable. Default: new or rewritten ones")
+    s.add_argument("--max-gap-s", type=float, default=None, help="longest gap interpolated across (default 0.5)")
+    s.add_argument("--threads", type=_positive_int, default=None, help="DuckDB threads (default: all cores)")
+    s.set_defaults(handler=cmd_states)
+
+    s = sub.add_parser("sql", parents=[common], help="query the lake's tables with DuckDB")
+    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("query", nargs="?", help="one SQL query; without it, an interactive session")
+    s.add_argument("--format", choices=["table", "csv", "json"], default="table")
+    s.add_argument("--max-rows", type=int, default=40, help="rows shown in table format")
+    s.set_defaults(handler=cmd_sql)
+
+    s = sub.add_parser("demo", parents=[common], help="generate a demo lake and run the job on it")
+    s.add_argument("--lake", type=Path, default=Path("demo-lake"))
+    s.add_argument("--vehicles", type=_positive_int, default=12)
+    s.add_argument("--days", type=_positive_int, default=2)
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(handler=cmd_demo)
+    return p
+
+
+# ---- commands ------------------------------------------------------------------------------------
+def cmd_synth(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.progress import rich_progress
+    from curation.synth import SynthConfig, synthesize
+
+    try:
+        cfg = SynthConfig(vehicles=args.vehicles, days=args.days, start=args.start, seed=args.seed,
+                          rows_target=args.rows)
+    except ValueError as exc:
+        raise _usage(str(exc)) from exc
+    with rich_progress(not args.quiet) as progress:
+        s = synthesize(args.lake, cfg, progress=progress)
+    out = {
+        "lake": str(args.lake.resolve()),
+        "rows": s.rows,
+        "logs": s.logs,
+        "vehicles": s.vehicles,
+        "dates": s.dates,
+        "files": s.files,
+        "seconds": round(s.seconds, 3),
+    }
+    _say(args, f"wrote {s.rows:,} rows in {s.logs} logs of {s.vehicles} vehicles over {s.dates} day(s) "
+               f"to {args.lake / 'drive_logs'} ({s.files} files, {s.seconds:.1f} s)")
+    return out
+
+
+def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.progress import rich_progress
+    from curation.states import StatesConfig, run_states
+
+    cfg = StatesConfig() if args.max_gap_s is None else StatesConfig(max_gap_s=args.max_gap_s)
+    with rich_progress(not args.quiet) as progress:
+        s = run_states(args.lake, args.dates, cfg, threads=args.threads, progress=progress)
+    d = s.to_dict()
+    if s.nothing_new:
+        _say(args, f"nothing new: {len(s.skipped_dates)} partition(s) already consumed")
+    else:
+        c = s.counts
+        _say(args, f"built {c.get('states', 0):,} trajectory-states from {c.get('rows_read', 0):,} rows "
+                   f"({c.get('logs', 0)} logs, {len(s.dates)} date(s)) in {s.timings['total_s']:.1f} s")
+        q = c.get("rows_quarantined", {})
+        f = c.get("files_skipped", {})
+        if q or f:
+            _say(args, "quarantined: " + ", ".join(f"{k}={v}" for k, v in {**q, **{f'file:{k}': v for k, v in f.items()}}.items())
+                 + "  (see the quarantine table)")
+        if c.get("gaps"):
+            _say(args, f"{c['gaps']} gap(s) longer than {cfg.max_gap_s} s ({c['gap_seconds']:.0f} s of log) not bridged")
+        _say(args, f"table: {Path(s.lake) / 'tables' / 'trajectory_states'} (version {s.table_version})")
+    return d
+
+
+def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.shell import connect_lake, interactive, run_query
+
+    con, names = connect_lake(args.lake)
+    if args.query is None:
+        interactive(con, names, args.lake)
+        return {"tables": names}
+    t0 = time.perf_counter()
+    rows = run_query(con, args.query, fmt=args.format, max_rows=args.max_rows, out=sys.stdout)
+    return {"rows": rows, "seconds": round(time.perf_counter() - t0, 4), "tables": names}
+
+
+def cmd_demo(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.progress import rich_progress
+    from curation.states import run_states
+    from curation.synth import SynthConfig, synthesize
+
+    lake = args.lake
+    out: dict[str, Any] = {"lake": str(lake.resolve())}
+    with rich_progress(not args.quiet) as progress:
+        if not (lake / "drive_logs").is_dir():
+            s = synthesize(lake, SynthConfig(vehicles=args.vehicles, days=args.days, seed=args.seed), progress=progress)
+            _say(args, f"[1/2] simulated {s.vehicles} vehicles × {s.dates} day(s): {s.rows:,} rows, {s.logs} logs "
+                       f"({s.seconds:.1f} s)")
+            out["synth"] = {"rows": s.rows, "logs": s.logs}
+        else:
+            _say(args, f"[1/2] using the drive logs already in {lake / 'drive_logs'}")
+        r = run_states(lake, progress=progress)
+    c = r.counts
+    if r.nothing_new:
+        _say(args, "[2/2] trajectory-states: nothing new (all partitions already consumed)")
+    else:
+        _say(args, f"[2/2] built {c['states']:,} trajectory-states from {c['rows_read']:,} rows "
+                   f"in {r.timings['total_s']:.1f} s")
+    out["states"] = r.to_dict()
+    _say(args, "")
+    _say(args, "try:")
+    _say(args, f"  curation sql --lake {lake} \"SELECT date, count(*) AS states, avg(v) AS mean_speed_mps "
+               "FROM trajectory_states GROUP BY date ORDER BY date\"")
+    _say(args, f"  curation sql --lake {lake} \"SELECT reason, sum(rows) FROM quarantine GROUP BY reason\"")
+    return out
+
+
+# ---- plumbing ------------------------------------------------------------------------------------
+class _UsageError(CurationError):
+    exit_code = EXIT_USAGE
+
+
+def _usage(msg: str) -> _UsageError:
+    return _UsageError(msg)
+
+
+def _say(args: argparse.Namespace, text: str) -> None:
+    if not args.quiet:
+        print(text, flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.DEBUG if args.debug else logging.WARNING,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    handler: Handler = args.handler
+    try:
+        summary = handler(args)
+    except CurationError as exc:
+        if args.debug:
+            raise
+        _error(f"{exc}")
+        _json_line(args, {"command": args.command, "status": "error", "error": str(exc)})
+        return exc.exit_code
+    except KeyboardInterrupt:
+        _error("interrupted")
+        return EXIT_FAILURE
+    except Exception as exc:  # the single error boundary: one line, non-zero exit
+        if args.debug:
+            raise
+        _error(f"{type(exc).__name__}: {exc} (rerun with --debug for the traceback)")
+        _json_line(args, {"command": args.command, "status": "error", "error": f"{type(exc).__name__}: {exc}"})
+        return EXIT_FAILURE
+    _json_line(args, {"command": args.command, "status": "ok", **summary})
+    return EXIT_OK
+
+
+def _error(msg: str) -> None:
+    red = sys.stderr.isatty()
+    line = msg.splitlines()[0] if msg else "error"
+    print(("\x1b[31merror:\x1b[0m " if red else "error: ") + line, file=sys.stderr, flush=True)
+
+
+def _json_line(args: argparse.Namespace, obj: dict[str, Any]) -> None:
+    if args.json:
+        print(json.dumps(obj, default=str, sort_keys=True), flush=True)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,308 @@
+"""Build trajectory-states from drive-log files with DuckDB (the SQL is in ``sql/states/``).
+
+The pipeline never sorts the raw rows:
+
+1. ``typed_rows``: casts and per-row validity (bad rows are quarantined by ``checks/bad_rows``);
+2. an order check in file order (numpy over two fetched columns) finds logs whose timestamps are
+   not strictly increasing; only those go through de-duplication (``clean_rows_dedup``);
+3. ``pose_buckets``: one hash aggregate per (log, 500-ms bucket) keeps the first and last sample and
+   a least-squares line (its residual reveals jumps inside the bucket);
+4. ``pose_intervals`` / ``pose_grid``: grid poses interpolated between the samples around each
+   grid time, never across a gap or a jump;
+5. ``trajectory_states``: 500-ms keyframes with 6 s of future and 2 s of past, vehicle frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from curation import sqlfiles
+from curation.progress import ProgressFn, null_progress
+from curation.states.config import FUTURE_STEPS, PAST_STEPS, StatesConfig
+from curation.states.discover import OPTIONAL, REQUIRED, DriveFile, FileProblem
+
+log = logging.getLogger(__name__)
+
+_OPTIONAL_TYPES = {"vehicle_id": "VARCHAR", "speed": "DOUBLE", "accel": "DOUBLE", "yaw_rate": "DOUBLE"}
+_QUARANTINE_COLS = ["date", "source_file", "log_id", "timestamp_us", "reason", "detail"]
+
+
+@dataclass
+class BuildResult:
+    """What one build produced. ``quarantine`` has the columns of ``_QUARANTINE_COLS`` + ``rows``."""
+
+    states: pa.Table
+    quarantine: pa.Table
+    file_problems: list[FileProblem]
+    counts: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def connect(threads: int | None = None) -> duckdb.DuckDBPyConnection:
+    """An in-memory DuckDB connection with the shared macros loaded."""
+    con = duckdb.connect(":memory:")
+    if threads:
+        con.execute("SET threads = ?", [int(threads)])
+    for stmt in sqlfiles.statements(sqlfiles.load("macros")):
+        con.execute(stmt)
+    return con
+
+
+def _set_variables(con: duckdb.DuckDBPyConnection, values: dict[str, Any]) -> None:
+    for name, value in values.items():
+        # SET VARIABLE takes a bound value; the name is one of ours, never user input
+        con.execute(f"SET VARIABLE {name} = ?", [value])
+
+
+def _drive_rows_sql(files: Sequence[DriveFile]) -> str:
+    """The view over the consumed files: contract columns, NULL for absent optional ones, and the
+    extra columns packed into one struct (identifiers quoted; no value is put into the text)."""
+    present: dict[str, None] = {}
+    for f in files:
+        for c in f.columns:
+            present.setdefault(c, None)
+        for k, _ in f.partition_keys:
+            present.setdefault(k, None)
+    q = sqlfiles.quote_ident
+    cols = ["date"] + [q(c) for c in REQUIRED]
+    for c in OPTIONAL:
+        cols.append(q(c) if c in present else f"NULL::{_OPTIONAL_TYPES[c]} AS {q(c)}")
+    reserved = {"date", "filename", "file_row_number", *REQUIRED, *OPTIONAL}
+    extras = [c for c in present if c not in reserved]
+    if extras:
+        cols.append("struct_pack(" + ", ".join(f"{q(c)} := {q(c)}" for c in extras) + ") AS extra")
+    else:
+        cols.append("NULL AS extra")
+    cols += ["filename", "file_row_number"]
+    return (
+        "SELECT " + ", ".join(cols) + " FROM read_parquet(getvariable('files'), hive_partitioning = true,"
+        " union_by_name = true, filename = true, file_row_number = true)"
+    )
+
+
+def _dirty_logs(h: np.ndarray, ts: np.ndarray) -> np.ndarray:
+    """Hashes of logs whose rows are not one strictly increasing run in file order.
+
+    h, ts: (n,) uint64 log hashes and int64 timestamps of the good rows, in file order.
+    """
+    if h.size == 0:
+        return np.empty(0, dtype=np.uint64)
+    same = h[1:] == h[:-1]
+    bad = h[1:][same & (np.diff(ts) <= 0)]
+    starts = np.flatnonzero(~same) + 1
+    run_h = h[np.r_[0, starts]]
+    uniq, n_runs = np.unique(run_h, return_counts=True)
+    return np.union1d(np.unique(bad), uniq[n_runs > 1]).astype(np.uint64)
+
+
+class _CorruptFile(Exception):
+    def __init__(self, problem: FileProblem) -> None:
+        super().__init__(problem.detail)
+        self.problem = problem
+
+
+def _probe_files(con: duckdb.DuckDBPyConnection, files: Sequence[DriveFile], err: Exception) -> FileProblem:
+    """Find the file whose data pages fail to decode (the footer was fine)."""
+    msg = str(err)
+    for f in files:
+        if f.path in msg:
+            return FileProblem(f.rel, f.date, "corrupt_file", msg.splitlines()[0][:500], f.num_rows)
+    for f in files:
+        try:
+            con.execute(
+                "SELECT sum(hash(log_id, timestamp_us, x, y, yaw)) FROM read_parquet(?)", [f.path]
+            ).fetchall()
+        except duckdb.Error as exc:
+            return FileProblem(f.rel, f.date, "corrupt_file", str(exc).splitlines()[0][:500], f.num_rows)
+    raise err
+
+
+def build_states(
+    files: Sequence[DriveFile],
+    config: StatesConfig | None = None,
+    *,
+    lake_root: Path | None = None,
+    existing_states: pa.Table | None = None,
+    threads: int | None = None,
+    progress: ProgressFn | None = None,
+) -> BuildResult:
+    """Build the trajectory-states of ``files`` (already footer-checked, see ``discover``).
+
+    existing_states: (state_id, date) of states already in the table outside the dates being
+        built; a new state whose id exists under an earlier date is quarantined, not duplicated.
+    Bad rows and files are returned in the result, never raised.
+    """
+    config = config or StatesConfig()
+    progress = progress or null_progress
+    files = list(files)
+    problems: list[FileProblem] = []
+    while True:
+        try:
+            result = _build(files, config, existing_states, threads, progress)
+        except _CorruptFile as exc:
+            problems.append(exc.problem)
+            files = [f for f in files if f.rel != exc.problem.rel]
+            log.warning("quarantined %s: %s", exc.problem.rel, exc.problem.detail)
+            continue
+        break
+    result.file_problems = problems
+    if lake_root is not None:
+        _relativize(result, lake_root)
+    return result
+
+
+def _relativize(result: BuildResult, lake_root: Path) -> None:
+    q = result.quarantine
+    if q.num_rows == 0:
+        return
+    prefix = str(lake_root.resolve()) + "/"
+    src = [None if s is None else s.removeprefix(prefix) for s in q.column("source_file").to_pylist()]
+    result.quarantine = q.set_column(q.schema.get_field_index("source_file"), "source_file", pa.array(src, pa.string()))
+
+
+def _build(
+    files: list[DriveFile],
+    config: StatesConfig,
+    existing_states: pa.Table | None,
+    threads: int | None,
+    progress: ProgressFn,
+) -> BuildResult:
+    timings: dict[str, float] = {}
+    counts: dict[str, Any] = {"files": len(files)}
+    empty_q = pa.table({c: pa.array([], pa.string()) for c in _QUARANTINE_COLS})
+    if not files:
+        return BuildResult(pa.table({}), empty_q, [], counts | {"rows_read": 0, "states": 0}, timings)
+
+    con = connect(threads)
+    _set_variables(con, config.sql_variables() | {"files": [f.path for f in files]})
+    con.execute("CREATE TEMP VIEW drive_rows AS " + _drive_rows_sql(files))
+    con.execute("CREATE TEMP VIEW typed_rows AS " + sqlfiles.load("states/typed_rows"))
+    total_steps = 4
+    progress(0, total_steps, "states")
+
+    # 1-2. validity and order check (one pass, file order)
+    t0 = time.perf_counter()
+    try:
+        pre = con.sql(sqlfiles.load("states/precheck")).fetchnumpy()
+    except duckdb.Error as exc:
+        raise _CorruptFile(_probe_files(con, files, exc)) from exc
+    ok = np.asarray(pre["ok"], dtype=bool)
+    h = np.asarray(pre["h"], dtype=np.uint64)
+    ts = np.asarray(pre["ts"])
+    counts["rows_read"] = int(ok.size)
+    n_bad = int(ok.size - np.count_nonzero(ok))
+    dirty = _dirty_logs(h[ok], ts[ok].astype(np.int64) if n_bad == 0 else np.asarray(ts[ok], dtype=np.int64))
+    counts["logs_reordered_or_duplicated"] = int(dirty.size)
+    timings["check_rows_s"] = time.perf_counter() - t0
+    progress(1, total_steps, "states")
+
+    if dirty.size:
+        con.register("dirty_logs", pa.table({"h": pa.array(dirty, pa.uint64())}))
+        con.execute("CREATE TEMP VIEW clean_rows AS " + sqlfiles.load("states/clean_rows_dedup"))
+    else:
+        con.execute("CREATE TEMP VIEW clean_rows AS " + sqlfiles.load("states/clean_rows"))
+
+    # 3. buckets (the only other pass over the raw rows)
+    t0 = time.perf_counter()
+    try:
+        con.execute("CREATE TEMP VIEW pose_buckets AS " + sqlfiles.load("states/pose_buckets"))
+        con.execute("CREATE TEMP TABLE pose_intervals AS " + sqlfiles.load("states/pose_intervals"))
+    except duckdb.Error as exc:
+        raise _CorruptFile(_probe_files(con, files, exc)) from exc
+    con.execute("CREATE TEMP VIEW pose_grid AS " + sqlfiles.load("states/pose_grid"))
+    timings["buckets_s"] = time.perf_counter() - t0
+    progress(2, total_steps, "states")
+
+    # 4. keyframes
+    t0 = time.perf_counter()
+    states = pack_xy(con.sql(sqlfiles.load("states/trajectory_states")).to_arrow_table())
+    states = states.take(pc.sort_indices(states, [("date", "ascending"), ("log_id", "ascending"),
+                                                  ("timestamp_us", "ascending")]))
+    timings["keyframes_s"] = time.perf_counter() - t0
+    progress(3, total_steps, "states")
+
+    # audits
+    t0 = time.perf_counter()
+    parts = []
+    if n_bad:
+        parts.append(con.sql(sqlfiles.load("checks/bad_rows")).to_arrow_table())
+    if dirty.size:
+        parts.append(con.sql(sqlfiles.load("checks/duplicate_timestamps")).to_arrow_table())
+    parts.append(con.sql(sqlfiles.load("checks/position_jumps")).to_arrow_table())
+    gap = con.execute(sqlfiles.load("checks/gap_summary")).fetchone()
+    assert gap is not None
+    counts.update(
+        gaps=int(gap[0]), gap_seconds=round(float(gap[1]), 3), logs=int(gap[2]), buckets=int(gap[3]),
+        optional_values_nulled=int(gap[4]),
+    )
+    if existing_states is not None and states.num_rows:
+        con.register("new_states", states.select(["state_id", "date", "log_id", "timestamp_us"]))
+        con.register("existing_table_states", existing_states.select(["state_id", "date"]))
+        con.execute(
+            "CREATE TEMP VIEW existing_states AS SELECT state_id, date FROM existing_table_states "
+            "UNION ALL SELECT state_id, date FROM new_states"
+        )
+        dup = con.sql(sqlfiles.load("checks/states_in_other_partitions")).to_arrow_table()
+        if dup.num_rows:
+            parts.append(dup)
+            con.register("dup_states", dup.select(["log_id", "timestamp_us", "date"]))
+            con.register("built_states", states)
+            states = con.sql(
+                "SELECT s.* FROM built_states s ANTI JOIN dup_states d "
+                "ON s.log_id = d.log_id AND s.timestamp_us = d.timestamp_us AND s.date = d.date "
+                "ORDER BY s.date, s.log_id, s.timestamp_us"
+            ).to_arrow_table()
+    timings["audits_s"] = time.perf_counter() - t0
+    progress(4, total_steps, "states")
+
+    quarantine = _concat_quarantine(parts)
+    counts["states"] = states.num_rows
+    counts["rows_quarantined"] = _count_by_reason(quarantine, only_rows=True)
+    con.close()
+    return BuildResult(states, quarantine, [], counts, timings)
+
+
+def pack_xy(flat: pa.Table) -> pa.Table:
+    """Replace the flat ``fut_x_n``/``fut_y_n`` and ``past_x_n``/``past_y_n`` columns by the
+    ``fut_xy`` (n, 12, 2) and ``past_xy`` (n, 4, 2) nested list columns."""
+    out = flat
+    for name, steps in (("fut", FUTURE_STEPS), ("past", PAST_STEPS)):
+        cols = [f"{name}_{a}_{i}" for i in range(1, steps + 1) for a in ("x", "y")]
+        n = flat.num_rows
+        values = np.empty((n, 2 * steps), dtype=np.float64)
+        for j, c in enumerate(cols):
+            values[:, j] = flat.column(c).to_numpy()
+        inner = pa.ListArray.from_arrays(pa.array(np.arange(0, 2 * steps * n + 1, 2, dtype=np.int32)),
+                                         pa.array(values.reshape(-1)))
+        outer = pa.ListArray.from_arrays(pa.array(np.arange(0, steps * n + 1, steps, dtype=np.int32)), inner)
+        first = out.schema.get_field_index(cols[0])
+        out = out.drop_columns(cols)
+        out = out.add_column(first, f"{name}_xy", outer)
+    return out
+
+
+def _concat_quarantine(parts: list[pa.Table]) -> pa.Table:
+    schema = pa.schema(
+        [("date", pa.date32()), ("source_file", pa.string()), ("log_id", pa.string()),
+         ("timestamp_us", pa.int64()), ("reason", pa.string()), ("detail", pa.string())]
+    )
+    tables = [p.select(_QUARANTINE_COLS).cast(schema) for p in parts if p.num_rows]
+    q = pa.concat_tables(tables) if tables else schema.empty_table()
+    return q.append_column("rows", pa.array(np.ones(q.num_rows, dtype=np.int64)))
+
+
+def _count_by_reason(q: pa.Table, only_rows: bool = False) -> dict[str, int]:
+    if q.num_rows == 0:
+        return {}
+    reasons, n = np.unique(np.asarray(q.column("reason").to_pylist(), dtype=object), return_counts=True)
+    return {str(r): int(c) for r, c in zip(reasons, n, strict=True)}

@@ -1,0 +1,140 @@
+"""Find the drive-log files of a lake, check each file's footer, and fingerprint partitions.
+
+A file that cannot be used is reported as a :class:`FileProblem` (quarantined by the caller) and
+never stops the others.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import os
+import re
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+REQUIRED = ("log_id", "timestamp_us", "x", "y", "yaw")
+OPTIONAL = ("vehicle_id", "speed", "accel", "yaw_rate")
+_DATE_RE = re.compile(r"^(\d{4})-(\d{1,2})-(\d{1,2})$")
+
+
+@dataclass(frozen=True)
+class DriveFile:
+    """One Parquet file of ``drive_logs/``."""
+
+    path: str  # absolute
+    rel: str  # relative to the lake root, '/'-separated
+    date: dt.date
+    partition_keys: tuple[tuple[str, str], ...]
+    size: int
+    mtime_ns: int
+    columns: tuple[str, ...] = ()
+    num_rows: int = 0
+
+
+@dataclass(frozen=True)
+class FileProblem:
+    """A file set aside whole, with the reason."""
+
+    rel: str
+    date: dt.date | None
+    reason: str
+    detail: str
+    rows: int = 0
+
+
+@dataclass
+class Discovery:
+    files: dict[dt.date, list[DriveFile]] = field(default_factory=dict)
+    problems: list[FileProblem] = field(default_factory=list)
+    ignored: int = 0  # non-data files (_SUCCESS, .crc, hidden)
+
+
+def parse_date(value: str) -> dt.date | None:
+    """Parse a ``date=`` partition value (YYYY-MM-DD, zero padding optional); None if invalid."""
+    m = _DATE_RE.match(value.strip())
+    if not m:
+        return None
+    try:
+        return dt.date(int(m[1]), int(m[2]), int(m[3]))
+    except ValueError:
+        return None
+
+
+def discover(lake_root: Path, dates: Iterable[dt.date] | None = None) -> Discovery:
+    """Walk ``<lake>/drive_logs``; group usable files by partition date (sorted by path)."""
+    root = lake_root / "drive_logs"
+    wanted = set(dates) if dates is not None else None
+    out = Discovery()
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith((".", "_")))
+        for name in sorted(filenames):
+            full = Path(dirpath) / name
+            rel = full.relative_to(lake_root).as_posix()
+            if name.startswith((".", "_")) or name.endswith(".crc"):
+                out.ignored += 1
+                continue
+            keys = tuple(
+                tuple(part.split("=", 1)) for part in Path(rel).parts[1:-1] if "=" in part
+            )
+            key_map = dict(keys)
+            if "date" not in key_map:
+                out.problems.append(FileProblem(rel, None, "no_date_partition", "file is not under date=YYYY-MM-DD/"))
+                continue
+            day = parse_date(key_map["date"])
+            if day is None:
+                out.problems.append(
+                    FileProblem(rel, None, "bad_partition", f"date={key_map['date']!r} is not YYYY-MM-DD")
+                )
+                continue
+            if wanted is not None and day not in wanted:
+                continue
+            st = full.stat()
+            out.files.setdefault(day, []).append(
+                DriveFile(str(full), rel, day, keys, st.st_size, st.st_mtime_ns)  # type: ignore[arg-type]
+            )
+    for day in out.files:
+        out.files[day].sort(key=lambda f: f.rel)
+    return out
+
+
+_NUMERIC_OR_TEXT = (pa.types.is_integer, pa.types.is_floating, pa.types.is_string, pa.types.is_large_string,
+                    pa.types.is_decimal, pa.types.is_dictionary)
+
+
+def inspect_file(f: DriveFile) -> DriveFile | FileProblem:
+    """Read the Parquet footer: corrupt, empty, or missing/mistyped contract columns → a problem."""
+    if not f.rel.endswith(".parquet"):
+        return FileProblem(f.rel, f.date, "not_parquet", "only *.parquet files are read")
+    try:
+        meta = pq.read_metadata(f.path)
+        schema = meta.schema.to_arrow_schema()
+    except Exception as exc:  # pyarrow raises several types for broken files
+        return FileProblem(f.rel, f.date, "corrupt_file", f"{type(exc).__name__}: {exc}"[:500])
+    if meta.num_rows == 0:
+        return FileProblem(f.rel, f.date, "empty_file", "no rows")
+    names = set(schema.names)
+    missing = [c for c in REQUIRED if c not in names]
+    if missing:
+        return FileProblem(f.rel, f.date, "missing_columns", f"missing {missing}", rows=meta.num_rows)
+    bad = []
+    for c in (*REQUIRED, *OPTIONAL):
+        if c in names:
+            t = schema.field(c).type
+            if not any(pred(t) for pred in _NUMERIC_OR_TEXT):
+                bad.append(f"{c}: {t}")
+    if bad:
+        return FileProblem(f.rel, f.date, "mistyped_columns", "; ".join(bad), rows=meta.num_rows)
+    return DriveFile(f.path, f.rel, f.date, f.partition_keys, f.size, f.mtime_ns, tuple(schema.names), meta.num_rows)
+
+
+def fingerprint(files: Iterable[DriveFile]) -> str:
+    """A fingerprint of a partition's files (path, size, mtime): changes when a file is rewritten."""
+    h = hashlib.sha256()
+    for f in sorted(files, key=lambda f: f.rel):
+        h.update(f"{f.rel}\0{f.size}\0{f.mtime_ns}\n".encode())
+    return h.hexdigest()[:24]

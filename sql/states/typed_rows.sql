@@ -1,0 +1,46 @@
+-- name: typed_rows
+-- grain: one row per raw drive-log row of the consumed files
+-- inputs: drive_rows (the consumed Parquet files, one view, registered by curation.states.build)
+-- parameters: getvariable('ts_min_us'), getvariable('ts_max_us')  (plausible timestamp range, µs)
+-- Casts every contract column to its type (a value that does not cast becomes NULL) and names
+-- the first reason a row cannot be used; reason IS NULL marks a good row.
+WITH cast_rows AS (
+    SELECT
+        TRY_CAST(date AS DATE)                    AS date,
+        TRY_CAST(log_id AS VARCHAR)               AS log_id,
+        TRY_CAST(timestamp_us AS BIGINT)          AS ts,
+        TRY_CAST(x AS DOUBLE)                     AS x,
+        TRY_CAST(y AS DOUBLE)                     AS y,
+        TRY_CAST(yaw AS DOUBLE)                   AS yaw,
+        TRY_CAST(vehicle_id AS VARCHAR)           AS vehicle_id,
+        TRY_CAST(speed AS DOUBLE)                 AS speed_raw,
+        TRY_CAST(accel AS DOUBLE)                 AS accel_raw,
+        TRY_CAST(yaw_rate AS DOUBLE)              AS yaw_rate_raw,
+        extra,
+        filename,
+        file_row_number
+    FROM drive_rows
+)
+SELECT
+    date, log_id, ts, x, y, yaw, vehicle_id,
+    CASE WHEN isfinite(speed_raw)    THEN speed_raw    END AS speed,
+    CASE WHEN isfinite(accel_raw)    THEN accel_raw    END AS accel,
+    CASE WHEN isfinite(yaw_rate_raw) THEN yaw_rate_raw END AS yaw_rate,
+    (speed_raw IS NOT NULL AND NOT isfinite(speed_raw))::INT
+      + (accel_raw IS NOT NULL AND NOT isfinite(accel_raw))::INT
+      + (yaw_rate_raw IS NOT NULL AND NOT isfinite(yaw_rate_raw))::INT AS n_bad_optional,
+    extra, filename, file_row_number,
+    -- the row is usable (exactly: reason IS NULL), cheap to evaluate for the order check
+    coalesce(log_id <> '' AND ts >= getvariable('ts_min_us') AND ts < getvariable('ts_max_us')
+             AND isfinite(x) AND isfinite(y) AND isfinite(yaw) AND abs(x) <= 1e8 AND abs(y) <= 1e8, false)
+                                                                    AS ok,
+    CASE
+        WHEN log_id IS NULL OR log_id = ''                          THEN 'missing_log_id'
+        WHEN ts IS NULL                                             THEN 'missing_timestamp'
+        WHEN ts < getvariable('ts_min_us') OR ts >= getvariable('ts_max_us')
+                                                                    THEN 'timestamp_out_of_range'
+        WHEN x IS NULL OR y IS NULL OR yaw IS NULL                  THEN 'missing_pose'
+        WHEN NOT (isfinite(x) AND isfinite(y) AND isfinite(yaw))    THEN 'non_finite_pose'
+        WHEN abs(x) > 1e8 OR abs(y) > 1e8                           THEN 'pose_out_of_range'
+    END AS reason
+FROM cast_rows
