@@ -24,7 +24,6 @@ from typing import Any
 import duckdb
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 
 from curation import sqlfiles
 from curation.progress import ProgressFn, null_progress
@@ -226,8 +225,6 @@ def _build(
     # 4. keyframes
     t0 = time.perf_counter()
     states = pack_xy(con.sql(sqlfiles.load("states/trajectory_states")).to_arrow_table())
-    states = states.take(pc.sort_indices(states, [("date", "ascending"), ("log_id", "ascending"),
-                                                  ("timestamp_us", "ascending")]))
     timings["keyframes_s"] = time.perf_counter() - t0
     progress(3, total_steps, "states")
 
@@ -239,7 +236,7 @@ def _build(
     if dirty.size:
         parts.append(con.sql(sqlfiles.load("checks/duplicate_timestamps")).to_arrow_table())
     parts.append(con.sql(sqlfiles.load("checks/position_jumps")).to_arrow_table())
-    gap = con.execute(sqlfiles.load("checks/gap_summary")).fetchone()
+    gap = con.sql(sqlfiles.load("checks/gap_summary")).fetchall()[0]
     assert gap is not None
     counts.update(
         gaps=int(gap[0]), gap_seconds=round(float(gap[1]), 3), logs=int(gap[2]), buckets=int(gap[3]),

@@ -1,7 +1,7 @@
 -- name: trajectory_states
 -- grain: one row per trajectory-state: (log_id, keyframe) on the 500-ms grid with 6 s of future and
---        2 s of past that span no gap or jump (SPEC §2); curation.states sorts them by
---        (date, log_id, timestamp_us)
+--        2 s of past that span no gap or jump (SPEC §2); rows come out grouped by log, in time
+--        order within a log (the window's order; not sorted further, which costs more than the rest)
 -- inputs: pose_grid
 -- parameters: getvariable('step_us')
 -- fut_x_n, fut_y_n (n = 1…12): the positions at +0.5·n s; past_x_n, past_y_n (n = 1…4): at

@@ -1,0 +1,95 @@
+"""Shared test helpers: tiny hand-made drive logs laid out like a real lake."""
+
+from __future__ import annotations
+
+import datetime as dt
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+T0_US = 1_700_000_000_037_000  # deliberately 37 ms off the 500-ms grid
+
+
+def write_log(
+    lake: Path,
+    cols: dict[str, object],
+    *,
+    date: str = "2024-01-01",
+    vehicle: str | None = "v1",
+    name: str = "part-00000.parquet",
+) -> Path:
+    """Write one Parquet file of drive-log rows under ``drive_logs/date=<date>/[vehicle_id=<v>/]``."""
+    folder = lake / "drive_logs" / f"date={date}"
+    if vehicle is not None:
+        folder = folder / f"vehicle_id={vehicle}"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / name
+    pq.write_table(pa.table(cols), path)
+    return path
+
+
+def kinematic_log(
+    log_id: str,
+    t_s: np.ndarray,
+    *,
+    x0: float = 1000.0,
+    y0: float = 2000.0,
+    yaw0: float = 0.3,
+    v0: float = 10.0,
+    accel: float = 0.0,
+    yaw_rate: float = 0.0,
+    t0_us: int = T0_US,
+    with_can: bool = False,
+) -> dict[str, object]:
+    """Rows of an exact unicycle drive sampled at times ``t_s`` (s, from t0): constant yaw rate and
+    longitudinal acceleration (speed clipped at 0), positions integrated in closed form."""
+    t = np.asarray(t_s, dtype=np.float64)
+    v = np.maximum(v0 + accel * t, 0.0)
+    # arc length: v0 t + a t²/2 until the stop, then constant
+    t_stop = np.inf if accel >= 0 or v0 == 0 else v0 / -accel
+    tc = np.minimum(t, t_stop)
+    s = v0 * tc + 0.5 * accel * tc**2
+    if yaw_rate == 0.0:
+        yaw = np.full_like(t, yaw0)
+        x = x0 + s * np.cos(yaw0)
+        y = y0 + s * np.sin(yaw0)
+    else:
+        assert accel == 0.0, "closed form only for constant speed on a circle"
+        yaw = yaw0 + yaw_rate * t
+        r = v0 / yaw_rate
+        x = x0 + r * (np.sin(yaw) - np.sin(yaw0))
+        y = y0 - r * (np.cos(yaw) - np.cos(yaw0))
+    cols: dict[str, object] = {
+        "log_id": [log_id] * len(t),
+        "timestamp_us": (t0_us + np.round(t * 1e6)).astype(np.int64),
+        "x": x,
+        "y": y,
+        "yaw": np.angle(np.exp(1j * yaw)),  # wrapped to (-pi, pi] as loggers write it
+    }
+    if with_can:
+        cols["speed"] = v
+        cols["accel"] = np.where(v > 0, accel, 0.0)
+        cols["yaw_rate"] = np.full_like(t, yaw_rate)
+    return cols
+
+
+@pytest.fixture
+def lake(tmp_path: Path) -> Path:
+    return tmp_path / "lake"
+
+
+@pytest.fixture(scope="session")
+def sim_lake(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small simulated fleet lake (drive logs only), shared read-only by the tests."""
+    from curation.synth import SynthConfig, synthesize
+
+    root = tmp_path_factory.mktemp("sim") / "lake"
+    synthesize(root, SynthConfig(vehicles=4, days=2, seed=7, drive_minutes_mean=8.0))
+    return root
+
+
+def day(s: str) -> dt.date:
+    return dt.date.fromisoformat(s)

@@ -1,0 +1,66 @@
+"""End-to-end CLI: synth → states → sql, the --json line, errors and exit codes."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from curation.cli import main
+
+
+def last_json(out: str) -> dict:
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def test_synth_states_sql_end_to_end(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    lake = tmp_path / "lake"
+    assert main(["synth", "--lake", str(lake), "--vehicles", "2", "--days", "2", "--seed", "1", "--json"]) == 0
+    s = last_json(capsys.readouterr().out)
+    assert s["status"] == "ok" and s["dates"] == 2 and s["rows"] > 10_000
+
+    assert main(["states", "--lake", str(lake), "--json"]) == 0
+    out = capsys.readouterr().out
+    assert "trajectory-states" in out.splitlines()[0]
+    st = last_json(out)
+    assert st["dates"] == ["2024-01-01", "2024-01-02"] and st["counts"]["states"] > 1000
+
+    assert main(["states", "--lake", str(lake), "--json"]) == 0
+    again = last_json(capsys.readouterr().out)
+    assert again["dates"] == [] and again["skipped_dates"] == ["2024-01-01", "2024-01-02"]
+
+    assert main(["sql", "--lake", str(lake), "--format", "json",
+                 "SELECT count(*) AS n FROM trajectory_states"]) == 0
+    rows = capsys.readouterr().out.strip().splitlines()
+    assert json.loads(rows[0]) == {"n": st["counts"]["states"]}
+
+    assert main(["sql", "--lake", str(lake), "--format", "csv",
+                 "SELECT date, count(*) AS n FROM trajectory_states GROUP BY date ORDER BY date"]) == 0
+    csv_rows = capsys.readouterr().out.strip().splitlines()
+    assert csv_rows[0] == "date,n" and len(csv_rows) == 3
+
+
+def test_errors_are_one_line_with_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["states", "--lake", str(tmp_path / "missing"), "--json"]) == 1
+    cap = capsys.readouterr()
+    assert cap.err.count("\n") == 1 and "no drive logs" in cap.err
+    assert last_json(cap.out)["status"] == "error"
+
+    (tmp_path / "lake" / "drive_logs").mkdir(parents=True)
+    assert main(["sql", "--lake", str(tmp_path / "lake"), "SELECT * FROM no_such_table"]) == 1
+    assert "no_such_table" in capsys.readouterr().err
+
+    assert main(["synth", "--lake", str(tmp_path / "x"), "--vehicles", "1", "--seed", "-5"]) == 2
+    assert "seed" in capsys.readouterr().err
+
+    with pytest.raises(SystemExit) as e:
+        main(["states"])  # --lake is required
+    assert e.value.code == 2
+
+
+def test_console_script_runs(tmp_path: Path) -> None:
+    r = subprocess.run([sys.executable, "-m", "curation.cli", "--version"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.startswith("curation ")
