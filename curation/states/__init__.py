@@ -112,10 +112,10 @@ def run_states(
             checked = inspect_file(f)
             (problems if isinstance(checked, FileProblem) else good).append(checked)  # type: ignore[arg-type]
 
-    existing = None
-    if todo and lake.has_table("trajectory_states"):
-        existing = lake.read("trajectory_states", columns=["state_id", "date"])
-        existing = existing.filter(pc.invert(pc.is_in(existing.column("date"), pa.array(todo, pa.date32()))))
+    # states outside the dates being built (empty on a first run: the check still runs, so a log
+    # copied under two dates of this run is caught too)
+    existing = lake.read("trajectory_states", columns=["state_id", "date"])
+    existing = existing.filter(pc.invert(pc.is_in(existing.column("date"), pa.array(todo, pa.date32()))))
     result = build_states(
         good, config, lake_root=lake.root, existing_states=existing, threads=threads, progress=progress
     )

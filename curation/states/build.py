@@ -154,9 +154,11 @@ def build_states(
             log.warning("quarantined %s: %s", exc.problem.rel, exc.problem.detail)
             continue
         break
-    result.file_problems = problems
     if lake_root is not None:
+        prefix = str(lake_root.resolve()) + "/"
+        problems = [FileProblem(p.rel, p.date, p.reason, p.detail.replace(prefix, ""), p.rows) for p in problems]
         _relativize(result, lake_root)
+    result.file_problems = problems
     return result
 
 

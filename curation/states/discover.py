@@ -83,12 +83,14 @@ def discover(lake_root: Path, dates: Iterable[dt.date] | None = None) -> Discove
             )
             key_map = dict(keys)
             if "date" not in key_map:
-                out.problems.append(FileProblem(rel, None, "no_date_partition", "file is not under date=YYYY-MM-DD/"))
+                out.problems.append(FileProblem(rel, None, "no_date_partition", "file is not under date=YYYY-MM-DD/",
+                                                _row_count(full)))
                 continue
             day = parse_date(key_map["date"])
             if day is None:
                 out.problems.append(
-                    FileProblem(rel, None, "bad_partition", f"date={key_map['date']!r} is not YYYY-MM-DD")
+                    FileProblem(rel, None, "bad_partition", f"date={key_map['date']!r} is not YYYY-MM-DD",
+                                _row_count(full))
                 )
                 continue
             if wanted is not None and day not in wanted:
@@ -100,6 +102,14 @@ def discover(lake_root: Path, dates: Iterable[dt.date] | None = None) -> Discove
     for day in out.files:
         out.files[day].sort(key=lambda f: f.rel)
     return out
+
+
+def _row_count(path: Path) -> int:
+    """Rows of a Parquet file from its footer; 0 when it is not readable Parquet."""
+    try:
+        return int(pq.read_metadata(path).num_rows)
+    except Exception:  # noqa: BLE001 - any unreadable file counts as 0 rows
+        return 0
 
 
 _NUMERIC_OR_TEXT = (pa.types.is_integer, pa.types.is_floating, pa.types.is_string, pa.types.is_large_string,

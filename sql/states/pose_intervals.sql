@@ -56,7 +56,8 @@ SELECT
     -- a jump between the buckets: the first sample here against the previous bucket's motion
     CASE
         WHEN p_ts IS NULL THEN false
-        WHEN pvx IS NOT NULL THEN
+        -- the previous bucket's line is only trusted when that bucket holds no jump itself
+        WHEN pvx IS NOT NULL AND NOT coalesce(sqrt(prss / pn) > getvariable('jump_m') / 4, false) THEN
             sqrt((f.x - p_x - pvx * (gap_us * 1e-6)) ** 2 + (f.y - p_y - pvy * (gap_us * 1e-6)) ** 2)
                 > getvariable('jump_m') + 5.0 * (gap_us * 1e-6) ** 2
         ELSE

@@ -87,5 +87,7 @@ SELECT
     c * (xm3 - gx) + s * (ym3 - gy) AS past_x_2, c * (ym3 - gy) - s * (xm3 - gx) AS past_y_2,
     c * (xm2 - gx) + s * (ym2 - gy) AS past_x_3, c * (ym2 - gy) - s * (xm2 - gx) AS past_y_3,
     c * (xm1 - gx) + s * (ym1 - gy) AS past_x_4, c * (ym1 - gy) - s * (xm1 - gx) AS past_y_4,
-    CASE WHEN gextra IS NULL THEN NULL ELSE to_json(gextra)::VARCHAR END AS extra
+    -- extra columns as JSON, NULL-valued keys dropped (a merge patch removes them), so a state's
+    -- extra does not depend on which other files share the run
+    nullif(json_merge_patch('{}', to_json(gextra))::VARCHAR, '{}')  AS extra
 FROM kin
