@@ -72,6 +72,15 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--threads", type=_positive_int, default=None, help="DuckDB threads (default: all cores)")
     s.set_defaults(handler=cmd_states)
 
+    s = sub.add_parser("cluster", parents=[common], help="cluster the trajectory-states (UPGMA cut at tau)")
+    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--tau", type=float, default=None, help="cophenetic cut distance (default 10)")
+    s.add_argument("--full", action="store_true", help="rebuild from scratch instead of incrementally")
+    s.add_argument("--k-a", type=float, default=None, help="weight of |Δ acceleration| (default 1/20)")
+    s.add_argument("--k-v", type=float, default=None, help="weight of |Δ speed| (default 1/40)")
+    s.add_argument("--k-h", type=float, default=None, help="weight of |Δ heading rate| (default 1)")
+    s.set_defaults(handler=cmd_cluster)
+
     s = sub.add_parser("sql", parents=[common], help="query the lake's tables with DuckDB")
     s.add_argument("--lake", required=True, type=Path)
     s.add_argument("query", nargs="?", help="one SQL query; without it, an interactive session")
@@ -139,6 +148,34 @@ def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
     return d
 
 
+def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.cluster import DistanceWeights
+    from curation.cluster.stage import run_cluster
+    from curation.progress import rich_progress
+
+    w = DistanceWeights()
+    weights = DistanceWeights(
+        k_a=w.k_a if args.k_a is None else args.k_a,
+        k_v=w.k_v if args.k_v is None else args.k_v,
+        k_h=w.k_h if args.k_h is None else args.k_h,
+    )
+    for name in ("k_a", "k_v", "k_h"):
+        if getattr(weights, name) < 0:
+            raise _usage(f"--{name.replace('_', '-')} must be >= 0, got {getattr(weights, name)}")
+    with rich_progress(not args.quiet) as progress:
+        s = run_cluster(args.lake, tau=args.tau, weights=weights, full=args.full, progress=progress)
+    c = s.counts
+    if s.mode == "nothing_new":
+        _say(args, f"nothing new: all {c['states']:,} states are already clustered ({c['clusters']:,} clusters)")
+    else:
+        _say(args, f"{s.mode} clustering ({s.reason}): {c['states']:,} states -> {c['clusters']:,} clusters, "
+                   f"{c['singletons']:,} singletons, largest {c['largest_cluster']:,}; "
+                   f"{c['reclustered_states']:,} states re-clustered in {s.timings['total_s']:.1f} s")
+        _say(args, f"exact: {c['exact_states']:,} of {c['states']:,} states are in clusters guaranteed equal "
+                   f"to exact UPGMA; ids kept: {c['ids_kept']:,}")
+    return s.to_dict()
+
+
 def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:
     from curation.shell import connect_lake, interactive, run_query
 
@@ -152,6 +189,7 @@ def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_demo(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.cluster.stage import run_cluster
     from curation.progress import rich_progress
     from curation.states import run_states
     from curation.synth import SynthConfig, synthesize
@@ -161,23 +199,30 @@ def cmd_demo(args: argparse.Namespace) -> dict[str, Any]:
     with rich_progress(not args.quiet) as progress:
         if not (lake / "drive_logs").is_dir():
             s = synthesize(lake, SynthConfig(vehicles=args.vehicles, days=args.days, seed=args.seed), progress=progress)
-            _say(args, f"[1/2] simulated {s.vehicles} vehicles × {s.dates} day(s): {s.rows:,} rows, {s.logs} logs "
+            _say(args, f"[1/3] simulated {s.vehicles} vehicles × {s.dates} day(s): {s.rows:,} rows, {s.logs} logs "
                        f"({s.seconds:.1f} s)")
             out["synth"] = {"rows": s.rows, "logs": s.logs}
         else:
-            _say(args, f"[1/2] using the drive logs already in {lake / 'drive_logs'}")
+            _say(args, f"[1/3] using the drive logs already in {lake / 'drive_logs'}")
         r = run_states(lake, progress=progress)
-    c = r.counts
-    if r.nothing_new:
-        _say(args, "[2/2] trajectory-states: nothing new (all partitions already consumed)")
-    else:
-        _say(args, f"[2/2] built {c['states']:,} trajectory-states from {c['rows_read']:,} rows "
-                   f"in {r.timings['total_s']:.1f} s")
+        c = r.counts
+        if r.nothing_new:
+            _say(args, "[2/3] trajectory-states: nothing new (all partitions already consumed)")
+        else:
+            _say(args, f"[2/3] built {c['states']:,} trajectory-states from {c['rows_read']:,} rows "
+                       f"in {r.timings['total_s']:.1f} s")
+        k = run_cluster(lake, progress=progress)
+        kc = k.counts
+        _say(args, f"[3/3] clustering ({k.mode}): {kc['clusters']:,} clusters, {kc['singletons']:,} singletons, "
+                   f"largest {kc['largest_cluster']:,} ({k.timings['total_s']:.1f} s)")
     out["states"] = r.to_dict()
+    out["cluster"] = k.to_dict()
     _say(args, "")
     _say(args, "try:")
     _say(args, f"  curation sql --lake {lake} \"SELECT date, count(*) AS states, avg(v) AS mean_speed_mps "
                "FROM trajectory_states GROUP BY date ORDER BY date\"")
+    _say(args, f"  curation sql --lake {lake} \"SELECT cluster_id, size, centroid_v FROM clusters "
+               "WHERE active ORDER BY size DESC LIMIT 10\"")
     _say(args, f"  curation sql --lake {lake} \"SELECT reason, sum(rows) FROM quarantine GROUP BY reason\"")
     return out
 

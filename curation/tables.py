@@ -32,6 +32,33 @@ TRAJECTORY_STATES = pa.schema(
         pa.field("novelty", pa.float64()),
         pa.field("typicality", pa.float64()),
         pa.field("tag_run_id", pa.string()),
+        # clustering bookkeeping: whether the state's flat cluster is guaranteed equal to exact
+        # UPGMA over the whole lake, and its (conservative) tau-component
+        pa.field("cluster_exact", pa.bool_()),
+        pa.field("cluster_component", pa.int64()),
+    ]
+)
+
+CLUSTERS = pa.schema(
+    [
+        pa.field("cluster_id", pa.int64(), nullable=False),  # stable across runs (see decisions/0003)
+        pa.field("active", pa.bool_(), nullable=False),  # False: the cluster no longer exists
+        pa.field("size", pa.int64(), nullable=False),
+        pa.field("n_labeled", pa.int64()),
+        pa.field("is_singleton", pa.bool_()),
+        pa.field("exact", pa.bool_()),  # every member's cluster is exact
+        pa.field("representative_state_id", pa.string()),  # the member nearest the centroid
+        pa.field("centroid_fut_xy", pa.list_(XY)),  # (12, 2) mean future path, vehicle frame
+        pa.field("centroid_v", pa.float64()),
+        pa.field("centroid_a", pa.float64()),
+        pa.field("centroid_h", pa.float64()),
+        pa.field("mean_radius", pa.float64()),  # mean SPEC §3 distance of the members to the centroid
+        pa.field("first_seen_run", pa.string()),
+        pa.field("first_seen_at", pa.timestamp("us", tz="UTC")),
+        pa.field("last_seen_run", pa.string()),
+        pa.field("last_seen_at", pa.timestamp("us", tz="UTC")),
+        pa.field("first_date", pa.date32()),  # earliest drive-log date among the members
+        pa.field("last_date", pa.date32()),
     ]
 )
 
@@ -73,6 +100,7 @@ SCHEMAS: dict[str, pa.Schema] = {
     "trajectory_states": TRAJECTORY_STATES,
     "quarantine": QUARANTINE,
     "runs": RUNS,
+    "clusters": CLUSTERS,
 }
 
 PARTITION_BY: dict[str, list[str]] = {
