@@ -96,11 +96,43 @@ RUNS = pa.schema(
     ]
 )
 
+LABELS = pa.schema(
+    [
+        pa.field("state_id", pa.string(), nullable=False),  # an annotated trajectory-state
+        pa.field("log_id", pa.string()),
+        pa.field("timestamp_us", pa.int64()),
+        pa.field("labeled_at", pa.timestamp("us", tz="UTC"), nullable=False),  # when it was recorded
+        pa.field("manifest_run_id", pa.string()),  # the selection run whose manifest it came from
+        pa.field("source", pa.string(), nullable=False),  # 'manifest' | 'import'
+        pa.field("run_id", pa.string(), nullable=False),  # the `labels` command run that recorded it
+    ]
+)
+
+SELECTIONS = pa.schema(
+    [
+        pa.field("run_id", pa.string(), nullable=False),  # the selection run
+        pa.field("rank", pa.int64(), nullable=False),  # order of selection within the run (0-based)
+        pa.field("state_id", pa.string(), nullable=False),
+        pa.field("log_id", pa.string()),
+        pa.field("timestamp_us", pa.int64()),
+        pa.field("reason", pa.string(), nullable=False),  # novel_cluster | novel_singleton | familiar | random_fill
+        pa.field("cluster_id", pa.int64()),
+        pa.field("novelty", pa.float64()),
+        pa.field("alpha", pa.float64()),
+        pa.field("beta", pa.float64()),
+        pa.field("budget", pa.int64()),
+        pa.field("seed", pa.int64()),
+        pa.field("selected_at", pa.timestamp("us", tz="UTC")),
+    ]
+)
+
 SCHEMAS: dict[str, pa.Schema] = {
     "trajectory_states": TRAJECTORY_STATES,
     "quarantine": QUARANTINE,
     "runs": RUNS,
     "clusters": CLUSTERS,
+    "labels": LABELS,
+    "selections": SELECTIONS,
 }
 
 PARTITION_BY: dict[str, list[str]] = {

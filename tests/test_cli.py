@@ -64,3 +64,17 @@ def test_errors_are_one_line_with_exit_codes(tmp_path: Path, capsys: pytest.Capt
 def test_console_script_runs(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "curation.cli", "--version"], capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.startswith("curation ")
+
+
+def test_cli_subprocess_exit_codes_on_bad_input(tmp_path: Path) -> None:
+    """The console entry point exits 0 on a lake with bad files (they are quarantined), every time."""
+    lake = tmp_path / "lake"
+    assert main(["synth", "--lake", str(lake), "--vehicles", "1", "--rows", "20000", "-q"]) == 0
+    bad = lake / "drive_logs" / "date=2024-01-01" / "broken.parquet"
+    bad.write_bytes(b"PAR1 this is not a parquet file")
+    for _ in range(3):
+        r = subprocess.run([sys.executable, "-m", "curation.cli", "states", "--lake", str(lake), "--date",
+                            "2024-01-01", "--json", "-q"], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        out = json.loads(r.stdout.strip().splitlines()[-1])
+        assert out["counts"]["files_skipped"] == {"corrupt_file": 1}

@@ -15,7 +15,10 @@ The pipeline never sorts the raw rows:
 from __future__ import annotations
 
 import logging
+import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,11 +27,12 @@ from typing import Any
 import duckdb
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from curation import sqlfiles
 from curation.progress import ProgressFn, null_progress
 from curation.states.config import FUTURE_STEPS, PAST_STEPS, StatesConfig
-from curation.states.discover import OPTIONAL, REQUIRED, DriveFile, FileProblem
+from curation.states.discover import OPTIONAL, REQUIRED, DriveFile, FileProblem, shard_files
 
 log = logging.getLogger(__name__)
 
@@ -143,22 +147,97 @@ def build_states(
     """
     config = config or StatesConfig()
     progress = progress or null_progress
-    files = list(files)
-    problems: list[FileProblem] = []
-    while True:
-        try:
-            result = _build(files, config, existing_states, threads, progress)
-        except _CorruptFile as exc:
-            problems.append(exc.problem)
-            files = [f for f in files if f.rel != exc.problem.rel]
-            log.warning("quarantined %s: %s", exc.problem.rel, exc.problem.detail)
-            continue
-        break
+    workers = threads or os.cpu_count() or 1
+    shards = shard_files(list(files), workers)
+    if len(shards) <= 1:
+        result, problems = _build_with_retries(list(files), config, existing_states, threads, progress)
+    else:
+        # one single-threaded DuckDB pipeline per group of files: DuckDB's parallel hash aggregate
+        # costs about twice the CPU of a serial one here, and the groups share no log
+        done = [0]
+        lock = threading.Lock()
+
+        def one(group: list[DriveFile]) -> tuple[BuildResult, list[FileProblem]]:
+            out = _build_with_retries(group, config, existing_states, 1, null_progress)
+            with lock:
+                done[0] += 1
+                progress(done[0], len(shards), "states")
+            return out
+
+        with ThreadPoolExecutor(max_workers=len(shards)) as pool:
+            parts = list(pool.map(one, shards))
+        result = _merge([p[0] for p in parts])
+        problems = [fp for p in parts for fp in p[1]]
+        if existing_states is not None and result.states.num_rows:
+            # the groups share no log, so a state id can only repeat across groups if the same
+            # log appears under two dates in files of different groups: checked again here
+            result = _drop_cross_group_duplicates(result, existing_states)
     if lake_root is not None:
         prefix = str(lake_root.resolve()) + "/"
         problems = [FileProblem(p.rel, p.date, p.reason, p.detail.replace(prefix, ""), p.rows) for p in problems]
         _relativize(result, lake_root)
     result.file_problems = problems
+    return result
+
+
+def _build_with_retries(
+    files: list[DriveFile],
+    config: StatesConfig,
+    existing_states: pa.Table | None,
+    threads: int | None,
+    progress: ProgressFn,
+) -> tuple[BuildResult, list[FileProblem]]:
+    problems: list[FileProblem] = []
+    while True:
+        try:
+            return _build(files, config, existing_states, threads, progress), problems
+        except _CorruptFile as exc:
+            problems.append(exc.problem)
+            files = [f for f in files if f.rel != exc.problem.rel]
+            log.warning("quarantined %s: %s", exc.problem.rel, exc.problem.detail)
+
+
+def _merge(parts: list[BuildResult]) -> BuildResult:
+    states = pa.concat_tables([p.states for p in parts if p.states.num_columns], promote_options="default")
+    quarantine = pa.concat_tables([p.quarantine for p in parts])
+    counts: dict[str, Any] = {}
+    for p in parts:
+        for k, v in p.counts.items():
+            if isinstance(v, dict):
+                d = counts.setdefault(k, {})
+                for kk, vv in v.items():
+                    d[kk] = d.get(kk, 0) + vv
+            elif isinstance(v, (int, float)):
+                counts[k] = round(counts.get(k, 0) + v, 3)
+    timings: dict[str, float] = {}
+    for p in parts:
+        for k, v in p.timings.items():
+            timings[k] = max(timings.get(k, 0.0), v)
+    counts["shards"] = len(parts)
+    return BuildResult(states, quarantine, [], counts, timings)
+
+
+def _drop_cross_group_duplicates(result: BuildResult, existing_states: pa.Table) -> BuildResult:
+    ids = result.states.column("state_id")
+    if pc.count_distinct(ids).as_py() == len(ids):
+        return result
+    con = connect(None)
+    con.register("new_states", result.states.select(["state_id", "date", "log_id", "timestamp_us"]))
+    con.register("existing_table_states", existing_states.select(["state_id", "date"]))
+    con.execute("CREATE TEMP VIEW existing_states AS SELECT state_id, date FROM existing_table_states "
+                "UNION ALL SELECT state_id, date FROM new_states")
+    dup = con.sql(sqlfiles.load("checks/states_in_other_partitions")).to_arrow_table()
+    con.register("dup_states", dup.select(["log_id", "timestamp_us", "date"]))
+    con.register("built_states", result.states)
+    result.states = con.sql(
+        "SELECT s.* FROM built_states s ANTI JOIN dup_states d "
+        "ON s.log_id = d.log_id AND s.timestamp_us = d.timestamp_us AND s.date = d.date"
+    ).to_arrow_table()
+    result.quarantine = _concat_quarantine([result.quarantine.drop_columns(["rows"]), dup])
+    rq = result.counts.setdefault("rows_quarantined", {})
+    rq["state_in_other_partition"] = rq.get("state_in_other_partition", 0) + dup.num_rows
+    result.counts["states"] = result.states.num_rows
+    con.close()
     return result
 
 
@@ -272,21 +351,18 @@ def _build(
 
 
 def pack_xy(flat: pa.Table) -> pa.Table:
-    """Replace the flat ``fut_x_n``/``fut_y_n`` and ``past_x_n``/``past_y_n`` columns by the
-    ``fut_xy`` (n, 12, 2) and ``past_xy`` (n, 4, 2) nested list columns."""
+    """Reshape the flat ``fut_xy`` (DOUBLE[24]) and ``past_xy`` (DOUBLE[8]) arrays of the SQL into
+    (n, 12, 2) and (n, 4, 2) nested list columns, chunk by chunk, sharing the value buffers."""
     out = flat
-    for name, steps in (("fut", FUTURE_STEPS), ("past", PAST_STEPS)):
-        cols = [f"{name}_{a}_{i}" for i in range(1, steps + 1) for a in ("x", "y")]
-        n = flat.num_rows
-        values = np.empty((n, 2 * steps), dtype=np.float64)
-        for j, c in enumerate(cols):
-            values[:, j] = flat.column(c).to_numpy()
-        inner = pa.ListArray.from_arrays(pa.array(np.arange(0, 2 * steps * n + 1, 2, dtype=np.int32)),
-                                         pa.array(values.reshape(-1)))
-        outer = pa.ListArray.from_arrays(pa.array(np.arange(0, steps * n + 1, steps, dtype=np.int32)), inner)
-        first = out.schema.get_field_index(cols[0])
-        out = out.drop_columns(cols)
-        out = out.add_column(first, f"{name}_xy", outer)
+    for name, steps in (("fut_xy", FUTURE_STEPS), ("past_xy", PAST_STEPS)):
+        chunks = []
+        for chunk in flat.column(name).chunks:
+            n = len(chunk)
+            values = chunk.flatten() if chunk.offset or chunk.null_count else chunk.values
+            inner = pa.ListArray.from_arrays(pa.array(np.arange(0, 2 * steps * n + 1, 2, dtype=np.int32)), values)
+            chunks.append(pa.ListArray.from_arrays(pa.array(np.arange(0, steps * n + 1, steps, dtype=np.int32)), inner))
+        col = pa.chunked_array(chunks, type=pa.list_(pa.list_(pa.float64())))
+        out = out.set_column(out.schema.get_field_index(name), name, col)
     return out
 
 

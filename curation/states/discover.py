@@ -34,6 +34,9 @@ class DriveFile:
     mtime_ns: int
     columns: tuple[str, ...] = ()
     num_rows: int = 0
+    # range of log_id values in the file (footer statistics); None when the writer kept none
+    log_min: str | None = None
+    log_max: str | None = None
 
 
 @dataclass(frozen=True)
@@ -139,7 +142,55 @@ def inspect_file(f: DriveFile) -> DriveFile | FileProblem:
                 bad.append(f"{c}: {t}")
     if bad:
         return FileProblem(f.rel, f.date, "mistyped_columns", "; ".join(bad), rows=meta.num_rows)
-    return DriveFile(f.path, f.rel, f.date, f.partition_keys, f.size, f.mtime_ns, tuple(schema.names), meta.num_rows)
+    lo, hi = _log_range(meta)
+    return DriveFile(f.path, f.rel, f.date, f.partition_keys, f.size, f.mtime_ns, tuple(schema.names), meta.num_rows,
+                     lo, hi)
+
+
+def _log_range(meta: pq.FileMetaData) -> tuple[str | None, str | None]:
+    """(min, max) of the file's log_id column from its row-group statistics, or (None, None)."""
+    try:
+        idx = meta.schema.to_arrow_schema().get_field_index("log_id")
+        lo = hi = None
+        for g in range(meta.num_row_groups):
+            st = meta.row_group(g).column(idx).statistics
+            if st is None or not st.has_min_max:
+                return None, None
+            a, b = st.min, st.max
+            a = a.decode() if isinstance(a, bytes) else str(a)
+            b = b.decode() if isinstance(b, bytes) else str(b)
+            lo = a if lo is None or a < lo else lo
+            hi = b if hi is None or b > hi else hi
+        return lo, hi
+    except Exception:  # noqa: BLE001 - statistics are an optimisation only
+        return None, None
+
+
+def shard_files(files: list[DriveFile], shards: int) -> list[list[DriveFile]]:
+    """Split files into at most ``shards`` groups that share no log, balanced by rows.
+
+    Files whose log_id ranges overlap stay together (a log split over several files, or copied under
+    two dates, is built in one place); without statistics everything is one group.
+    """
+    if shards <= 1 or len(files) <= 1 or any(f.log_min is None for f in files):
+        return [list(files)] if files else []
+    order = sorted(files, key=lambda f: (f.log_min, f.log_max))
+    comps: list[list[DriveFile]] = []
+    hi: str | None = None
+    for f in order:
+        if comps and hi is not None and f.log_min <= hi:  # type: ignore[operator]
+            comps[-1].append(f)
+            hi = max(hi, f.log_max)  # type: ignore[type-var]
+        else:
+            comps.append([f])
+            hi = f.log_max
+    bins: list[list[DriveFile]] = [[] for _ in range(min(shards, len(comps)))]
+    load = [0] * len(bins)
+    for comp in sorted(comps, key=lambda c: -sum(f.num_rows for f in c)):
+        i = load.index(min(load))
+        bins[i].extend(comp)
+        load[i] += sum(f.num_rows for f in comp)
+    return [sorted(b, key=lambda f: f.rel) for b in bins if b]
 
 
 def fingerprint(files: Iterable[DriveFile]) -> str:

@@ -4,9 +4,9 @@
 --        order within a log (the window's order; not sorted further, which costs more than the rest)
 -- inputs: pose_grid
 -- parameters: getvariable('step_us')
--- fut_x_n, fut_y_n (n = 1…12): the positions at +0.5·n s; past_x_n, past_y_n (n = 1…4): at
--- -2.5 + 0.5·n s; vehicle frame at the keyframe (x forward, y left, metres). curation.states packs
--- them into the fut_xy (12, 2) and past_xy (4, 2) list columns. v, a, h come from the log's own
+-- fut_xy: the 12 positions at +0.5 … +6 s, past_xy: the 4 at -2 … -0.5 s, vehicle frame at the
+-- keyframe (x forward, y left, metres), as flat fixed-size arrays [x1, y1, x2, y2, …];
+-- curation.states.build reshapes them into (12, 2) and (4, 2) list columns without a copy. v, a, h come from the log's own
 -- speed, accel and yaw_rate columns where present, else from finite differences over the previous
 -- keyframe (signed along the heading; nuScenes' PredictHelper uses the unsigned norm).
 WITH k AS (
@@ -71,22 +71,44 @@ SELECT
         WHEN gspeed IS NULL AND gaccel IS NULL AND gyaw_rate IS NULL THEN 'derived'
         ELSE 'mixed'
     END                                                 AS kinematics_source,
-    c * (x1 - gx) + s * (y1 - gy) AS fut_x_1, c * (y1 - gy) - s * (x1 - gx) AS fut_y_1,
-    c * (x2 - gx) + s * (y2 - gy) AS fut_x_2, c * (y2 - gy) - s * (x2 - gx) AS fut_y_2,
-    c * (x3 - gx) + s * (y3 - gy) AS fut_x_3, c * (y3 - gy) - s * (x3 - gx) AS fut_y_3,
-    c * (x4 - gx) + s * (y4 - gy) AS fut_x_4, c * (y4 - gy) - s * (x4 - gx) AS fut_y_4,
-    c * (x5 - gx) + s * (y5 - gy) AS fut_x_5, c * (y5 - gy) - s * (x5 - gx) AS fut_y_5,
-    c * (x6 - gx) + s * (y6 - gy) AS fut_x_6, c * (y6 - gy) - s * (x6 - gx) AS fut_y_6,
-    c * (x7 - gx) + s * (y7 - gy) AS fut_x_7, c * (y7 - gy) - s * (x7 - gx) AS fut_y_7,
-    c * (x8 - gx) + s * (y8 - gy) AS fut_x_8, c * (y8 - gy) - s * (x8 - gx) AS fut_y_8,
-    c * (x9 - gx) + s * (y9 - gy) AS fut_x_9, c * (y9 - gy) - s * (x9 - gx) AS fut_y_9,
-    c * (x10 - gx) + s * (y10 - gy) AS fut_x_10, c * (y10 - gy) - s * (x10 - gx) AS fut_y_10,
-    c * (x11 - gx) + s * (y11 - gy) AS fut_x_11, c * (y11 - gy) - s * (x11 - gx) AS fut_y_11,
-    c * (x12 - gx) + s * (y12 - gy) AS fut_x_12, c * (y12 - gy) - s * (x12 - gx) AS fut_y_12,
-    c * (xm4 - gx) + s * (ym4 - gy) AS past_x_1, c * (ym4 - gy) - s * (xm4 - gx) AS past_y_1,
-    c * (xm3 - gx) + s * (ym3 - gy) AS past_x_2, c * (ym3 - gy) - s * (xm3 - gx) AS past_y_2,
-    c * (xm2 - gx) + s * (ym2 - gy) AS past_x_3, c * (ym2 - gy) - s * (xm2 - gx) AS past_y_3,
-    c * (xm1 - gx) + s * (ym1 - gy) AS past_x_4, c * (ym1 - gy) - s * (xm1 - gx) AS past_y_4,
+    -- fut_xy: x1, y1, …, x12, y12 (forward, left) at +0.5 … +6 s
+    [
+        c * (x1 - gx) + s * (y1 - gy),
+        c * (y1 - gy) - s * (x1 - gx),
+        c * (x2 - gx) + s * (y2 - gy),
+        c * (y2 - gy) - s * (x2 - gx),
+        c * (x3 - gx) + s * (y3 - gy),
+        c * (y3 - gy) - s * (x3 - gx),
+        c * (x4 - gx) + s * (y4 - gy),
+        c * (y4 - gy) - s * (x4 - gx),
+        c * (x5 - gx) + s * (y5 - gy),
+        c * (y5 - gy) - s * (x5 - gx),
+        c * (x6 - gx) + s * (y6 - gy),
+        c * (y6 - gy) - s * (x6 - gx),
+        c * (x7 - gx) + s * (y7 - gy),
+        c * (y7 - gy) - s * (x7 - gx),
+        c * (x8 - gx) + s * (y8 - gy),
+        c * (y8 - gy) - s * (x8 - gx),
+        c * (x9 - gx) + s * (y9 - gy),
+        c * (y9 - gy) - s * (x9 - gx),
+        c * (x10 - gx) + s * (y10 - gy),
+        c * (y10 - gy) - s * (x10 - gx),
+        c * (x11 - gx) + s * (y11 - gy),
+        c * (y11 - gy) - s * (x11 - gx),
+        c * (x12 - gx) + s * (y12 - gy),
+        c * (y12 - gy) - s * (x12 - gx)
+    ]::DOUBLE[24]                                      AS fut_xy,
+    -- past_xy: x1, y1, …, x4, y4 at -2 … -0.5 s
+    [
+        c * (xm4 - gx) + s * (ym4 - gy),
+        c * (ym4 - gy) - s * (xm4 - gx),
+        c * (xm3 - gx) + s * (ym3 - gy),
+        c * (ym3 - gy) - s * (xm3 - gx),
+        c * (xm2 - gx) + s * (ym2 - gy),
+        c * (ym2 - gy) - s * (xm2 - gx),
+        c * (xm1 - gx) + s * (ym1 - gy),
+        c * (ym1 - gy) - s * (xm1 - gx)
+    ]::DOUBLE[8]                                       AS past_xy,
     -- extra columns as JSON, NULL-valued keys dropped (a merge patch removes them), so a state's
     -- extra does not depend on which other files share the run
     nullif(json_merge_patch('{}', to_json(gextra))::VARCHAR, '{}')  AS extra
