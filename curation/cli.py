@@ -81,6 +81,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--k-h", type=float, default=None, help="weight of |Δ heading rate| (default 1)")
     s.set_defaults(handler=cmd_cluster)
 
+    s = sub.add_parser("tag", parents=[common], help="recompute the novelty tags (after labels changed)")
+    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--no-typicality", action="store_true", help="skip the typicality score (faster)")
+    s.set_defaults(handler=cmd_tag)
+
     s = sub.add_parser("sql", parents=[common], help="query the lake's tables with DuckDB")
     s.add_argument("--lake", required=True, type=Path)
     s.add_argument("query", nargs="?", help="one SQL query; without it, an interactive session")
@@ -173,6 +178,18 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
                    f"{c['reclustered_states']:,} states re-clustered in {s.timings['total_s']:.1f} s")
         _say(args, f"exact: {c['exact_states']:,} of {c['states']:,} states are in clusters guaranteed equal "
                    f"to exact UPGMA; ids kept: {c['ids_kept']:,}")
+    return s.to_dict()
+
+
+def cmd_tag(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.tag import run_tag
+
+    s = run_tag(args.lake, with_typicality=not args.no_typicality)
+    c = s.counts
+    _say(args, f"tagged {c['states']:,} states: {c['novel_states']:,} novel ({c['novel_clusters']:,} novel clusters, "
+               f"{c['novel_singletons']:,} novel singletons), {c['familiar_clusters']:,} familiar clusters, "
+               f"{c['labeled_states']:,} labeled; {c['dates_rewritten']} date partition(s) rewritten "
+               f"in {s.timings['total_s']:.1f} s")
     return s.to_dict()
 
 

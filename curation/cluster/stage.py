@@ -171,7 +171,15 @@ def run_cluster(
         ("tag_run_id", pa.array([run_id] * n, pa.string())),
     ):
         tagged = tagged.set_column(tagged.schema.get_field_index(name), name, arr)
-    lake.write("trajectory_states", tagged, mode="overwrite", description=f"cluster tags ({run_id})")
+    # novelty tags (SPEC §5) in the same commit, so readers never see clusters without them
+    from curation.tag import tag_table
+
+    labels = lake.read("labels", columns=["state_id"]).column("state_id").combine_chunks()
+    tagged, tag_counts = tag_table(tagged, labels, run_id, weights)
+    counts["novel_states"] = tag_counts["novel_states"]
+    counts["labeled_states"] = tag_counts["labeled_states"]
+    timings["tags_s"] = time.perf_counter() - t0
+    lake.write("trajectory_states", tagged, mode="overwrite", description=f"cluster and novelty tags ({run_id})")
     timings["write_states_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
