@@ -95,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("demo", parents=[common], help="generate a demo lake and run the job on it")
     s.add_argument("--lake", type=Path, default=Path("demo-lake"))
-    s.add_argument("--vehicles", type=_positive_int, default=12)
+    s.add_argument("--vehicles", type=_positive_int, default=8)
     s.add_argument("--days", type=_positive_int, default=2)
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(handler=cmd_demo)
