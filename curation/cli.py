@@ -86,6 +86,29 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--no-typicality", action="store_true", help="skip the typicality score (faster)")
     s.set_defaults(handler=cmd_tag)
 
+    s = sub.add_parser("select", parents=[common], help="select states to annotate under a budget (SPEC §6)")
+    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--budget", required=True, type=int, help="number of states to select (B)")
+    s.add_argument("--alpha", required=True, type=float, help="share of the budget for novel data, in [0, 1]")
+    s.add_argument("--beta", required=True, type=float, help="most a cluster gives per phase, share of its size, in (0, 1]")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(handler=cmd_select)
+
+    s = sub.add_parser("labels", parents=[common], help="record annotations that came back")
+    lsub = s.add_subparsers(dest="labels_command", required=True, metavar="ACTION")
+    a = lsub.add_parser("add", parents=[common], help="a manifest (or part of it) was annotated")
+    a.add_argument("--lake", required=True, type=Path)
+    a.add_argument("--manifest", required=True, type=Path, help="manifest folder or its manifest.parquet")
+    a.add_argument("--states", type=Path, default=None,
+                   help="Parquet/CSV/JSONL of the state_ids returned (default: the whole manifest)")
+    a.add_argument("--no-retag", action="store_true", help="do not recompute the novelty tags afterwards")
+    a.set_defaults(handler=cmd_labels_add)
+    i = lsub.add_parser("import", parents=[common], help="labels produced elsewhere (state ids or log windows)")
+    i.add_argument("--lake", required=True, type=Path)
+    i.add_argument("path", type=Path, help="Parquet/CSV with state_id, or log_id + start_us + end_us")
+    i.add_argument("--no-retag", action="store_true", help="do not recompute the novelty tags afterwards")
+    i.set_defaults(handler=cmd_labels_import)
+
     s = sub.add_parser("sql", parents=[common], help="query the lake's tables with DuckDB")
     s.add_argument("--lake", required=True, type=Path)
     s.add_argument("query", nargs="?", help="one SQL query; without it, an interactive session")
@@ -191,6 +214,48 @@ def cmd_tag(args: argparse.Namespace) -> dict[str, Any]:
                f"{c['labeled_states']:,} labeled; {c['dates_rewritten']} date partition(s) rewritten "
                f"in {s.timings['total_s']:.1f} s")
     return s.to_dict()
+
+
+def cmd_select(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.select import run_select
+
+    s = run_select(args.lake, budget=args.budget, alpha=args.alpha, beta=args.beta, seed=args.seed)
+    c = s.counts
+    by = ", ".join(f"{k}={c.get(k, 0):,}" for k in ("novel_cluster", "novel_singleton", "familiar", "random_fill"))
+    _say(args, f"selected {c.get('selected', 0):,} of {c.get('unlabeled', 0):,} unlabeled states ({by})")
+    _say(args, f"{s.segments:,} scene segments, {s.segment_seconds / 3600:.1f} h of log to annotate")
+    _say(args, f"manifest: {s.manifest_dir}")
+    return s.to_dict()
+
+
+def _retag(args: argparse.Namespace, out: dict[str, Any]) -> dict[str, Any]:
+    if args.no_retag:
+        return out
+    from curation.tag import run_tag
+
+    t = run_tag(args.lake)
+    _say(args, f"tags updated: {t.counts['novel_states']:,} novel states, {t.counts['familiar_clusters']:,} "
+               f"familiar clusters ({t.counts['dates_rewritten']} date partition(s) rewritten)")
+    return out | {"tag": t.to_dict()}
+
+
+def cmd_labels_add(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.labels import add_labels
+
+    s = add_labels(args.lake, args.manifest, state_ids=args.states)
+    _say(args, f"labeled {s.added:,} states from {s.path} ({s.already_labeled:,} already labeled)")
+    return _retag(args, s.to_dict())
+
+
+def cmd_labels_import(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.labels import import_labels
+
+    s = import_labels(args.lake, args.path)
+    msg = f"imported {s.added:,} labels from {s.path} ({s.already_labeled:,} already labeled"
+    if s.unknown:
+        msg += f", {s.unknown:,} unknown, e.g. {', '.join(map(str, s.unknown_examples[:3]))}"
+    _say(args, msg + ")")
+    return _retag(args, s.to_dict())
 
 
 def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:

@@ -31,11 +31,13 @@ def connect_lake(lake_dir: str | Path) -> tuple[duckdb.DuckDBPyConnection, list[
         raise LakeError(f"no lake at {lake.root}", lake=str(lake.root))
     con = duckdb.connect(":memory:")
     names = []
-    for name in tables.SCHEMAS:
+    for name, schema in tables.SCHEMAS.items():
         t = lake.delta(name)
         if t is None:
-            continue
-        con.register(name, t.to_pyarrow_dataset())
+            # a table this lake has not written yet reads as empty, so queries and views still bind
+            con.register(name, schema.empty_table())
+        else:
+            con.register(name, t.to_pyarrow_dataset())
         names.append(name)
     views = sqlfiles.sql_dir() / "views"
     if views.is_dir():

@@ -78,3 +78,43 @@ def test_cli_subprocess_exit_codes_on_bad_input(tmp_path: Path) -> None:
         assert r.returncode == 0, r.stderr
         out = json.loads(r.stdout.strip().splitlines()[-1])
         assert out["counts"]["files_skipped"] == {"corrupt_file": 1}
+
+
+def test_the_curation_loop_from_the_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """synth → states → cluster → select → labels add (re-tags) → the next selection avoids the
+    clusters that became familiar, and their states are no longer novel."""
+    import pyarrow.compute as pc
+
+    from curation.lake import Lake
+
+    lake = tmp_path / "lake"
+    assert main(["synth", "--lake", str(lake), "--vehicles", "2", "--rows", "60000", "-q"]) == 0
+    assert main(["states", "--lake", str(lake), "-q"]) == 0
+    assert main(["cluster", "--lake", str(lake), "-q"]) == 0
+    capsys.readouterr()
+    assert main(["select", "--lake", str(lake), "--budget", "50", "--alpha", "1", "--beta", "0.2", "--json"]) == 0
+    sel = last_json(capsys.readouterr().out)
+    assert sel["counts"]["selected"] == 50
+    manifest = Path(sel["manifest_dir"])
+    assert (manifest / "manifest.parquet").is_file() and (manifest / "manifest.jsonl").is_file()
+    picked = Lake(lake).read("selections").column("cluster_id").to_pylist()
+    assert main(["labels", "add", "--lake", str(lake), "--manifest", str(manifest), "--json"]) == 0
+    lab = last_json(capsys.readouterr().out)
+    assert lab["added"] == 50 and lab["tag"]["counts"]["labeled_states"] == 50
+    t = Lake(lake).read("trajectory_states")
+    in_picked = pc.is_in(t.column("cluster_id"), pa_array(picked))
+    assert not any(t.filter(in_picked).column("is_novel").to_pylist())  # their clusters are familiar now
+    assert main(["select", "--lake", str(lake), "--budget", "50", "--alpha", "1", "--beta", "0.2", "--seed", "1",
+                 "--json"]) == 0
+    again = last_json(capsys.readouterr().out)
+    second = Lake(lake).read("selections").filter(pc.equal(Lake(lake).read("selections").column("run_id"),
+                                                           again["run_id"]))
+    novel = second.filter(pc.is_in(second.column("reason"), pa_array(["novel_cluster", "novel_singleton"])))
+    assert novel.num_rows > 0
+    assert not set(novel.column("cluster_id").to_pylist()) & set(picked)
+
+
+def pa_array(values: list) -> "object":
+    import pyarrow as pa
+
+    return pa.array(values)

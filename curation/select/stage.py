@@ -1,0 +1,301 @@
+"""Stage 3: ``curation select`` — pick the next annotation batch and write its manifest.
+
+``run_select`` reads the tagged ``trajectory_states`` and the ``labels`` table, runs the budgeted
+selection of SPEC §6 (:func:`curation.select.algorithm.select`) and writes
+
+- ``<lake>/manifests/<run_id>/`` (built under a temporary name, then renamed: all or nothing):
+  ``manifest.parquet`` / ``manifest.jsonl`` (one row per selected state), ``segments.parquet`` /
+  ``segments.jsonl`` (the windows merged into scene segments per log), ``summary.json`` and
+  ``retrain_job.json``;
+- one row per selected state in ``selections`` (one commit) and one row in ``runs``.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import logging
+import os
+import shutil
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from curation import __version__, sqlfiles
+from curation.errors import LakeError
+from curation.lake import Lake, dumps, new_run_id
+from curation.select.algorithm import ROUNDING_EPS, NotClusteredError, SelectConfig, select
+from curation.tables import RUNS, SELECTIONS
+
+log = logging.getLogger(__name__)
+
+#: the annotation window around a selected keyframe (SPEC §2: 2 s of past, 6 s of future)
+WINDOW_BEFORE_US = 2_000_000
+WINDOW_AFTER_US = 6_000_000
+
+_STATE_COLUMNS = ["state_id", "log_id", "timestamp_us", "date", "vehicle_id", "cluster_id", "is_singleton", "novelty"]
+_EXAMPLES = 5
+
+
+@dataclass
+class SelectSummary:
+    """The outcome of one ``select`` run (also what ``summary.json`` and the ``runs`` row hold)."""
+
+    run_id: str
+    lake: str
+    manifest_dir: str
+    config: SelectConfig
+    counts: dict[str, Any] = field(default_factory=dict)  # selected, by reason, segments, …
+    candidates: list[dict[str, Any]] = field(default_factory=list)  # candidate_summary.sql rows
+    segments: int = 0
+    segment_seconds: float = 0.0
+    states_version: int | None = None
+    labels_version: int | None = None
+    selections_version: int | None = None  # set after the manifest is written (not in summary.json)
+    created_at: str = ""
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def selected(self) -> int:
+        return int(self.counts.get("selected", 0))
+
+    @property
+    def manifest_path(self) -> str:
+        return str(Path(self.manifest_dir) / "manifest.parquet")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "run_id": self.run_id,
+            "lake": self.lake,
+            "manifest_dir": self.manifest_dir,
+            "manifest": self.manifest_path,
+            **self.config.to_dict(),
+            "counts": self.counts,
+            "candidates": self.candidates,
+            "segments": self.segments,
+            "segment_seconds": self.segment_seconds,
+            "trajectory_states_version": self.states_version,
+            "labels_version": self.labels_version,
+            "created_at": self.created_at,
+            "timings": {k: round(v, 4) for k, v in self.timings.items()},
+        }
+
+
+def labeled_mask(lake: Lake, state_ids: pa.ChunkedArray | pa.Array) -> np.ndarray:
+    """(n,) bool: which of ``state_ids`` are in the ``labels`` table."""
+    labels = lake.read("labels", columns=["state_id"]).column("state_id")
+    if len(labels) == 0:
+        return np.zeros(len(state_ids), bool)
+    return np.asarray(pc.is_in(state_ids, value_set=labels.combine_chunks().unique()).to_numpy(zero_copy_only=False))
+
+
+def run_select(
+    lake: Lake | str,
+    budget: int,
+    alpha: float,
+    beta: float,
+    seed: int = 0,
+    run_id: str | None = None,
+) -> SelectSummary:
+    """Select ``budget`` states for annotation (SPEC §6) and write the manifest (SPEC §7)."""
+    cfg = SelectConfig(budget=budget, alpha=alpha, beta=beta, seed=seed)
+    lake = lake if isinstance(lake, Lake) else Lake(lake)
+    run_id = run_id or new_run_id()
+    started = dt.datetime.now(dt.UTC)
+    t_all = time.perf_counter()
+    timings: dict[str, float] = {}
+    states_dt = lake.delta("trajectory_states")
+    if states_dt is None:
+        raise LakeError(f"no trajectory_states table in {lake.root}: run `curation states` and "
+                        "`curation cluster` first", lake=str(lake.root), table="trajectory_states")
+    final_dir = lake.manifests_dir / run_id
+    if final_dir.exists():
+        raise LakeError(f"manifest folder {final_dir} already exists (run_id {run_id!r} was used before)",
+                        lake=str(lake.root))
+
+    t0 = time.perf_counter()
+    states_version = states_dt.version()
+    states = states_dt.to_pyarrow_dataset().to_table(columns=_STATE_COLUMNS)
+    _require_clustered(states, lake)
+    labels_version = lake.version("labels")
+    labeled = labeled_mask(lake, states.column("state_id"))
+    timings["read_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    candidates = candidate_summary(states, labeled, cfg.beta)
+    timings["candidates_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    sel = select(states.column("state_id"), states.column("cluster_id"), states.column("is_singleton"),
+                 labeled, cfg.budget, cfg.alpha, cfg.beta, cfg.seed)
+    timings["select_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    manifest = manifest_table(states, sel.indices, sel.reasons, cfg)
+    segments = segments_table(manifest)
+    timings["manifest_s"] = time.perf_counter() - t0
+
+    counts: dict[str, Any] = {"selected": len(sel), **sel.counts(), "states": states.num_rows,
+                              "labeled": int(labeled.sum()), "unlabeled": int((~labeled).sum()),
+                              "novel_target": sel.novel_target, "familiar_target": sel.familiar_target}
+    created = dt.datetime.now(dt.UTC)
+    seconds = float(pc.sum(segments.column("seconds")).as_py() or 0.0)
+    summary = SelectSummary(
+        run_id=run_id, lake=str(lake.root), manifest_dir=str(final_dir), config=cfg, counts=counts,
+        candidates=candidates, segments=segments.num_rows, segment_seconds=round(seconds, 6),
+        states_version=states_version, labels_version=labels_version,
+        created_at=created.isoformat().replace("+00:00", "Z"), timings=timings,
+    )
+
+    t0 = time.perf_counter()
+    write_manifest(lake, final_dir, manifest, segments, summary)
+    timings["write_manifest_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    rows = manifest.select(["rank", "state_id", "log_id", "timestamp_us", "reason", "cluster_id", "novelty",
+                            "alpha", "beta", "budget", "seed"])
+    rows = rows.append_column("run_id", pa.array([run_id] * rows.num_rows, pa.string()))
+    rows = rows.append_column("selected_at", pa.array([created] * rows.num_rows, pa.timestamp("us", tz="UTC")))
+    if rows.num_rows:
+        summary.selections_version = lake.write("selections", rows.cast(_schema_for(rows, SELECTIONS)),
+                                                mode="append", description=f"selection {run_id}")
+    timings["write_selections_s"] = time.perf_counter() - t0
+    timings["total_s"] = time.perf_counter() - t_all
+    _record_run(lake, summary, started)
+    log.info("select run %s: %d states (%s), %d segments, manifest %s", run_id, len(sel),
+             ", ".join(f"{k}={v}" for k, v in sel.counts().items()), segments.num_rows, final_dir)
+    return summary
+
+
+def candidate_summary(states: pa.Table, labeled: np.ndarray, beta: float) -> list[dict[str, Any]]:
+    """Rows of ``sql/select/candidate_summary.sql`` (one per kind of cluster) at selection time."""
+    rel = pa.table({"state_id": states.column("state_id"), "cluster_id": states.column("cluster_id"),
+                    "is_singleton": states.column("is_singleton"), "labeled": pa.array(labeled)})
+    con = duckdb.connect(":memory:")
+    try:
+        con.register("states", rel)
+        _set(con, {"beta": float(beta), "eps": ROUNDING_EPS})
+        return [dict(r) for r in con.sql(sqlfiles.load("select/candidate_summary")).to_arrow_table().to_pylist()]
+    finally:
+        con.close()
+
+
+def manifest_table(states: pa.Table, indices: np.ndarray, reasons: np.ndarray, cfg: SelectConfig) -> pa.Table:
+    """One row per selected state, in selection order (``rank`` 0-based)."""
+    picked = states.take(pa.array(indices, pa.int64()))
+    k = picked.num_rows
+    t = picked.column("timestamp_us")
+    return pa.table(
+        {
+            "rank": pa.array(np.arange(k, dtype=np.int64)),
+            "state_id": picked.column("state_id"),
+            "log_id": picked.column("log_id"),
+            "vehicle_id": picked.column("vehicle_id"),
+            "date": picked.column("date"),
+            "timestamp_us": t,
+            "reason": pa.array(reasons.tolist(), pa.string()),
+            "cluster_id": picked.column("cluster_id"),
+            "novelty": picked.column("novelty").cast(pa.float64()),
+            "window_start_us": pc.subtract(t, WINDOW_BEFORE_US),
+            "window_end_us": pc.add(t, WINDOW_AFTER_US),
+            "alpha": pa.array([cfg.alpha] * k, pa.float64()),
+            "beta": pa.array([cfg.beta] * k, pa.float64()),
+            "budget": pa.array([cfg.budget] * k, pa.int64()),
+            "seed": pa.array([cfg.seed] * k, pa.int64()),
+        }
+    )
+
+
+def segments_table(manifest: pa.Table) -> pa.Table:
+    """Scene segments (``sql/select/segments.sql``): merged windows per log, ordered by log and start."""
+    con = duckdb.connect(":memory:")
+    try:
+        con.register("manifest", manifest.select(["log_id", "state_id", "window_start_us", "window_end_us"]))
+        out = con.sql(sqlfiles.load("select/segments")).to_arrow_table()
+    finally:
+        con.close()
+    return out.cast(pa.schema([("log_id", pa.string()), ("start_us", pa.int64()), ("end_us", pa.int64()),
+                               ("seconds", pa.float64()), ("states", pa.int64())]))
+
+
+def write_manifest(lake: Lake, final_dir: Path, manifest: pa.Table, segments: pa.Table,
+                   summary: SelectSummary) -> None:
+    """Write the manifest folder under a temporary name in ``manifests/`` and rename it into place."""
+    lake.manifests_dir.mkdir(parents=True, exist_ok=True)
+    tmp = lake.manifests_dir / f".tmp-{summary.run_id}-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        pq.write_table(manifest, tmp / "manifest.parquet")
+        _write_jsonl(manifest, tmp / "manifest.jsonl")
+        pq.write_table(segments, tmp / "segments.parquet")
+        _write_jsonl(segments, tmp / "segments.jsonl")
+        (tmp / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2, sort_keys=True, default=str) + "\n")
+        job = {
+            "manifest": str(final_dir / "manifest.parquet"),
+            "lake": str(lake.root),
+            "command": f"curation retrain --lake {lake.root} --manifest {final_dir / 'manifest.parquet'}",
+        }
+        (tmp / "retrain_job.json").write_text(json.dumps(job, indent=2) + "\n")
+        os.rename(tmp, final_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _write_jsonl(table: pa.Table, path: Path) -> None:
+    with path.open("w", encoding="utf-8") as f:
+        for row in table.to_pylist():
+            f.write(json.dumps(row, default=_json_default, sort_keys=False) + "\n")
+
+
+def _json_default(v: Any) -> Any:
+    if isinstance(v, (dt.date, dt.datetime)):
+        return v.isoformat()
+    raise TypeError(f"not JSON serialisable: {v!r}")
+
+
+def _require_clustered(states: pa.Table, lake: Lake) -> None:
+    cid = states.column("cluster_id")
+    if cid.null_count:
+        missing = states.filter(pc.is_null(cid)).column("state_id").slice(0, _EXAMPLES).to_pylist()
+        raise NotClusteredError(
+            f"{cid.null_count} of {states.num_rows} trajectory-states in {lake.root} have no cluster_id "
+            f"(e.g. {', '.join(missing)}): run `curation cluster --lake {lake.root}` before `curation select`"
+        )
+
+
+def _set(con: duckdb.DuckDBPyConnection, values: dict[str, Any]) -> None:
+    for name, value in values.items():
+        # SET VARIABLE takes a bound value; the name is one of ours, never user input
+        con.execute(f"SET VARIABLE {name} = ?", [value])
+
+
+def _schema_for(t: pa.Table, schema: pa.Schema) -> pa.Schema:
+    return pa.schema([schema.field(n) for n in t.column_names]).remove_metadata()
+
+
+def _record_run(lake: Lake, s: SelectSummary, started: dt.datetime) -> None:
+    row = {
+        "run_id": [s.run_id],
+        "command": ["select"],
+        "status": ["success"],
+        "started_at": [started],
+        "finished_at": [dt.datetime.now(dt.UTC)],
+        "params": [dumps(s.config.to_dict() | {"manifest": s.manifest_dir,
+                                               "trajectory_states_version": s.states_version,
+                                               "labels_version": s.labels_version})],
+        "partitions": [[]],
+        "counts": [dumps(s.counts | {"segments": s.segments, "segment_seconds": s.segment_seconds})],
+        "timings": [dumps({k: round(v, 4) for k, v in s.timings.items()})],
+        "error": [None],
+        "curation_version": [__version__],
+    }
+    lake.write("runs", pa.table(row, schema=RUNS.remove_metadata()), mode="append")
