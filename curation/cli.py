@@ -116,6 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--max-rows", type=int, default=40, help="rows shown in table format")
     s.set_defaults(handler=cmd_sql)
 
+    s = sub.add_parser("nightly", parents=[common], help="the nightly job: states → cluster → tags → select")
+    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--date", type=_date, default=None, help="only consider this drive-log date partition")
+    s.add_argument("--config", type=Path, default=None, help="TOML config (see jobs/nightly.toml)")
+    s.set_defaults(handler=cmd_nightly)
+
     s = sub.add_parser("demo", parents=[common], help="generate a demo lake and run the job on it")
     s.add_argument("--lake", type=Path, default=Path("demo-lake"))
     s.add_argument("--vehicles", type=_positive_int, default=8)
@@ -258,6 +264,26 @@ def cmd_labels_import(args: argparse.Namespace) -> dict[str, Any]:
     return _retag(args, s.to_dict())
 
 
+def cmd_nightly(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.nightly import load_config, run_nightly
+    from curation.progress import rich_progress
+
+    cfg = load_config(args.config)
+    with rich_progress(not args.quiet) as progress:
+        s = run_nightly(args.lake, date=args.date, config=cfg, progress=progress)
+    st = s.steps
+    if s.nothing_new:
+        _say(args, "nothing new: no new or rewritten partitions, nothing to cluster or select")
+    else:
+        if "states" in st:
+            _say(args, f"states: {st['states']['states']:,} built from {len(st['states']['dates'])} partition(s)")
+        if "cluster" in st:
+            _say(args, f"cluster ({st['cluster']['mode']}): {st['cluster']['clusters']:,} clusters")
+        if "select" in st:
+            _say(args, f"select: {st['select']['selected']:,} states -> {st['select']['manifest']}")
+    return s.to_dict() | {"_exit_code": s.exit_code}
+
+
 def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:
     from curation.shell import connect_lake, interactive, run_query
 
@@ -349,8 +375,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         _error(f"{type(exc).__name__}: {exc} (rerun with --debug for the traceback)")
         _json_line(args, {"command": args.command, "status": "error", "error": f"{type(exc).__name__}: {exc}"})
         return EXIT_FAILURE
-    _json_line(args, {"command": args.command, "status": "ok", **summary})
-    return EXIT_OK
+    code = int(summary.pop("_exit_code", EXIT_OK))
+    _json_line(args, {"command": args.command, "status": "ok" if code == EXIT_OK else "nothing_new", **summary})
+    return code
 
 
 def _error(msg: str) -> None:

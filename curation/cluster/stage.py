@@ -28,6 +28,7 @@ from curation.cluster.distance import DistanceWeights, norm_of_diff, state_vecto
 from curation.cluster.engine import ClusterConfig
 from curation.cluster.incremental import ClusterState, assign_stable_ids, cluster_incremental
 from curation.errors import ConfigError, LakeError
+from curation.failpoints import failpoint
 from curation.lake import Lake, dumps, new_run_id
 from curation.progress import ProgressFn
 from curation.tables import CLUSTERS, RUNS
@@ -105,8 +106,11 @@ def run_cluster(
     params = {"tau": tau, "weights": asdict(weights), "config": asdict(cfg)}
     last = _last_cluster_params(lake)
     clusters_prev = lake.read("clusters") if lake.has_table("clusters") else CLUSTERS.empty_table()
-    next_id = int(pc.max(clusters_prev.column("cluster_id")).as_py() or -1) + 1 if clusters_prev.num_rows else 0
+    max_table = int(pc.max(clusters_prev.column("cluster_id")).as_py()) if clusters_prev.num_rows else -1
+    next_id = max(max_table, int(prev_id.max()) if n else -1) + 1  # never reuse an id, even of a run that died
     has_prev = prev_id >= 0
+    active_ids = clusters_prev.filter(clusters_prev.column("active")).column("cluster_id").to_numpy()
+    consistent = np.array_equal(np.unique(active_ids), np.unique(prev_id[has_prev]))
     mode, reason = "incremental", "new states added to the previous clustering"
     if full:
         mode, reason = "full", "requested (--full)"
@@ -116,6 +120,8 @@ def run_cluster(
         mode, reason = "full", "tau or distance weights changed since the last clustering"
     elif int(has_prev.sum()) != int(last["counts"].get("states", -1)):
         mode, reason = "full", "states were removed or rebuilt since the last clustering"
+    elif not consistent:
+        mode, reason = "full", "the clusters table does not match the states' cluster ids (an interrupted run)"
     elif has_prev.all():
         mode, reason = "nothing_new", "every state is already clustered"
 
@@ -181,10 +187,13 @@ def run_cluster(
     timings["tags_s"] = time.perf_counter() - t0
     lake.write("trajectory_states", tagged, mode="overwrite", description=f"cluster and novelty tags ({run_id})")
     timings["write_states_s"] = time.perf_counter() - t0
+    failpoint("cluster.tags_committed")
 
     t0 = time.perf_counter()
     now = dt.datetime.now(dt.UTC)
-    clusters = cluster_table(z_all, ids_t, exact_t, table.column("state_id"), table.column("date"),
+    # in state_id order: centroid sums and tie-breaks (the representative) do not depend on file order
+    idx = pa.array(order)
+    clusters = cluster_table(z, ids, exact, table.column("state_id").take(idx), table.column("date").take(idx),
                              weights, clusters_prev, run_id, now)
     lake.write("clusters", clusters, mode="overwrite", description=f"clusters ({run_id})")
     timings["write_clusters_s"] = time.perf_counter() - t0
@@ -208,7 +217,8 @@ def cluster_table(
 ) -> pa.Table:
     """One row per cluster ever seen: the active ones from ``ids``, the vanished ones kept inactive.
 
-    z: (n, 27) state vectors, ids / exact: (n,) per state, in the same order as ``state_id``.
+    z: (n, 27) state vectors, ids / exact: (n,) per state, in the same order as ``state_id``; the
+    representative is the member nearest the centroid, ties going to the first in that order.
     """
     uniq, lab = np.unique(ids, return_inverse=True)
     lab = lab.ravel()

@@ -31,6 +31,7 @@ import pyarrow.parquet as pq
 
 from curation import __version__, sqlfiles
 from curation.errors import LakeError
+from curation.failpoints import failpoint
 from curation.lake import Lake, dumps, new_run_id
 from curation.select.algorithm import ROUNDING_EPS, NotClusteredError, SelectConfig, select
 from curation.tables import RUNS, SELECTIONS
@@ -168,6 +169,7 @@ def run_select(
         summary.selections_version = lake.write("selections", rows.cast(_schema_for(rows, SELECTIONS)),
                                                 mode="append", description=f"selection {run_id}")
     timings["write_selections_s"] = time.perf_counter() - t0
+    failpoint("select.committed")
     timings["total_s"] = time.perf_counter() - t_all
     _record_run(lake, summary, started)
     log.info("select run %s: %d states (%s), %d segments, manifest %s", run_id, len(sel),

@@ -19,6 +19,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from curation import __version__
+from curation.failpoints import failpoint
 from curation.lake import Lake, dumps, new_run_id
 from curation.progress import ProgressFn
 from curation.states.build import BuildResult, build_states
@@ -80,10 +81,12 @@ def run_states(
     threads: int | None = None,
     progress: ProgressFn | None = None,
     run_id: str | None = None,
+    force: bool = True,
 ) -> StatesSummary:
     """Build the states of new or rewritten partitions (or exactly ``dates``) and commit them.
 
     Rerunning a date replaces its states (and its quarantine records); it never duplicates them.
+    With ``dates`` and ``force=False`` only those of ``dates`` that are new or rewritten are built.
     """
     lake = lake if isinstance(lake, Lake) else Lake(lake)
     lake.require_drive_logs()
@@ -95,7 +98,7 @@ def run_states(
 
     found = discover(lake.root, requested)
     fingerprints = {d: fingerprint(fs) for d, fs in found.files.items()}
-    if requested is not None:
+    if requested is not None and force:
         todo = [d for d in requested if d in found.files]
         missing = [d for d in requested if d not in found.files]
         skipped: list[dt.date] = []
@@ -103,7 +106,7 @@ def run_states(
         seen = consumed_partitions(lake)
         todo = sorted(d for d, fp in fingerprints.items() if seen.get(d) != fp)
         skipped = sorted(d for d in fingerprints if d not in todo)
-        missing = []
+        missing = [d for d in requested if d not in found.files] if requested is not None else []
 
     problems: list[FileProblem] = list(found.problems)
     good: list[DriveFile] = []
@@ -155,6 +158,7 @@ def _commit(lake: Lake, run_id: str, todo: list[dt.date], result: BuildResult, p
         predicate=in_dates if exists else None,
         description="trajectory-states (SPEC §2)",
     )
+    failpoint("states.committed")
     q = result.quarantine
     file_rows = pa.table(
         {

@@ -107,7 +107,7 @@ def compute_tags(z: np.ndarray, cluster_ids: np.ndarray, labeled: np.ndarray) ->
                 int(((size == 1) & ~familiar).sum()))
 
 
-def typicality(z: np.ndarray, k: int = TYPICALITY_K, candidates: int = 3, dims: int = 8,
+def typicality(z: np.ndarray, k: int = TYPICALITY_K, candidates: int = 2, dims: int = 6,
                chunk: int = 100_000, seed: int = 0) -> np.ndarray:
     """1 / mean SPEC §3 distance to the k nearest other states (Hacohen et al.), (n,) float64.
 

@@ -1,0 +1,108 @@
+"""Benchmark: tagging 1M trajectory-states (SPEC §5) and the accuracy of the typicality search.
+
+    python benchmarks/bench_tags.py                       # 1M states, 10 % labeled
+    python benchmarks/bench_tags.py --n 200000 --out docs/benchmarks/tagging.md
+
+States come from ``curation.cluster.testing.generate_states`` (kinematic rollouts with stopped,
+turning, accelerating vehicles and GPS noise). Cluster ids: a coarse quantisation of the state
+vector (a stand-in with a realistic count and size distribution; tagging cost depends on the number
+of clusters and familiar centroids, not on how they were found). Timed: ``compute_tags``
+(is_novel + exact novelty) and ``typicality`` (K = 20), median of repeats. Accuracy: typicality on
+a 20k subset against exact K-nearest neighbours under the SPEC §3 distance (full matrix).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from curation.cluster.distance import pairwise
+from curation.cluster.testing import generate_states
+from curation.tag import TYPICALITY_K, compute_tags, typicality
+
+
+def machine() -> str:
+    model = "?"
+    try:
+        with open("/proc/cpuinfo") as f:
+            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "?")
+    except OSError:
+        pass
+    return f"{model}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}"
+
+
+def fake_clusters(z: np.ndarray, cell_m: float = 6.0) -> np.ndarray:
+    """Cluster ids from quantising the 2-s, 4-s and 6-s future points and the speed."""
+    key = np.floor(np.c_[z[:, [6, 7, 14, 15, 22, 23]] / cell_m, z[:, 25] * 40 / 5.0]).astype(np.int64)
+    _, ids = np.unique(key, axis=0, return_inverse=True)
+    return ids.ravel()
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=1_000_000)
+    ap.add_argument("--labeled", type=float, default=0.10)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+
+    z = generate_states(args.n, seed=3)
+    z = z[0] if isinstance(z, tuple) else z
+    ids = fake_clusters(z)
+    rng = np.random.default_rng(0)
+    labeled = np.zeros(args.n, bool)
+    labeled[rng.choice(args.n, int(args.labeled * args.n), replace=False)] = True
+    t_tags, t_typ = [], []
+    for _ in range(args.repeats):
+        t0 = time.perf_counter()
+        tags = compute_tags(z, ids, labeled)
+        t_tags.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        typicality(z)
+        t_typ.append(time.perf_counter() - t0)
+    _, sizes = np.unique(ids, return_counts=True)
+
+    # accuracy of the neighbour search on a subset, against the exact K nearest under d
+    m = min(20_000, args.n)
+    sub = z[rng.choice(args.n, m, replace=False)]
+    approx = typicality(sub)
+    d = pairwise(sub)
+    np.fill_diagonal(d, np.inf)
+    d.partition(TYPICALITY_K, axis=1)
+    exact = 1.0 / np.sort(d[:, :TYPICALITY_K], axis=1).mean(axis=1)
+    rel = np.abs(approx - exact) / exact
+    rank = np.corrcoef(np.argsort(np.argsort(approx)), np.argsort(np.argsort(exact)))[0, 1]
+
+    lines = [
+        "# Tagging: speed and typicality accuracy",
+        "",
+        f"- command: `python benchmarks/bench_tags.py --n {args.n}`",
+        f"- date: {dt.date.today().isoformat()}; machine: {machine()} (shared; other jobs were running)",
+        f"- states: {args.n:,}; clusters: {len(sizes):,} (singletons {int((sizes == 1).sum()):,}, largest "
+        f"{int(sizes.max()):,}); labeled: {int(labeled.sum()):,}; familiar clusters: {tags.familiar_clusters:,}",
+        "",
+        "| step | median s |",
+        "|---|---:|",
+        f"| `compute_tags` (is_novel, exact novelty to the nearest familiar centroid) | {statistics.median(t_tags):.2f} |",
+        f"| `typicality` (K = {TYPICALITY_K}) | {statistics.median(t_typ):.2f} |",
+        f"| total | {statistics.median(t_tags) + statistics.median(t_typ):.2f} |",
+        "",
+        f"Typicality against exact {TYPICALITY_K}-nearest neighbours (full distance matrix) on {m:,} states: "
+        f"median relative error {np.median(rel):.4f}, 95th percentile {np.quantile(rel, 0.95):.4f}, "
+        f"max {rel.max():.4f}; Spearman rank correlation {rank:.4f}.",
+    ]
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.out:
+        args.out.write_text(text)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,160 @@
+"""The nightly job: new drive-log partitions → states → clustering (incremental) with tags →
+selection under the configured budget → manifest and retraining job spec.
+
+Every table change is a Delta commit made by its stage, and every stage is idempotent, so a run
+that dies leaves the previous versions readable and the next run finishes the work:
+
+- states: a partition is recorded as consumed (``runs.partitions``) only after its states commit;
+- cluster: states without a ``cluster_id`` are clustered by the next run;
+- select: a selection is made whenever states were built after the last successful selection
+  (run ids sort by time), so a night that died before selecting selects on the rerun, and a night
+  that succeeded selects nothing new.
+
+Exit codes for schedulers: 0 work done, 3 nothing new, 4 another run holds the lake's lock,
+2 bad configuration, 1 failure.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from curation import __version__
+from curation.errors import EXIT_NOTHING_NEW, EXIT_OK
+from curation.failpoints import failpoint
+from curation.lake import Lake, dumps, new_run_id
+from curation.nightly.config import NightlyConfig, load_config
+from curation.nightly.lock import EXIT_LOCKED, LakeLock, LockedError
+from curation.progress import ProgressFn
+from curation.tables import RUNS
+
+__all__ = ["EXIT_LOCKED", "LockedError", "NightlyConfig", "NightlySummary", "load_config", "run_nightly"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class NightlySummary:
+    run_id: str
+    lake: str
+    exit_code: int
+    steps: dict[str, Any] = field(default_factory=dict)
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def nothing_new(self) -> bool:
+        return self.exit_code == EXIT_NOTHING_NEW
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"run_id": self.run_id, "lake": self.lake, "exit_code": self.exit_code, "steps": self.steps,
+                "timings": {k: round(v, 4) for k, v in self.timings.items()}}
+
+
+def _last_success(lake: Lake, command: str) -> str | None:
+    runs = lake.read("runs", columns=["run_id", "command", "status"])
+    ok = runs.filter(pc.and_(pc.equal(runs.column("command"), command), pc.equal(runs.column("status"), "success")))
+    return None if ok.num_rows == 0 else pc.max(ok.column("run_id")).as_py()
+
+
+def _last_selection(lake: Lake) -> str | None:
+    """The newest selection: its ``selections`` commit is the marker (a run that died after it but
+    before its run record still counts), else the newest successful select run (B = 0 writes none)."""
+    sel = lake.read("selections", columns=["run_id"]).column("run_id")
+    last = pc.max(sel).as_py() if len(sel) else None
+    ok = _last_success(lake, "select")
+    return max(x for x in (last, ok) if x is not None) if (last or ok) else None
+
+
+def _newest_states_run(lake: Lake) -> str | None:
+    if not lake.has_table("trajectory_states"):
+        return None
+    col = lake.read("trajectory_states", columns=["states_run_id"]).column("states_run_id")
+    return None if len(col) == 0 else pc.max(col).as_py()
+
+
+def run_nightly(
+    lake: Lake | str,
+    *,
+    date: dt.date | None = None,
+    config: NightlyConfig | None = None,
+    progress: ProgressFn | None = None,
+    run_id: str | None = None,
+) -> NightlySummary:
+    """One night. ``date`` limits the drive-log partitions considered to that date (still only if it
+    is new or was rewritten: rerunning a night that succeeded changes nothing)."""
+    from curation.cluster import ClusterConfig, DistanceWeights
+    from curation.cluster.stage import run_cluster
+    from curation.select import run_select
+    from curation.states import StatesConfig, run_states
+
+    lake = lake if isinstance(lake, Lake) else Lake(lake)
+    cfg = config or NightlyConfig()
+    run_id = run_id or new_run_id()
+    lake.require_drive_logs()
+    started = dt.datetime.now(dt.UTC)
+    t_all = time.perf_counter()
+    summary = NightlySummary(run_id, str(lake.root), EXIT_OK)
+    with LakeLock(lake.root, run_id, cfg.run.stale_lock_hours * 3600) as lock:
+        if lock.took_over:
+            summary.steps["stale_lock_taken_over"] = lock.took_over
+        try:
+            t0 = time.perf_counter()
+            st = run_states(lake, [date] if date else None, StatesConfig(max_gap_s=cfg.states.max_gap_s),
+                            progress=progress, run_id=run_id, force=False)
+            summary.timings["states_s"] = time.perf_counter() - t0
+            summary.steps["states"] = {"dates": [d.isoformat() for d in st.dates], "states": st.counts.get("states", 0),
+                                       "quarantined": st.counts.get("rows_quarantined", {}),
+                                       "files_skipped": st.counts.get("files_skipped", {})}
+            did = bool(st.dates)
+
+            if lake.has_table("trajectory_states"):
+                t0 = time.perf_counter()
+                c = cfg.cluster
+                cl = run_cluster(lake, tau=c.tau, weights=DistanceWeights(c.k_a, c.k_v, c.k_h),
+                                 config=ClusterConfig(tau=c.tau), progress=progress, run_id=run_id)
+                summary.timings["cluster_s"] = time.perf_counter() - t0
+                summary.steps["cluster"] = {"mode": cl.mode, "clusters": cl.counts.get("clusters"),
+                                            "new_states": cl.counts.get("new_states"),
+                                            "exact_states": cl.counts.get("exact_states")}
+                did |= cl.mode != "nothing_new"
+
+                failpoint("nightly.before_select")
+                newest, last_sel = _newest_states_run(lake), _last_selection(lake)
+                if cfg.select.budget > 0 and newest is not None and (last_sel is None or newest > last_sel):
+                    t0 = time.perf_counter()
+                    s = cfg.select
+                    sel = run_select(lake, budget=s.budget, alpha=s.alpha, beta=s.beta, seed=s.seed, run_id=run_id)
+                    summary.timings["select_s"] = time.perf_counter() - t0
+                    summary.steps["select"] = {"selected": sel.counts.get("selected"), "manifest": sel.manifest_dir}
+                    did = True
+            summary.exit_code = EXIT_OK if did else EXIT_NOTHING_NEW
+            status = "success" if did else "nothing_new"
+            error = None
+        except Exception as exc:
+            status, error = "failed", f"{type(exc).__name__}: {exc}"
+            summary.timings["total_s"] = time.perf_counter() - t_all
+            _record(lake, summary, cfg, started, status, error)
+            raise
+        summary.timings["total_s"] = time.perf_counter() - t_all
+        _record(lake, summary, cfg, started, status, error)
+    return summary
+
+
+def _record(lake: Lake, s: NightlySummary, cfg: NightlyConfig, started: dt.datetime, status: str,
+            error: str | None) -> None:
+    row = {
+        "run_id": [s.run_id], "command": ["nightly"], "status": [status], "started_at": [started],
+        "finished_at": [dt.datetime.now(dt.UTC)], "params": [dumps(cfg.to_dict())], "partitions": [[]],
+        "counts": [dumps(s.steps)], "timings": [dumps({k: round(v, 4) for k, v in s.timings.items()})],
+        "error": [error], "curation_version": [__version__],
+    }
+    try:
+        lake.write("runs", pa.table(row, schema=RUNS.remove_metadata()), mode="append")
+    except Exception:  # noqa: BLE001 - the run record must not hide the run's own error
+        log.exception("could not record the nightly run %s", s.run_id)

@@ -1,0 +1,131 @@
+"""The nightly job: exit codes, idempotence, the lock, and crash safety (SIGKILL at named points)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from curation.errors import EXIT_NOTHING_NEW, EXIT_OK, ConfigError
+from curation.lake import Lake
+from curation.nightly import EXIT_LOCKED, LockedError, load_config, run_nightly
+from curation.nightly.config import NightlyConfig, SelectSection
+from curation.synth import SynthConfig, synthesize
+
+CFG = NightlyConfig(select=SelectSection(budget=300, alpha=0.5, beta=0.4, seed=3))
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("night") / "lake"
+    synthesize(root, SynthConfig(vehicles=2, days=2, seed=9, rows_target=50_000))
+    return root
+
+
+def copy_lake(src: Path, dst: Path) -> Path:
+    shutil.copytree(src / "drive_logs", dst / "drive_logs")
+    return dst
+
+
+def snapshot(lake: Path) -> dict[str, object]:
+    """Table content that must not depend on interruptions (run ids and times excluded)."""
+    L = Lake(lake)
+    st = L.read("trajectory_states").drop_columns(["states_run_id", "tag_run_id"]).sort_by("state_id")
+    cl = L.read("clusters").select(["cluster_id", "active", "size", "representative_state_id"]).sort_by("cluster_id")
+    sel = sorted(L.read("selections").column("state_id").to_pylist())
+    return {"states": st, "clusters": cl, "selections": sel}
+
+
+def test_exit_codes_and_idempotence(logs: Path, tmp_path: Path) -> None:
+    lake = copy_lake(logs, tmp_path / "lake")
+    first = run_nightly(lake, config=CFG)
+    assert first.exit_code == EXIT_OK and first.steps["select"]["selected"] == 300
+    before = snapshot(lake)
+    versions = {t: Lake(lake).version(t) for t in ("trajectory_states", "clusters", "selections")}
+    again = run_nightly(lake, config=CFG)
+    assert again.exit_code == EXIT_NOTHING_NEW
+    assert {t: Lake(lake).version(t) for t in versions} == versions  # nothing was committed
+    after = snapshot(lake)
+    assert after["states"].equals(before["states"]) and after["selections"] == before["selections"]
+    statuses = [r["status"] for r in Lake(lake).read("runs").sort_by("started_at").to_pylist()
+                if r["command"] == "nightly"]
+    assert statuses == ["success", "nothing_new"]
+
+
+def test_lock_refuses_a_live_holder_and_takes_over_a_stale_one(logs: Path, tmp_path: Path) -> None:
+    lake = copy_lake(logs, tmp_path / "lake")
+    lock = lake / "_curation.lock"
+    import datetime as dt
+
+    now = dt.datetime.now(dt.UTC).isoformat()
+    lock.write_text(json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "run_id": "other", "started_at": now}))
+    with pytest.raises(LockedError, match="another curation run"):
+        run_nightly(lake, config=CFG)
+    assert not Lake(lake).has_table("trajectory_states")  # refused before doing anything
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    lock.write_text(json.dumps({"host": socket.gethostname(), "pid": dead.pid, "run_id": "dead", "started_at": now}))
+    s = run_nightly(lake, config=CFG)
+    assert s.exit_code == EXIT_OK and s.steps["stale_lock_taken_over"]["run_id"] == "dead"
+    assert not lock.exists()  # released
+
+
+def test_cli_exit_codes(logs: Path, tmp_path: Path) -> None:
+    lake = copy_lake(logs, tmp_path / "lake")
+    cfg = tmp_path / "n.toml"
+    cfg.write_text("[select]\nbudget = 100\nalpha = 0.5\nbeta = 0.4\n")
+    run = lambda *a: subprocess.run([sys.executable, "-m", "curation.cli", "nightly", "--lake", str(lake), *a],  # noqa: E731
+                                    capture_output=True, text=True)
+    assert run("--config", str(cfg), "-q").returncode == EXIT_OK
+    assert run("--config", str(cfg), "-q").returncode == EXIT_NOTHING_NEW
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[select]\nbudgte = 100\n")
+    r = run("--config", str(bad))
+    assert r.returncode == 2 and "select.budgte" in r.stderr
+    (lake / "_curation.lock").write_text(json.dumps({"host": socket.gethostname(), "pid": os.getpid(),
+                                                     "run_id": "x", "started_at": "2999-01-01T00:00:00+00:00"}))
+    assert run("-q").returncode == EXIT_LOCKED
+
+
+def test_config_validation(tmp_path: Path) -> None:
+    p = tmp_path / "c.toml"
+    p.write_text("[select]\nalpha = 1.5\n")
+    with pytest.raises(ConfigError, match="select.alpha"):
+        load_config(p)
+    p.write_text("[nope]\nx = 1\n")
+    with pytest.raises(ConfigError, match=r"unknown section \[nope\]"):
+        load_config(p)
+    p.write_text("[cluster]\ntau = 8.0\n")
+    assert load_config(p).cluster.tau == 8.0
+
+
+@pytest.mark.parametrize("point", ["states.committed", "cluster.tags_committed", "nightly.before_select",
+                                   "select.committed"])
+def test_killed_run_is_finished_by_the_rerun(logs: Path, tmp_path: Path, point: str) -> None:
+    ref = copy_lake(logs, tmp_path / "ref")
+    run_nightly(ref, config=CFG)
+    lake = copy_lake(logs, tmp_path / "lake")
+    cfg = tmp_path / "n.toml"
+    cfg.write_text("[select]\nbudget = 300\nalpha = 0.5\nbeta = 0.4\nseed = 3\n")
+    env = dict(os.environ, CURATION_FAILPOINT=point)
+    r = subprocess.run([sys.executable, "-m", "curation.cli", "nightly", "--lake", str(lake), "--config", str(cfg),
+                        "-q"], env=env, capture_output=True, text=True)
+    assert r.returncode == -9, r.stderr  # SIGKILL: no cleanup ran
+    # readers see complete versions of every table in the meantime
+    for t in ("trajectory_states", "clusters", "selections"):
+        if Lake(lake).has_table(t):
+            Lake(lake).read(t)
+    rerun = run_nightly(lake, config=CFG)  # the stale lock of the killed run is taken over
+    assert rerun.exit_code in (EXIT_OK, EXIT_NOTHING_NEW)
+    got, want = snapshot(lake), snapshot(ref)
+    assert got["states"].equals(want["states"])
+    assert got["clusters"].equals(want["clusters"])
+    assert got["selections"] == want["selections"]
