@@ -44,7 +44,7 @@ CLUSTERS = pa.schema(
         pa.field("cluster_id", pa.int64(), nullable=False),  # stable across runs (see decisions/0003)
         pa.field("active", pa.bool_(), nullable=False),  # False: the cluster no longer exists
         pa.field("size", pa.int64(), nullable=False),
-        pa.field("n_labeled", pa.int64()),
+        pa.field("n_labeled", pa.int64()),  # labeled members as of the clustering run (views count live)
         pa.field("is_singleton", pa.bool_()),
         pa.field("exact", pa.bool_()),  # every member's cluster is exact
         pa.field("representative_state_id", pa.string()),  # the member nearest the centroid

@@ -193,8 +193,10 @@ def run_cluster(
     now = dt.datetime.now(dt.UTC)
     # in state_id order: centroid sums and tie-breaks (the representative) do not depend on file order
     idx = pa.array(order)
-    clusters = cluster_table(z, ids, exact, table.column("state_id").take(idx), table.column("date").take(idx),
-                             weights, clusters_prev, run_id, now)
+    sid_sorted = table.column("state_id").take(idx)
+    labeled_sorted = np.asarray(pc.is_in(sid_sorted, labels).combine_chunks(), dtype=bool)
+    clusters = cluster_table(z, ids, exact, sid_sorted, table.column("date").take(idx),
+                             weights, clusters_prev, run_id, now, labeled_sorted)
     lake.write("clusters", clusters, mode="overwrite", description=f"clusters ({run_id})")
     timings["write_clusters_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_all
@@ -214,6 +216,7 @@ def cluster_table(
     previous: pa.Table,
     run_id: str,
     now: dt.datetime,
+    labeled: np.ndarray | None = None,
 ) -> pa.Table:
     """One row per cluster ever seen: the active ones from ``ids``, the vanished ones kept inactive.
 
@@ -250,7 +253,8 @@ def cluster_table(
             "cluster_id": pa.array(uniq, pa.int64()),
             "active": pa.array(np.ones(k, bool)),
             "size": pa.array(cnt.astype(np.int64)),
-            "n_labeled": pa.array(np.zeros(k, np.int64)),
+            "n_labeled": pa.array(np.zeros(k, np.int64) if labeled is None
+                                  else np.bincount(lab, weights=labeled.astype(float), minlength=k).astype(np.int64)),
             "is_singleton": pa.array(cnt == 1),
             "exact": pa.array(exact_all),
             "representative_state_id": state_id.combine_chunks().take(pa.array(first_of)),
