@@ -69,7 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--date", type=_date, action="append", dest="dates", metavar="YYYY-MM-DD",
                    help="(re)build exactly this date partition; repeatable. Default: new or rewritten ones")
     s.add_argument("--max-gap-s", type=float, default=None, help="longest gap interpolated across (default 0.5)")
-    s.add_argument("--threads", type=_positive_int, default=None, help="DuckDB threads (default: all cores)")
+    s.add_argument("--threads", type=_positive_int, default=None,
+                   help="parallel pipelines (default: all cores, or the Ray cluster's CPUs)")
+    s.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="run the pipelines in threads (local) or as Ray tasks (ray; RAY_ADDRESS selects the cluster)")
     s.set_defaults(handler=cmd_states)
 
     s = sub.add_parser("cluster", parents=[common], help="cluster the trajectory-states (UPGMA cut at tau)")
@@ -163,7 +166,10 @@ def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
 
     cfg = StatesConfig() if args.max_gap_s is None else StatesConfig(max_gap_s=args.max_gap_s)
     with rich_progress(not args.quiet) as progress:
-        s = run_states(args.lake, args.dates, cfg, threads=args.threads, progress=progress)
+        from curation.backends import check_backend
+
+        s = run_states(args.lake, args.dates, cfg, threads=args.threads, progress=progress,
+                       backend=check_backend(args.backend))
     d = s.to_dict()
     if s.nothing_new:
         _say(args, f"nothing new: {len(s.skipped_dates)} partition(s) already consumed")

@@ -88,6 +88,7 @@ def run_nightly(
 ) -> NightlySummary:
     """One night. ``date`` limits the drive-log partitions considered to that date (still only if it
     is new or was rewritten: rerunning a night that succeeded changes nothing)."""
+    from curation.backends import check_backend
     from curation.cluster import ClusterConfig, DistanceWeights
     from curation.cluster.stage import run_cluster
     from curation.select import run_select
@@ -106,7 +107,7 @@ def run_nightly(
         try:
             t0 = time.perf_counter()
             st = run_states(lake, [date] if date else None, StatesConfig(max_gap_s=cfg.states.max_gap_s),
-                            progress=progress, run_id=run_id, force=False)
+                            progress=progress, run_id=run_id, force=False, backend=check_backend(cfg.run.backend))
             summary.timings["states_s"] = time.perf_counter() - t0
             summary.steps["states"] = {"dates": [d.isoformat() for d in st.dates], "states": st.counts.get("states", 0),
                                        "quarantined": st.counts.get("rows_quarantined", {}),

@@ -34,7 +34,7 @@ class SelectSection:
 
 @dataclass(frozen=True)
 class RunSection:
-    backend: str = "local"  # 'local' (Ray comes with the scale-out work)
+    backend: str = "local"  # 'local' (threads) or 'ray' (Ray tasks; RAY_ADDRESS selects the cluster)
     stale_lock_hours: float = 12.0
 
 
@@ -62,8 +62,8 @@ class NightlyConfig:
             raise ConfigError(f"select.beta must be in (0, 1], got {s.beta!r}")
         if not isinstance(s.seed, int):
             raise ConfigError(f"select.seed must be an integer, got {s.seed!r}")
-        if self.run.backend != "local":
-            raise ConfigError(f"run.backend must be 'local' (the only backend so far), got {self.run.backend!r}")
+        if self.run.backend not in ("local", "ray"):
+            raise ConfigError(f"run.backend must be 'local' or 'ray', got {self.run.backend!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -82,6 +82,7 @@ def run_states(
     progress: ProgressFn | None = None,
     run_id: str | None = None,
     force: bool = True,
+    backend: str = "local",
 ) -> StatesSummary:
     """Build the states of new or rewritten partitions (or exactly ``dates``) and commit them.
 
@@ -120,7 +121,8 @@ def run_states(
     existing = lake.read("trajectory_states", columns=["state_id", "date"])
     existing = existing.filter(pc.invert(pc.is_in(existing.column("date"), pa.array(todo, pa.date32()))))
     result = build_states(
-        good, config, lake_root=lake.root, existing_states=existing, threads=threads, progress=progress
+        good, config, lake_root=lake.root, existing_states=existing, threads=threads, progress=progress,
+        backend=backend,
     )
     problems += result.file_problems
 

@@ -16,9 +16,7 @@ from __future__ import annotations
 
 import logging
 import os
-import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -138,8 +136,12 @@ def build_states(
     existing_states: pa.Table | None = None,
     threads: int | None = None,
     progress: ProgressFn | None = None,
+    backend: str = "local",
 ) -> BuildResult:
     """Build the trajectory-states of ``files`` (already footer-checked, see ``discover``).
+
+    The files are split into groups that share no log; each group is one single-threaded DuckDB
+    pipeline, run in threads (``backend='local'``) or as Ray tasks (``backend='ray'``).
 
     existing_states: (state_id, date) of states already in the table outside the dates being
         built; a new state whose id exists under an earlier date is quarantined, not duplicated.
@@ -147,25 +149,22 @@ def build_states(
     """
     config = config or StatesConfig()
     progress = progress or null_progress
-    workers = threads or os.cpu_count() or 1
+    if backend == "ray":
+        from curation.backends import ray_workers
+
+        workers = threads or ray_workers()
+    else:
+        workers = threads or os.cpu_count() or 1
     shards = shard_files(list(files), workers)
-    if len(shards) <= 1:
+    if len(shards) <= 1 and backend == "local":
         result, problems = _build_with_retries(list(files), config, existing_states, threads, progress)
     else:
         # one single-threaded DuckDB pipeline per group of files: DuckDB's parallel hash aggregate
         # costs about twice the CPU of a serial one here, and the groups share no log
-        done = [0]
-        lock = threading.Lock()
+        from curation.backends import map_pieces
 
-        def one(group: list[DriveFile]) -> tuple[BuildResult, list[FileProblem]]:
-            out = _build_with_retries(group, config, existing_states, 1, null_progress)
-            with lock:
-                done[0] += 1
-                progress(done[0], len(shards), "states")
-            return out
-
-        with ThreadPoolExecutor(max_workers=len(shards)) as pool:
-            parts = list(pool.map(one, shards))
+        parts = map_pieces(_build_group, shards, {"config": config, "existing_states": existing_states}, backend,
+                           on_done=lambda i: progress(i, len(shards), "states"))
         result = _merge([p[0] for p in parts])
         problems = [fp for p in parts for fp in p[1]]
         if existing_states is not None and result.states.num_rows:
@@ -178,6 +177,12 @@ def build_states(
         _relativize(result, lake_root)
     result.file_problems = problems
     return result
+
+
+def _build_group(group: list[DriveFile], config: StatesConfig,
+                 existing_states: pa.Table | None) -> tuple[BuildResult, list[FileProblem]]:
+    """One group of files, one single-threaded pipeline (a thread or a Ray task)."""
+    return _build_with_retries(group, config, existing_states, 1, null_progress)
 
 
 def _build_with_retries(

@@ -1,0 +1,67 @@
+"""Execution backends: where the independent pieces of a stage run.
+
+``local`` (default): threads of this process. ``ray``: Ray tasks, so that the pieces spread over a
+Ray cluster. ``ray.init()`` connects to the cluster named by ``RAY_ADDRESS`` (e.g.
+``RAY_ADDRESS=ray://head:10001`` or ``auto``) and otherwise starts a local Ray runtime on this
+machine. Results are identical on both backends: the pieces share nothing and are merged in a
+fixed order.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, TypeVar
+
+from curation.errors import ConfigError
+
+BACKENDS = ("local", "ray")
+T = TypeVar("T")
+
+
+def check_backend(name: str) -> str:
+    if name not in BACKENDS:
+        raise ConfigError(f"backend must be one of {BACKENDS}, got {name!r}")
+    if name == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ConfigError("backend 'ray' needs the ray package: pip install -c constraints.txt 'curation[ray]'") from None
+    return name
+
+
+def ray_workers() -> int:
+    """CPUs of the Ray cluster (starting a local runtime if none is connected)."""
+    import ray
+
+    if not ray.is_initialized():
+        ray.init(address=os.environ.get("RAY_ADDRESS"), ignore_reinit_error=True, include_dashboard=False,
+                 log_to_driver=False)
+    return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+
+def map_pieces(fn: Callable[..., T], pieces: Sequence[Any], shared: dict[str, Any], backend: str,
+               on_done: Callable[[int], None] | None = None) -> list[T]:
+    """``[fn(piece, **shared) for piece in pieces]``, run in parallel on ``backend``, in order."""
+    if backend == "ray":
+        import ray
+
+        ray_workers()
+        remote = ray.remote(fn)
+        refs = {k: ray.put(v) for k, v in shared.items()}
+        futures = [remote.remote(p, **refs) for p in pieces]
+        out = []
+        for i, f in enumerate(futures):
+            out.append(ray.get(f))
+            if on_done:
+                on_done(i + 1)
+        return out
+    with ThreadPoolExecutor(max_workers=max(1, len(pieces))) as pool:
+        futs = [pool.submit(fn, p, **shared) for p in pieces]
+        out = []
+        for i, f in enumerate(futs):
+            out.append(f.result())
+            if on_done:
+                on_done(i + 1)
+        return out
