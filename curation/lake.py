@@ -128,6 +128,38 @@ class Lake:
         return v
 
 
+def record_run(
+    lake: Lake,
+    run_id: str,
+    command: str,
+    status: str,
+    started: dt.datetime,
+    *,
+    params: Any = None,
+    counts: Any = None,
+    timings: dict[str, float] | None = None,
+    partitions: list[dict[str, Any]] | None = None,
+    error: str | None = None,
+) -> None:
+    """Append one row to ``runs`` (one commit): what a stage did, with its parameters and counts."""
+    from curation import __version__
+
+    row = {
+        "run_id": [run_id],
+        "command": [command],
+        "status": [status],
+        "started_at": [started],
+        "finished_at": [dt.datetime.now(dt.UTC)],
+        "params": [dumps(params or {})],
+        "partitions": [partitions or []],
+        "counts": [dumps(counts or {})],
+        "timings": [dumps({k: round(v, 4) for k, v in (timings or {}).items()})],
+        "error": [error],
+        "curation_version": [__version__],
+    }
+    lake.write("runs", pa.table(row, schema=tables.RUNS.remove_metadata()), mode="append")
+
+
 def conform(data: pa.Table, schema: pa.Schema) -> pa.Table:
     """Cast ``data`` to the contract ``schema``: same column order, missing columns as NULL."""
     cols = []

@@ -23,15 +23,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from curation import __version__
 from curation.cluster.distance import DistanceWeights, norm_of_diff, state_vectors
 from curation.cluster.engine import ClusterConfig
 from curation.cluster.incremental import ClusterState, assign_stable_ids, cluster_incremental
 from curation.errors import ConfigError, LakeError
 from curation.failpoints import failpoint
-from curation.lake import Lake, dumps, new_run_id
+from curation.lake import Lake, new_run_id, record_run
 from curation.progress import ProgressFn
-from curation.tables import CLUSTERS, RUNS
+from curation.tables import CLUSTERS
 
 log = logging.getLogger(__name__)
 
@@ -313,17 +312,5 @@ def _jsonable(obj: Any) -> Any:
 
 def _record(lake: Lake, run_id: str, started: dt.datetime, params: dict[str, Any], s: ClusterSummary,
             status: str) -> None:
-    row = {
-        "run_id": [run_id],
-        "command": ["cluster"],
-        "status": [status],
-        "started_at": [started],
-        "finished_at": [dt.datetime.now(dt.UTC)],
-        "params": [dumps(params | {"mode": s.mode, "reason": s.reason})],
-        "partitions": [[]],
-        "counts": [dumps(s.counts)],
-        "timings": [dumps({k: round(v, 4) for k, v in s.timings.items()})],
-        "error": [None],
-        "curation_version": [__version__],
-    }
-    lake.write("runs", pa.table(row, schema=RUNS.remove_metadata()), mode="append")
+    record_run(lake, run_id, "cluster", status, started, params=params | {"mode": s.mode, "reason": s.reason},
+               counts=s.counts, timings=s.timings)

@@ -19,10 +19,9 @@ import pyarrow.csv as pacsv
 import pyarrow.json as pajson
 import pyarrow.parquet as pq
 
-from curation import __version__, sqlfiles
+from curation import sqlfiles
 from curation.errors import CurationError
-from curation.lake import Lake, dumps, new_run_id
-from curation.tables import LABELS, RUNS
+from curation.lake import Lake, new_run_id, record_run
 
 log = logging.getLogger(__name__)
 
@@ -217,20 +216,9 @@ def _commit(lake: Lake, s: LabelsSummary, rows: pa.Table, started: dt.datetime, 
     s.timings["total_s"] = time.perf_counter() - t0
     counts = s.counts | {"requested": s.requested, "added": s.added, "already_labeled": s.already_labeled,
                          "unknown": s.unknown, "unknown_examples": s.unknown_examples}
-    row = {
-        "run_id": [s.run_id],
-        "command": [s.command],
-        "status": ["success"],
-        "started_at": [started],
-        "finished_at": [dt.datetime.now(dt.UTC)],
-        "params": [dumps({"path": s.path, "manifest_run_id": s.manifest_run_id, "mode": s.mode})],
-        "partitions": [[]],
-        "counts": [dumps(counts)],
-        "timings": [dumps({k: round(v, 4) for k, v in s.timings.items()})],
-        "error": [None],
-        "curation_version": [__version__],
-    }
-    lake.write("runs", pa.table(row, schema=RUNS.remove_metadata()), mode="append")
+    record_run(lake, s.run_id, s.command, "success", started,
+               params={"path": s.path, "manifest_run_id": s.manifest_run_id, "mode": s.mode}, counts=counts,
+               timings=s.timings)
     log.info("%s %s: %d added, %d already labeled, %d unknown", s.command, s.run_id, s.added,
              s.already_labeled, s.unknown)
 

@@ -22,17 +22,14 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-import pyarrow as pa
 import pyarrow.compute as pc
 
-from curation import __version__
 from curation.errors import EXIT_NOTHING_NEW, EXIT_OK
 from curation.failpoints import failpoint
-from curation.lake import Lake, dumps, new_run_id
+from curation.lake import Lake, new_run_id, record_run
 from curation.nightly.config import NightlyConfig, load_config
 from curation.nightly.lock import EXIT_LOCKED, LakeLock, LockedError
 from curation.progress import ProgressFn
-from curation.tables import RUNS
 
 __all__ = ["EXIT_LOCKED", "LockedError", "NightlyConfig", "NightlySummary", "load_config", "run_nightly"]
 
@@ -149,13 +146,8 @@ def run_nightly(
 
 def _record(lake: Lake, s: NightlySummary, cfg: NightlyConfig, started: dt.datetime, status: str,
             error: str | None) -> None:
-    row = {
-        "run_id": [s.run_id], "command": ["nightly"], "status": [status], "started_at": [started],
-        "finished_at": [dt.datetime.now(dt.UTC)], "params": [dumps(cfg.to_dict())], "partitions": [[]],
-        "counts": [dumps(s.steps)], "timings": [dumps({k: round(v, 4) for k, v in s.timings.items()})],
-        "error": [error], "curation_version": [__version__],
-    }
     try:
-        lake.write("runs", pa.table(row, schema=RUNS.remove_metadata()), mode="append")
+        record_run(lake, s.run_id, "nightly", status, started, params=cfg.to_dict(), counts=s.steps,
+                   timings=s.timings, error=error)
     except Exception:  # noqa: BLE001 - the run record must not hide the run's own error
         log.exception("could not record the nightly run %s", s.run_id)

@@ -29,12 +29,12 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from curation import __version__, sqlfiles
+from curation import sqlfiles
 from curation.errors import LakeError
 from curation.failpoints import failpoint
-from curation.lake import Lake, dumps, new_run_id
+from curation.lake import Lake, new_run_id, record_run
 from curation.select.algorithm import ROUNDING_EPS, NotClusteredError, SelectConfig, select
-from curation.tables import RUNS, SELECTIONS
+from curation.tables import SELECTIONS
 
 log = logging.getLogger(__name__)
 
@@ -285,19 +285,7 @@ def _schema_for(t: pa.Table, schema: pa.Schema) -> pa.Schema:
 
 
 def _record_run(lake: Lake, s: SelectSummary, started: dt.datetime) -> None:
-    row = {
-        "run_id": [s.run_id],
-        "command": ["select"],
-        "status": ["success"],
-        "started_at": [started],
-        "finished_at": [dt.datetime.now(dt.UTC)],
-        "params": [dumps(s.config.to_dict() | {"manifest": s.manifest_dir,
-                                               "trajectory_states_version": s.states_version,
-                                               "labels_version": s.labels_version})],
-        "partitions": [[]],
-        "counts": [dumps(s.counts | {"segments": s.segments, "segment_seconds": s.segment_seconds})],
-        "timings": [dumps({k: round(v, 4) for k, v in s.timings.items()})],
-        "error": [None],
-        "curation_version": [__version__],
-    }
-    lake.write("runs", pa.table(row, schema=RUNS.remove_metadata()), mode="append")
+    record_run(lake, s.run_id, "select", "success", started,
+               params=s.config.to_dict() | {"manifest": s.manifest_dir, "trajectory_states_version": s.states_version,
+                                            "labels_version": s.labels_version},
+               counts=s.counts | {"segments": s.segments, "segment_seconds": s.segment_seconds}, timings=s.timings)

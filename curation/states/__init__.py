@@ -18,9 +18,8 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from curation import __version__
 from curation.failpoints import failpoint
-from curation.lake import Lake, dumps, new_run_id
+from curation.lake import Lake, new_run_id, record_run
 from curation.progress import ProgressFn
 from curation.states.build import BuildResult, build_states
 from curation.states.config import StatesConfig
@@ -195,22 +194,8 @@ def _record_run(
     files: dict[dt.date, list[DriveFile]],
 ) -> None:
     parts = [{"date": d, "fingerprint": fingerprints[d], "files": len(files[d])} for d in summary.dates]
-    row = {
-        "run_id": [summary.run_id],
-        "command": ["states"],
-        "status": ["success"],
-        "started_at": [started],
-        "finished_at": [dt.datetime.now(dt.UTC)],
-        "params": [dumps(config.to_dict())],
-        "partitions": [parts],
-        "counts": [dumps(summary.counts)],
-        "timings": [dumps({k: round(v, 4) for k, v in summary.timings.items()})],
-        "error": [None],
-        "curation_version": [__version__],
-    }
-    from curation.tables import RUNS
-
-    lake.write("runs", pa.table(row, schema=RUNS.remove_metadata()), mode="append")
+    record_run(lake, summary.run_id, "states", "success", started, params=config.to_dict(), counts=summary.counts,
+               timings=summary.timings, partitions=parts)
 
 
 def _count(items: Iterable[str]) -> dict[str, int]:

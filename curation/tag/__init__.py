@@ -28,11 +28,9 @@ import pyarrow as pa
 import pyarrow.compute as pc
 from scipy.spatial import cKDTree
 
-from curation import __version__
 from curation.cluster.distance import DistanceWeights, norm_of_diff, pair_distances, state_vectors
 from curation.errors import LakeError
-from curation.lake import Lake, dumps, new_run_id
-from curation.tables import RUNS
+from curation.lake import Lake, new_run_id, record_run
 
 log = logging.getLogger(__name__)
 
@@ -205,13 +203,9 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
         timings["write_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_all
     summary = TagSummary(run_id, str(lake.root), counts, timings)
-    row = {
-        "run_id": [run_id], "command": ["tag"], "status": ["success"], "started_at": [started],
-        "finished_at": [dt.datetime.now(dt.UTC)], "params": [dumps({"typicality_k": TYPICALITY_K})],
-        "partitions": [[]], "counts": [dumps(counts)], "timings": [dumps({k: round(v, 4) for k, v in timings.items()})],
-        "error": [None], "curation_version": [__version__],
-    }
-    lake.write("runs", pa.table(row, schema=RUNS.remove_metadata()), mode="append")
+    record_run(lake, run_id, "tag", "success", started, params={"typicality_k": TYPICALITY_K}, counts=counts,
+               timings=timings)
+
     return summary
 
 
