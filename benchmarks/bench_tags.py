@@ -45,12 +45,52 @@ def fake_clusters(z: np.ndarray, cell_m: float = 6.0) -> np.ndarray:
     return ids.ravel()
 
 
+def end_to_end(z: np.ndarray, ids: np.ndarray, labeled: np.ndarray) -> str:
+    """Write the states as a trajectory_states Delta table (+ labels), then time ``run_tag``."""
+    import tempfile
+
+    import pyarrow as pa
+
+    from curation.lake import Lake
+    from curation.tag import run_tag
+
+    n = len(z)
+    root = Path(tempfile.mkdtemp(prefix="bench-tags-"))
+    lake = Lake(root)
+    flat = pa.array(np.ascontiguousarray(z[:, :24]).reshape(-1))
+    inner = pa.ListArray.from_arrays(pa.array(np.arange(0, 24 * n + 1, 2, dtype=np.int32)), flat)
+    fut = pa.ListArray.from_arrays(pa.array(np.arange(0, 12 * n + 1, 12, dtype=np.int32)), inner)
+    sid = pa.array([f"log{i // 5000:05d}@{i}" for i in range(n)])
+    days = (np.arange(n) * 30 // n).astype(np.int32)
+    _, inv, cnt = np.unique(ids, return_inverse=True, return_counts=True)
+    t = pa.table({
+        "state_id": sid, "date": pa.array(days + 19_700, pa.int32()).cast(pa.date32()),
+        "log_id": pa.array([f"log{i // 5000:05d}" for i in range(n)]), "timestamp_us": pa.array(np.arange(n) * 500_000),
+        "v": z[:, 25] * 40, "a": z[:, 24] * 20, "h": z[:, 26], "fut_xy": fut, "past_xy": fut,
+        "cluster_id": pa.array(ids, pa.int64()), "cluster_size": pa.array(cnt[inv.ravel()], pa.int64()),
+        "is_singleton": pa.array(cnt[inv.ravel()] == 1),
+    })
+    lake.write("trajectory_states", t)
+    lake.write("labels", pa.table({"state_id": sid.filter(pa.array(labeled)),
+                                   "labeled_at": pa.array([dt.datetime.now(dt.UTC)] * int(labeled.sum()),
+                                                          pa.timestamp("us", tz="UTC")),
+                                   "source": pa.array(["import"] * int(labeled.sum())),
+                                   "run_id": pa.array(["bench"] * int(labeled.sum()))}))
+    t0 = time.perf_counter()
+    s = run_tag(lake)
+    total = time.perf_counter() - t0
+    return (f"End to end, `run_tag` on a {n:,}-state Delta lake in 30 date partitions (read, tag, rewrite the changed "
+            f"partitions in one commit): **{total:.1f} s** ({', '.join(f'{k} {v:.1f} s' for k, v in s.timings.items())}).")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=1_000_000)
     ap.add_argument("--labeled", type=float, default=0.10)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--end-to-end", action="store_true",
+                    help="also time `run_tag` on a Delta lake of these states (read, tag, rewrite)")
     args = ap.parse_args()
 
     z = generate_states(args.n, seed=3)
@@ -98,6 +138,8 @@ def main() -> None:
         f"median relative error {np.median(rel):.4f}, 95th percentile {np.quantile(rel, 0.95):.4f}, "
         f"max {rel.max():.4f}; Spearman rank correlation {rank:.4f}.",
     ]
+    if args.end_to_end:
+        lines += ["", end_to_end(z, ids, labeled)]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.out:
