@@ -47,6 +47,8 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--json", action="store_true", help="print one JSON summary line last")
     common.add_argument("--debug", action="store_true", help="show tracebacks and debug logs")
     common.add_argument("-q", "--quiet", action="store_true", help="no progress bars or human summary")
+    common.add_argument("-v", "--verbose", action="store_true", help="log stage milestones (counts, timings)")
+    common.add_argument("--log-json", action="store_true", help="log as JSON lines (with the run id) on stderr")
 
     p = argparse.ArgumentParser(
         prog="curation",
@@ -63,6 +65,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--rows", type=_positive_int, default=None, help="approximate total rows (sizes the drives)")
     s.set_defaults(handler=cmd_synth)
+
+    s = sub.add_parser("import", parents=[common], help="turn nuScenes or SUMO output into drive logs")
+    isub = s.add_subparsers(dest="import_source", required=True, metavar="SOURCE")
+    n = isub.add_parser("nuscenes", parents=[common], help="nuScenes ego poses (+ CAN bus) → one log per scene")
+    n.add_argument("--dataroot", required=True, type=Path)
+    n.add_argument("--version", default="v1.0-trainval")
+    n.add_argument("--lake", required=True, type=Path)
+    n.add_argument("--scenes", nargs="+", default=None, help="scene names, tokens or numbers (default: all)")
+    n.add_argument("--no-can", action="store_true", help="ignore the CAN bus expansion")
+    n.add_argument("--splits", type=Path, default=None, help="JSON: split name -> scene names")
+    n.set_defaults(handler=cmd_import_nuscenes)
+    u = isub.add_parser("sumo", parents=[common], help="SUMO floating-car data (XML or CSV) → one log per vehicle trip")
+    u.add_argument("--fcd", required=True, type=Path)
+    u.add_argument("--lake", required=True, type=Path)
+    u.add_argument("--start", default=None, help="UTC time of simulation t=0 (ISO; default 2024-01-01T00:00:00Z)")
+    u.add_argument("--prefix", default="", help="prefix for log ids")
+    u.add_argument("--gap-s", type=float, default=5.0, help="a gap longer than this starts a new log")
+    u.set_defaults(handler=cmd_import_sumo)
 
     s = sub.add_parser("states", parents=[common], help="build trajectory-states from new partitions")
     s.add_argument("--lake", required=True, type=Path)
@@ -125,6 +145,29 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", type=Path, default=None, help="TOML config (see jobs/nightly.toml)")
     s.set_defaults(handler=cmd_nightly)
 
+    s = sub.add_parser("retrain", parents=[common], help="train the predictor on the labeled pool and evaluate it")
+    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--manifest", type=Path, default=None, help="the manifest whose labels triggered this run")
+    s.add_argument("--command", default=None,
+                   help="your own training command; placeholders {train_manifest}, {test_manifest}, {output_dir}")
+    s.add_argument("--epochs", type=_positive_int, default=30)
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(handler=cmd_retrain)
+
+    s = sub.add_parser("experiment", parents=[common], help="active learning vs random at equal annotation cost")
+    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--quick", action="store_true", help="a reduced sweep that runs in a few minutes")
+    s.add_argument("--out", type=Path, default=None, help="output folder (default: <lake>/experiments/<run>)")
+    s.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    s.add_argument("--workers", type=_positive_int, default=2)
+    s.set_defaults(handler=cmd_experiment)
+
+    s = sub.add_parser("report", parents=[common], help="write the HTML report of a run")
+    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--run", default=None, help="run id (default: the latest run)")
+    s.add_argument("--out", type=Path, default=None, help="output file (default: <lake>/reports/<run>/report.html)")
+    s.set_defaults(handler=cmd_report)
+
     s = sub.add_parser("demo", parents=[common], help="generate a demo lake and run the job on it")
     s.add_argument("--lake", type=Path, default=Path("demo-lake"))
     s.add_argument("--vehicles", type=_positive_int, default=8)
@@ -158,6 +201,34 @@ def cmd_synth(args: argparse.Namespace) -> dict[str, Any]:
     _say(args, f"wrote {s.rows:,} rows in {s.logs} logs of {s.vehicles} vehicles over {s.dates} day(s) "
                f"to {args.lake / 'drive_logs'} ({s.files} files, {s.seconds:.1f} s)")
     return out
+
+
+def _import_summary(args: argparse.Namespace, s: Any) -> dict[str, Any]:
+    _say(args, f"imported {s.rows:,} rows in {s.logs:,} logs to {args.lake / 'drive_logs'} "
+               f"({s.files} files, {len(s.dates)} date(s), {s.seconds:.1f} s)")
+    if s.skipped:
+        _say(args, "skipped: " + ", ".join(f"{k}={v}" for k, v in s.skipped.items()))
+    return s.to_dict()
+
+
+def cmd_import_nuscenes(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.importers import import_nuscenes
+    from curation.progress import rich_progress
+
+    with rich_progress(not args.quiet) as progress:
+        s = import_nuscenes(args.dataroot, args.version, lake=args.lake, scenes=args.scenes, use_can=not args.no_can,
+                            progress=progress, split_scenes=args.splits)
+    return _import_summary(args, s)
+
+
+def cmd_import_sumo(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.importers import import_sumo
+    from curation.progress import rich_progress
+
+    kw: dict[str, Any] = {} if args.start is None else {"start": args.start}
+    with rich_progress(not args.quiet) as progress:
+        s = import_sumo(args.fcd, args.lake, vehicle_prefix=args.prefix, progress=progress, gap_s=args.gap_s, **kw)
+    return _import_summary(args, s)
 
 
 def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
@@ -290,6 +361,40 @@ def cmd_nightly(args: argparse.Namespace) -> dict[str, Any]:
     return s.to_dict() | {"_exit_code": s.exit_code}
 
 
+def cmd_retrain(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.retrain import run_retrain
+
+    s = run_retrain(args.lake, manifest=args.manifest, epochs=args.epochs, seed=args.seed, command=args.command)
+    _say(args, f"trained on {s.pool_size:,} labeled states, evaluated on {s.test_states:,} test states "
+               f"({s.test_logs} logs)")
+    for model, m in s.metrics.items():
+        _say(args, f"  {model:>18}: " + ", ".join(f"{k} {m[k]:.3f}" for k in ("minADE_1", "minADE_5", "minADE_10",
+                                                                            "minFDE_1", "MissRate_2_5") if k in m))
+    if s.model_dir:
+        _say(args, f"model: {s.model_dir}")
+    return s.to_dict()
+
+
+def cmd_experiment(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.experiment import run_experiment
+    from curation.progress import rich_progress
+
+    with rich_progress(not args.quiet) as progress:
+        r = run_experiment(args.lake, quick=args.quick, seeds=tuple(args.seeds), out_dir=args.out,
+                           workers=args.workers, progress=progress)
+    for name, path in r.files.items():
+        _say(args, f"{name}: {path}")
+    return {"files": {k: str(v) for k, v in r.files.items()}, "info": r.info}
+
+
+def cmd_report(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.report import build_report
+
+    path = build_report(args.lake, run_id=args.run, out=args.out)
+    _say(args, f"report: {path}")
+    return {"report": str(path)}
+
+
 def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:
     from curation.shell import connect_lake, interactive, run_query
 
@@ -358,11 +463,10 @@ def _say(args: argparse.Namespace, text: str) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.debug else logging.WARNING,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
+    from curation.logs import configure
+
+    level = logging.DEBUG if args.debug else logging.INFO if (args.verbose or args.log_json) else logging.WARNING
+    configure(level, json_lines=args.log_json)
     handler: Handler = args.handler
     try:
         summary = handler(args)

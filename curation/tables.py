@@ -126,6 +126,20 @@ SELECTIONS = pa.schema(
     ]
 )
 
+METRICS = pa.schema(
+    [
+        pa.field("run_id", pa.string(), nullable=False),  # the retrain (or experiment) run
+        pa.field("model", pa.string(), nullable=False),  # 'reference' | 'constant_velocity' | 'custom'
+        pa.field("pool_size", pa.int64(), nullable=False),  # training states
+        pa.field("manifest_run_id", pa.string()),  # the selection run whose labels triggered it
+        pa.field("metric", pa.string(), nullable=False),  # minADE_5, MissRate_2_10, …
+        pa.field("value", pa.float64(), nullable=False),
+        pa.field("test_states", pa.int64(), nullable=False),
+        pa.field("seed", pa.int64()),
+        pa.field("created_at", pa.timestamp("us", tz="UTC"), nullable=False),
+    ]
+)
+
 SCHEMAS: dict[str, pa.Schema] = {
     "trajectory_states": TRAJECTORY_STATES,
     "quarantine": QUARANTINE,
@@ -133,6 +147,7 @@ SCHEMAS: dict[str, pa.Schema] = {
     "clusters": CLUSTERS,
     "labels": LABELS,
     "selections": SELECTIONS,
+    "metrics": METRICS,
 }
 
 PARTITION_BY: dict[str, list[str]] = {

@@ -98,6 +98,10 @@ def test_the_curation_loop_from_the_cli(tmp_path: Path, capsys: pytest.CaptureFi
     manifest = Path(sel["manifest_dir"])
     assert (manifest / "manifest.parquet").is_file() and (manifest / "manifest.jsonl").is_file()
     picked = Lake(lake).read("selections").column("cluster_id").to_pylist()
+    from curation.retrain.data import is_test_log
+
+    chosen_logs = set(Lake(lake).read("selections").column("log_id").to_pylist())
+    assert sel["counts"]["excluded_test_states"] > 0 and not any(is_test_log(lg) for lg in chosen_logs)
     assert main(["labels", "add", "--lake", str(lake), "--manifest", str(manifest), "--json"]) == 0
     lab = last_json(capsys.readouterr().out)
     assert lab["added"] == 50 and lab["tag"]["counts"]["labeled_states"] == 50
@@ -118,3 +122,19 @@ def pa_array(values: list) -> "object":
     import pyarrow as pa
 
     return pa.array(values)
+
+
+def test_import_sumo_then_states(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    steps = "".join(
+        f'<timestep time="{t / 10:.2f}"><vehicle id="car0" x="{100 + 1.5 * t:.3f}" y="50.000" angle="90.00" '
+        f'speed="15.00"/></timestep>' for t in range(0, 150)
+    )
+    fcd = tmp_path / "fcd.xml"
+    fcd.write_text(f"<fcd-export>{steps}</fcd-export>")
+    lake = tmp_path / "lake"
+    assert main(["import", "sumo", "--fcd", str(fcd), "--lake", str(lake), "--json"]) == 0
+    s = last_json(capsys.readouterr().out)
+    assert s["rows"] == 150 and s["logs"] == 1
+    assert main(["states", "--lake", str(lake), "--json"]) == 0
+    st = last_json(capsys.readouterr().out)
+    assert st["counts"]["states"] == 14  # 15 s of log at 10 Hz: keyframes 2.0 … 8.5 s

@@ -105,8 +105,18 @@ def run_select(
     beta: float,
     seed: int = 0,
     run_id: str | None = None,
+    test_share: float | None = None,
 ) -> SelectSummary:
-    """Select ``budget`` states for annotation (SPEC §6) and write the manifest (SPEC §7)."""
+    """Select ``budget`` states for annotation (SPEC §6) and write the manifest (SPEC §7).
+
+    States of the fixed test split of the retraining job (whole logs, by a stable hash of log_id;
+    ``test_share`` of them, default ``curation.retrain.data.DEFAULT_TEST_SHARE``; 0 disables) are
+    never selected: they are left out before the algorithm runs, and cluster sizes (hence
+    singletons and depth caps) count the selectable states only.
+    """
+    from curation.retrain.data import DEFAULT_TEST_SHARE, test_split_mask
+
+    test_share = DEFAULT_TEST_SHARE if test_share is None else float(test_share)
     cfg = SelectConfig(budget=budget, alpha=alpha, beta=beta, seed=seed)
     lake = lake if isinstance(lake, Lake) else Lake(lake)
     run_id = run_id or new_run_id()
@@ -126,6 +136,13 @@ def run_select(
     states_version = states_dt.version()
     states = states_dt.to_pyarrow_dataset().to_table(columns=_STATE_COLUMNS)
     _require_clustered(states, lake)
+    n_all = states.num_rows
+    if test_share > 0 and n_all:
+        states = states.filter(pa.array(~test_split_mask(states.column("log_id"), test_share)))
+        ids = np.asarray(states.column("cluster_id").combine_chunks(), dtype=np.int64)
+        _, inv, cnt = np.unique(ids, return_inverse=True, return_counts=True)
+        states = states.set_column(states.schema.get_field_index("is_singleton"), "is_singleton",
+                                   pa.array(cnt[inv.ravel()] == 1))
     labels_version = lake.version("labels")
     labeled = labeled_mask(lake, states.column("state_id"))
     timings["read_s"] = time.perf_counter() - t0
@@ -145,6 +162,7 @@ def run_select(
     timings["manifest_s"] = time.perf_counter() - t0
 
     counts: dict[str, Any] = {"selected": len(sel), **sel.counts(), "states": states.num_rows,
+                              "excluded_test_states": n_all - states.num_rows, "test_share": test_share,
                               "labeled": int(labeled.sum()), "unlabeled": int((~labeled).sum()),
                               "novel_target": sel.novel_target, "familiar_target": sel.familiar_target}
     created = dt.datetime.now(dt.UTC)

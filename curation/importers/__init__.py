@@ -1,0 +1,26 @@
+"""Importers: public driving data sets and simulators → drive logs in a lake (SPEC §1).
+
+>>> from curation.importers import import_nuscenes, import_sumo          # doctest: +SKIP
+>>> import_nuscenes("/data/sets/nuscenes", "v1.0-mini", lake="lake")      # doctest: +SKIP
+>>> import_sumo("fcd.xml", "lake", start="2024-05-01T08:00:00Z")          # doctest: +SKIP
+
+Both return an :class:`ImportSummary` and raise :class:`ImporterError` (a
+:class:`curation.errors.InputError`) when the input cannot be imported at all. See
+``docs/importers.md``.
+"""
+
+from ._common import ImporterError, ImportSummary, wrap_angle, yaw_from_quaternion
+from .nuscenes import PredictionSplit, import_nuscenes, read_prediction_split
+from .sumo import import_sumo, sumo_yaw
+
+__all__ = [
+    "ImportSummary",
+    "ImporterError",
+    "import_nuscenes",
+    "read_prediction_split",
+    "PredictionSplit",
+    "import_sumo",
+    "sumo_yaw",
+    "wrap_angle",
+    "yaw_from_quaternion",
+]

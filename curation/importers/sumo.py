@@ -1,0 +1,429 @@
+"""SUMO floating-car data (``sumo --fcd-output``) → drive logs, one log per vehicle trip.
+
+Input: the FCD XML (``<fcd-export><timestep time=".."><vehicle id x y angle speed .../>``), plain
+or gzip-compressed, streamed with ``iterparse`` (elements cleared as they are read, so the file
+is never held in memory), or the CSV that SUMO's ``tools/xml/xml2csv.py`` makes of it
+(``timestep_time;vehicle_id;vehicle_x;vehicle_y;vehicle_angle;vehicle_speed;...``; ``;`` or
+``,`` separated; bare names ``time,id,x,y,angle,speed`` are accepted too).
+
+Mapping: x, y are the network's projected metres (do not use ``--fcd-output.geo``); SUMO's
+``angle`` is degrees clockwise from north, so yaw = radians(90 − angle) wrapped to (−π, π]
+(270° → +π); speed m/s; accel from the ``acceleration`` attribute (``--fcd-output.acceleration``)
+when present; yaw_rate is not written (derived downstream). timestamp_us = start_us +
+round(time · 1e6). ``log_id`` = prefix + vehicle id; a vehicle whose timesteps have a gap longer
+than ``gap_s`` starts a new log ``<id>-1``, ``<id>-2``, … (SUMO reuses ids of vehicles that left).
+``vehicle_id`` = prefix + vehicle id is written as a column (not a partition folder: simulations
+have thousands of vehicles and numeric ids). Persons and containers are skipped and counted.
+
+Parsed rows are kept in compact columns (about 60 bytes a row) until written, one Parquet file
+per date partition: ``<lake>/drive_logs/date=D/sumo-<prefix><stem>.parquet``.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as dt
+import gzip
+import io
+import math
+import os
+import xml.etree.ElementTree as ET
+from array import array
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import pyarrow as pa
+
+from curation.progress import ProgressFn, null_progress
+
+from ._common import (
+    DriveLogWriter,
+    ImporterError,
+    ImportSummary,
+    Timer,
+    drive_table,
+    now_iso,
+    safe_name,
+    utc_date,
+    wrap_angle,
+    write_record,
+)
+
+__all__ = ["import_sumo", "sumo_yaw", "DEFAULT_START", "DEFAULT_GAP_S", "FILE_PREFIX"]
+
+DEFAULT_START = dt.datetime(2024, 1, 1, tzinfo=dt.UTC)
+DEFAULT_GAP_S = 5.0
+FILE_PREFIX = "sumo-"
+_PROGRESS_EVERY = 200_000
+
+_CSV_ALIASES = {
+    "time": ("timestep_time", "time", "timestep"),
+    "id": ("vehicle_id", "id"),
+    "x": ("vehicle_x", "x"),
+    "y": ("vehicle_y", "y"),
+    "angle": ("vehicle_angle", "angle"),
+    "speed": ("vehicle_speed", "speed"),
+    "accel": ("vehicle_acceleration", "acceleration", "accel"),
+}
+
+
+def sumo_yaw(angle_deg: Any) -> Any:
+    """SUMO angle (degrees, clockwise from north) → yaw (radians, CCW from +x, in (−π, π])."""
+    return wrap_angle(np.radians(90.0 - np.asarray(angle_deg, dtype=np.float64)))
+
+
+def _start_us(start: dt.datetime | dt.date | str | float | int) -> int:
+    """UTC epoch µs of ``start``: a datetime (naive = UTC), a date (midnight UTC), an ISO string
+    (``Z`` allowed) or epoch seconds."""
+    if isinstance(start, bool):
+        raise ImporterError(f"start must be a datetime, ISO string or epoch seconds, not {start!r}")
+    if isinstance(start, int | float):
+        if not math.isfinite(start):
+            raise ImporterError(f"start must be finite, got {start!r}")
+        return int(round(float(start) * 1e6)) if isinstance(start, float) else int(start) * 1_000_000
+    if isinstance(start, str):
+        s = start.strip()
+        try:
+            start = dt.datetime.fromisoformat(s[:-1] + "+00:00" if s.endswith(("Z", "z")) else s)
+        except ValueError as exc:
+            raise ImporterError(f"start {s!r} is not an ISO date/datetime") from exc
+    if isinstance(start, dt.date) and not isinstance(start, dt.datetime):
+        start = dt.datetime(start.year, start.month, start.day)
+    if not isinstance(start, dt.datetime):
+        raise ImporterError(f"start must be a datetime, ISO string or epoch seconds, not {start!r}")
+    if start.tzinfo is None:
+        start = start.replace(tzinfo=dt.UTC)
+    delta = start - dt.datetime(1970, 1, 1, tzinfo=dt.UTC)
+    return (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
+
+
+def _parse_time(value: str | None) -> float:
+    """SUMO time: seconds (``12.50``) or, with ``--human-readable-time``, ``[D:]HH:MM:SS[.ss]``."""
+    if value is None:
+        raise ValueError("no time")
+    v = value.strip()
+    if ":" not in v:
+        return float(v)
+    parts = [float(p) for p in v.split(":")]
+    if len(parts) == 3:
+        return parts[0] * 3600 + parts[1] * 60 + parts[2]
+    if len(parts) == 4:
+        return parts[0] * 86400 + parts[1] * 3600 + parts[2] * 60 + parts[3]
+    raise ValueError(f"bad time {value!r}")
+
+
+@dataclass
+class _Columns:
+    """Rows as they are parsed: compact typed arrays."""
+
+    names: dict[str, int] = field(default_factory=dict)
+    vid: array = field(default_factory=lambda: array("i"))
+    t: array = field(default_factory=lambda: array("d"))
+    x: array = field(default_factory=lambda: array("d"))
+    y: array = field(default_factory=lambda: array("d"))
+    angle: array = field(default_factory=lambda: array("d"))
+    speed: array = field(default_factory=lambda: array("d"))
+    accel: array = field(default_factory=lambda: array("d"))
+    has_speed: bool = False
+    has_accel: bool = False
+
+    def add(self, t: float, vid: str, x: str | None, y: str | None, angle: str | None,
+            speed: str | None, accel: str | None) -> bool:
+        """Append one row; False (nothing appended) when a required value is missing or bad."""
+        try:
+            fx, fy, fa = float(x), float(y), float(angle)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            return False
+        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fa) and math.isfinite(t)):
+            return False
+        fs, fc = _opt_float(speed), _opt_float(accel)
+        self.has_speed |= speed not in (None, "")
+        self.has_accel |= accel not in (None, "")
+        k = self.names.setdefault(vid, len(self.names))
+        self.vid.append(k)
+        self.t.append(t)
+        self.x.append(fx)
+        self.y.append(fy)
+        self.angle.append(fa)
+        self.speed.append(fs)
+        self.accel.append(fc)
+        return True
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def _opt_float(v: str | None) -> float:
+    if v is None or v == "":
+        return math.nan
+    try:
+        f = float(v)
+    except ValueError:
+        return math.nan
+    return f if math.isfinite(f) else math.nan
+
+
+# ---- reading -------------------------------------------------------------------------------------
+def _open(path: Path) -> tuple[IO[bytes], IO[bytes]]:
+    """(stream to parse, underlying file for progress)."""
+    raw = open(path, "rb")  # noqa: SIM115 - closed by the caller
+    magic = raw.read(2)
+    raw.seek(0)
+    if magic == b"\x1f\x8b":
+        return gzip.GzipFile(fileobj=raw), raw
+    return raw, raw
+
+
+def _sniff_xml(stream: IO[bytes]) -> bool:
+    head = stream.peek(512)[:512] if hasattr(stream, "peek") else b""
+    text = head.lstrip(b"\xef\xbb\xbf").lstrip()
+    return text.startswith(b"<")
+
+
+def _read_xml(stream: IO[bytes], raw: IO[bytes], size: int, cols: _Columns, summary: ImportSummary,
+              progress: ProgressFn) -> None:
+    t: float | None = None
+    t_bad = False
+    root = None
+    n = 0
+    try:
+        for event, el in ET.iterparse(stream, events=("start", "end")):
+            if event == "start":
+                if root is None:
+                    root = el
+                    if el.tag != "fcd-export":
+                        raise ImporterError(f"not SUMO FCD output: root element <{el.tag}>, expected <fcd-export>")
+                elif el.tag == "timestep":
+                    try:
+                        t, t_bad = _parse_time(el.get("time")), False
+                    except ValueError:
+                        t, t_bad = None, True
+                continue
+            tag = el.tag
+            if tag == "vehicle":
+                if t is None or t_bad:
+                    summary.skip("bad_row", "vehicle outside a timestep or with a bad time")
+                elif not el.get("id") or not cols.add(t, el.get("id", ""), el.get("x"), el.get("y"),
+                                                      el.get("angle"), el.get("speed"), el.get("acceleration")):
+                    summary.skip("bad_row", f"time {t}: {dict(el.attrib)}"[:200])
+                el.clear()
+                n += 1
+                if n % _PROGRESS_EVERY == 0:
+                    progress(raw.tell(), size, "sumo fcd")
+            elif tag == "timestep":
+                el.clear()
+                if root is not None:
+                    root.clear()  # drop the finished timesteps from the tree
+                t = None
+            elif tag in ("person", "container"):
+                summary.skip(f"{tag}_rows")
+                el.clear()
+    except ET.ParseError as exc:
+        if len(cols) == 0:
+            raise ImporterError(f"cannot parse SUMO FCD XML: {exc}") from exc
+        # a simulation that was killed leaves the file without its closing tags: keep what was read
+        summary.skip("xml_parse_error", str(exc))
+
+
+def _read_csv(stream: IO[bytes], raw: IO[bytes], size: int, cols: _Columns, summary: ImportSummary,
+              progress: ProgressFn) -> None:
+    text = io.TextIOWrapper(stream, encoding="utf-8-sig", newline="")
+    header_line = text.readline()
+    if not header_line.strip():
+        raise ImporterError("empty CSV file: no header line")
+    delim = ";" if header_line.count(";") >= header_line.count(",") and ";" in header_line else ","
+    header = [h.strip() for h in next(csv.reader([header_line], delimiter=delim))]
+    pos: dict[str, int | None] = {}
+    for key, aliases in _CSV_ALIASES.items():
+        pos[key] = next((header.index(a) for a in aliases if a in header), None)
+    missing = [_CSV_ALIASES[k][0] for k in ("time", "id", "x", "y", "angle") if pos[k] is None]
+    if missing:
+        raise ImporterError(f"SUMO FCD CSV lacks column(s) {missing}; header is {header}")
+    it, ix, ixx, iy, ia = pos["id"], pos["time"], pos["x"], pos["y"], pos["angle"]
+    isp, iac = pos["speed"], pos["accel"]
+    width = len(header)
+    n = 0
+    for lineno, row in enumerate(csv.reader(text, delimiter=delim), start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) < width:
+            row = row + [""] * (width - len(row))
+        vid = row[it].strip()  # type: ignore[index]
+        if not vid:
+            # timestep-only rows (no vehicle) and person / container rows
+            if any(c.strip() for i, c in enumerate(row) if i != ix):
+                summary.skip("non_vehicle_rows")
+            continue
+        try:
+            t = _parse_time(row[ix])  # type: ignore[index]
+        except ValueError:
+            summary.skip("bad_row", f"line {lineno}")
+            continue
+        if not cols.add(t, vid, row[ixx], row[iy], row[ia],  # type: ignore[index]
+                        row[isp] if isp is not None else None, row[iac] if iac is not None else None):
+            summary.skip("bad_row", f"line {lineno}")
+        n += 1
+        if n % _PROGRESS_EVERY == 0:
+            progress(raw.tell(), size, "sumo fcd")
+
+
+# ---- splitting into logs -------------------------------------------------------------------------
+def _segments(vid: np.ndarray, t: np.ndarray, gap_s: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """Sort rows by (vehicle, time), drop duplicate times; returns (order, segment number of each
+    kept row within its vehicle, duplicates dropped)."""
+    order = np.lexsort((t, vid))
+    v, tt = vid[order], t[order]
+    dup = np.r_[False, (v[1:] == v[:-1]) & (tt[1:] == tt[:-1])]
+    order, v, tt = order[~dup], v[~dup], tt[~dup]
+    same_v = np.r_[False, v[1:] == v[:-1]]
+    new_seg = ~same_v | np.r_[False, np.diff(tt) > gap_s]
+    seg_global = np.cumsum(new_seg) - 1
+    first_seg_of_vehicle = np.maximum.accumulate(np.where(~same_v, seg_global, 0))
+    return order, seg_global - first_seg_of_vehicle, int(dup.sum())
+
+
+def import_sumo(
+    fcd_path: str | os.PathLike[str],
+    lake: str | os.PathLike[str],
+    start: dt.datetime | dt.date | str | float | int = DEFAULT_START,
+    date: dt.date | str | None = None,
+    vehicle_prefix: str = "",
+    progress: ProgressFn | None = None,
+    *,
+    gap_s: float = DEFAULT_GAP_S,
+) -> ImportSummary:
+    """Import one SUMO FCD file (XML, XML.gz or xml2csv CSV) into ``lake``.
+
+    start: wall-clock time of simulation time 0 (datetime, naive = UTC; date; ISO string; or
+    epoch seconds); default 2024-01-01T00:00:00Z. date: put every log in this ``date=``
+    partition (default: the UTC date of each log's first row). vehicle_prefix: prepended to
+    vehicle ids in ``log_id`` / ``vehicle_id`` (use one per simulation run so log ids stay unique
+    across the lake). gap_s: a longer gap between a vehicle's timesteps starts a new log.
+
+    Writes ``<lake>/drive_logs/date=D/sumo-<prefix><stem>.parquet`` and the record
+    ``<lake>/imports/sumo_<prefix><stem>.json``; importing the same file again replaces them
+    (and removes files of the same name left in other date partitions by an earlier import).
+    """
+    timer = Timer()
+    progress = progress or null_progress
+    path = Path(fcd_path).expanduser()
+    if not path.is_file():
+        raise ImporterError(f"SUMO FCD file {path} not found", path=path)
+    if not (gap_s > 0 and math.isfinite(gap_s)):
+        raise ImporterError(f"gap_s must be a positive number of seconds, got {gap_s!r}")
+    start_us = _start_us(start)
+    fixed_day: dt.date | None = None
+    if date is not None:
+        try:
+            fixed_day = date if isinstance(date, dt.date) else dt.date.fromisoformat(str(date))
+        except ValueError as exc:
+            raise ImporterError(f"date {date!r} is not YYYY-MM-DD") from exc
+    summary = ImportSummary(source="sumo", lake=str(Path(lake).resolve()))
+    size = path.stat().st_size
+    cols = _Columns()
+    progress(0, size, "sumo fcd")
+    stream, raw = _open(path)
+    try:
+        buffered = stream if hasattr(stream, "peek") else io.BufferedReader(stream)  # type: ignore[arg-type]
+        try:
+            is_xml = _sniff_xml(buffered)  # type: ignore[arg-type]
+        except (OSError, EOFError) as exc:
+            raise ImporterError(f"cannot read {path}: {exc}", path=path) from exc
+        try:
+            if is_xml:
+                _read_xml(buffered, raw, size, cols, summary, progress)  # type: ignore[arg-type]
+            else:
+                _read_csv(buffered, raw, size, cols, summary, progress)  # type: ignore[arg-type]
+        except ImporterError as exc:
+            raise ImporterError(f"{path}: {exc}", path=path) from exc
+        except (OSError, EOFError, UnicodeDecodeError) as exc:
+            if len(cols) == 0:
+                raise ImporterError(f"cannot read {path}: {exc}", path=path) from exc
+            summary.skip("read_error", str(exc)[:200])  # e.g. a truncated .gz: keep what was read
+    finally:
+        raw.close()
+    progress(size, size, "sumo fcd")
+    if len(cols) == 0:
+        detail = f" (skipped: {dict(sorted(summary.skipped.items()))})" if summary.skipped else ""
+        raise ImporterError(f"no vehicle rows in SUMO FCD file {path}{detail}; nothing was written", path=path)
+
+    stem = path.name
+    for suffix in (".gz", ".xml", ".csv"):
+        stem = stem.removesuffix(suffix)
+    key = safe_name(f"{vehicle_prefix}{stem}")
+    file_name = f"{FILE_PREFIX}{key}.parquet"
+    writer = DriveLogWriter(lake, FILE_PREFIX)
+    columns_written: list[str] = []
+    vid = np.frombuffer(cols.vid, dtype=np.int32)
+    t = np.frombuffer(cols.t, dtype=np.float64)
+    order, seg, ndup = _segments(vid, t, gap_s)
+    summary.skip("duplicate_timestep", None, ndup)
+    names = [f"{vehicle_prefix}{n}" for n in cols.names]  # index → prefixed vehicle id
+    taken = set(names)
+    v_sorted = vid[order]
+    # one log id per (vehicle, segment)
+    starts = np.flatnonzero(np.r_[True, (v_sorted[1:] != v_sorted[:-1]) | (seg[1:] != seg[:-1])])
+    log_names = []
+    for a in starts:
+        base, k = names[v_sorted[a]], int(seg[a])
+        if k == 0:
+            log_names.append(base)
+            continue
+        cand = f"{base}-{k}"
+        while cand in taken:  # a vehicle literally named like a split log
+            cand += "~"
+        taken.add(cand)
+        log_names.append(cand)
+    lens = np.diff(np.r_[starts, len(order)])
+    log_idx = np.repeat(np.arange(len(starts)), lens)
+    ts = start_us + np.round(t[order] * 1e6).astype(np.int64)
+    data: dict[str, Any] = {
+        "timestamp_us": ts,
+        "x": np.frombuffer(cols.x, dtype=np.float64)[order],
+        "y": np.frombuffer(cols.y, dtype=np.float64)[order],
+        "yaw": sumo_yaw(np.frombuffer(cols.angle, dtype=np.float64)[order]),
+    }
+    if cols.has_speed:
+        data["speed"] = pa.array(np.frombuffer(cols.speed, dtype=np.float64)[order], from_pandas=True)
+    if cols.has_accel:
+        data["accel"] = pa.array(np.frombuffer(cols.accel, dtype=np.float64)[order], from_pandas=True)
+    log_day = (np.full(len(starts), fixed_day.toordinal()) if fixed_day is not None
+               else np.array([utc_date(int(ts[a])).toordinal() for a in starts]))
+    row_day = log_day[log_idx]
+    log_arr = pa.array(log_names, pa.string())
+    veh_arr = pa.array(names, pa.string())
+    for ordinal in np.unique(row_day):
+        sel = np.flatnonzero(row_day == ordinal)
+        part = {k: (v.take(pa.array(sel)) if isinstance(v, pa.Array) else v[sel]) for k, v in data.items()}
+        part["log_id"] = log_arr.take(pa.array(log_idx[sel]))
+        part["vehicle_id"] = veh_arr.take(pa.array(v_sorted[sel]))
+        table = drive_table(part)
+        columns_written = table.column_names
+        day = dt.date.fromordinal(int(ordinal))
+        p = writer.write(day, file_name, table)
+        summary.files.append(str(p))
+        summary.dates.append(day.isoformat())
+    summary.rows = int(len(order))
+    summary.logs = int(len(starts))
+    summary.notes["vehicles"] = len(names)
+    summary.notes["split_logs"] = int(np.sum(seg[starts] > 0))
+    summary.notes["sim_time_s"] = [float(t.min()), float(t.max())]
+    # files of the same name elsewhere are stale (e.g. imported before with another start / date)
+    summary.removed = [str(p) for p in writer.remove_stale([file_name])]
+    summary.files.sort()
+    summary.dates.sort()
+    summary.notes.update(format="xml" if is_xml else "csv", start_us=start_us, gap_s=float(gap_s),
+                         columns=columns_written)
+    record = {
+        "source": "sumo", "fcd": str(path.resolve()), "fcd_bytes": size, "imported_at": now_iso(),
+        "start_us": start_us, "date": fixed_day.isoformat() if fixed_day else None,
+        "vehicle_prefix": vehicle_prefix, "gap_s": float(gap_s), "rows": summary.rows, "logs": summary.logs,
+        "files": [Path(f).relative_to(writer.lake).as_posix() for f in summary.files],
+        "dates": summary.dates, "skipped": dict(sorted(summary.skipped.items())),
+        "notes": summary.notes,
+    }
+    summary.record = str(write_record(lake, f"sumo_{key}", record))
+    summary.seconds = timer()
+    return summary
