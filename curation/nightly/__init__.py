@@ -27,6 +27,7 @@ import pyarrow.compute as pc
 from curation.errors import EXIT_NOTHING_NEW, EXIT_OK
 from curation.failpoints import failpoint
 from curation.lake import Lake, new_run_id, record_run
+from curation.logs import run_context
 from curation.nightly.config import NightlyConfig, load_config
 from curation.nightly.lock import EXIT_LOCKED, LakeLock, LockedError
 from curation.progress import ProgressFn
@@ -98,7 +99,7 @@ def run_nightly(
     started = dt.datetime.now(dt.UTC)
     t_all = time.perf_counter()
     summary = NightlySummary(run_id, str(lake.root), EXIT_OK)
-    with LakeLock(lake.root, run_id, cfg.run.stale_lock_hours * 3600) as lock:
+    with run_context(run_id), LakeLock(lake.root, run_id, cfg.run.stale_lock_hours * 3600) as lock:
         if lock.took_over:
             summary.steps["stale_lock_taken_over"] = lock.took_over
         try:
@@ -106,6 +107,8 @@ def run_nightly(
             st = run_states(lake, [date] if date else None, StatesConfig(max_gap_s=cfg.states.max_gap_s),
                             progress=progress, run_id=run_id, force=False, backend=check_backend(cfg.run.backend))
             summary.timings["states_s"] = time.perf_counter() - t0
+            log.info("states: %d partition(s), %d states in %.1f s", len(st.dates), st.counts.get("states", 0),
+                     summary.timings["states_s"])
             summary.steps["states"] = {"dates": [d.isoformat() for d in st.dates], "states": st.counts.get("states", 0),
                                        "quarantined": st.counts.get("rows_quarantined", {}),
                                        "files_skipped": st.counts.get("files_skipped", {})}
@@ -117,6 +120,8 @@ def run_nightly(
                 cl = run_cluster(lake, tau=c.tau, weights=DistanceWeights(c.k_a, c.k_v, c.k_h),
                                  config=ClusterConfig(tau=c.tau), progress=progress, run_id=run_id)
                 summary.timings["cluster_s"] = time.perf_counter() - t0
+                log.info("cluster (%s): %s clusters in %.1f s", cl.mode, cl.counts.get("clusters"),
+                         summary.timings["cluster_s"])
                 summary.steps["cluster"] = {"mode": cl.mode, "clusters": cl.counts.get("clusters"),
                                             "new_states": cl.counts.get("new_states"),
                                             "exact_states": cl.counts.get("exact_states")}
@@ -129,6 +134,7 @@ def run_nightly(
                     s = cfg.select
                     sel = run_select(lake, budget=s.budget, alpha=s.alpha, beta=s.beta, seed=s.seed, run_id=run_id)
                     summary.timings["select_s"] = time.perf_counter() - t0
+                    log.info("select: %s states, manifest %s", sel.counts.get("selected"), sel.manifest_dir)
                     summary.steps["select"] = {"selected": sel.counts.get("selected"), "manifest": sel.manifest_dir}
                     did = True
             summary.exit_code = EXIT_OK if did else EXIT_NOTHING_NEW
