@@ -79,7 +79,8 @@ def end_to_end(z: np.ndarray, ids: np.ndarray, labeled: np.ndarray) -> str:
     t0 = time.perf_counter()
     s = run_tag(lake)
     total = time.perf_counter() - t0
-    return (f"End to end, `run_tag` on a {n:,}-state Delta lake in 30 date partitions (read, tag, rewrite the changed "
+    return (f"End to end, `run_tag` (what runs when labels change: is_novel and novelty; typicality is computed with "
+            f"the clusters) on a {n:,}-state Delta lake in 30 date partitions (read, tag, rewrite the changed "
             f"partitions in one commit): **{total:.1f} s** ({', '.join(f'{k} {v:.1f} s' for k, v in s.timings.items())}).")
 
 

@@ -106,7 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("tag", parents=[common], help="recompute the novelty tags (after labels changed)")
     s.add_argument("--lake", required=True, type=Path)
-    s.add_argument("--no-typicality", action="store_true", help="skip the typicality score (faster)")
+    s.add_argument("--typicality", action="store_true",
+                   help="also recompute typicality (it depends on the states only, and is computed by `cluster`)")
     s.set_defaults(handler=cmd_tag)
 
     s = sub.add_parser("select", parents=[common], help="select states to annotate under a budget (SPEC §6)")
@@ -290,7 +291,7 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
 def cmd_tag(args: argparse.Namespace) -> dict[str, Any]:
     from curation.tag import run_tag
 
-    s = run_tag(args.lake, with_typicality=not args.no_typicality)
+    s = run_tag(args.lake, with_typicality=args.typicality)
     c = s.counts
     _say(args, f"tagged {c['states']:,} states: {c['novel_states']:,} novel ({c['novel_clusters']:,} novel clusters, "
                f"{c['novel_singletons']:,} novel singletons), {c['familiar_clusters']:,} familiar clusters, "

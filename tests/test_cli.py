@@ -98,10 +98,12 @@ def test_the_curation_loop_from_the_cli(tmp_path: Path, capsys: pytest.CaptureFi
     manifest = Path(sel["manifest_dir"])
     assert (manifest / "manifest.parquet").is_file() and (manifest / "manifest.jsonl").is_file()
     picked = Lake(lake).read("selections").column("cluster_id").to_pylist()
-    from curation.retrain.data import is_test_log
+    from curation.retrain.data import is_test_log, test_split_mask
 
     chosen_logs = set(Lake(lake).read("selections").column("log_id").to_pylist())
-    assert sel["counts"]["excluded_test_states"] > 0 and not any(is_test_log(lg) for lg in chosen_logs)
+    in_test = int(test_split_mask(Lake(lake).read("trajectory_states").column("log_id")).sum())
+    assert sel["counts"]["excluded_test_states"] == in_test
+    assert not any(is_test_log(lg) for lg in chosen_logs)
     assert main(["labels", "add", "--lake", str(lake), "--manifest", str(manifest), "--json"]) == 0
     lab = last_json(capsys.readouterr().out)
     assert lab["added"] == 50 and lab["tag"]["counts"]["labeled_states"] == 50

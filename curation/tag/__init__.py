@@ -12,7 +12,9 @@ For every trajectory-state, given its flat cluster and the ``labels`` table:
   K-nearest neighbours is measured in ``docs/benchmarks/tagging.md``.
 
 ``compute_tags`` is pure (arrays in, arrays out); ``run_tag`` reads the lake, computes, and rewrites
-only the date partitions whose tags changed, in one Delta commit.
+only the date partitions whose tags changed, in one Delta commit. Typicality depends on the states
+alone, not on labels, so it is computed with the clusters (``curation cluster``) and ``run_tag``
+(after labels changed) leaves it as it is unless asked.
 """
 
 from __future__ import annotations
@@ -178,7 +180,7 @@ def tag_table(table: pa.Table, labeled_ids: set[str] | pa.Array, run_id: str,
     return out, counts
 
 
-def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: bool = True) -> TagSummary:
+def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: bool = False) -> TagSummary:
     """Recompute the tags of every state; rewrite only the dates whose tags changed (one commit)."""
     lake = lake if isinstance(lake, Lake) else Lake(lake)
     run_id = run_id or new_run_id()

@@ -155,3 +155,25 @@ def test_segments_gap_of_one_microsecond_splits():
     manifest = pa.table({"log_id": ["A", "A"], "state_id": ["a", "b"],
                          "window_start_us": pa.array([0, 8 * S + 1]), "window_end_us": pa.array([8 * S, 16 * S])})
     assert [r["states"] for r in segments_table(manifest).to_pylist()] == [1, 1]
+
+
+def test_the_fixed_test_split_is_never_selected(tmp_path):
+    """States of test-split logs (the retraining job's evaluation set) are left out of selection."""
+    import numpy as np
+
+    from curation.lake import Lake
+    from curation.retrain.data import test_split_mask
+    from curation.select import run_select
+    from curation.select.testing import tagged_state, write_tagged_states
+
+    rows = [tagged_state(f"log-{i:03d}", t, cluster_id=i % 7) for i in range(60) for t in (10.0, 10.5)]
+    lake = write_tagged_states(tmp_path / "lake", rows)
+    log_ids = [r["log_id"] for r in rows]
+    in_test = test_split_mask(log_ids)
+    assert 0 < in_test.sum() < len(rows)  # the fixture has logs on both sides of the split
+    s = run_select(lake, budget=len(rows), alpha=0.5, beta=1.0, seed=0)
+    assert s.counts["excluded_test_states"] == int(in_test.sum())
+    picked = set(Lake(lake.root).read("selections").column("log_id").to_pylist())
+    assert picked == {lg for lg, t in zip(log_ids, in_test, strict=True) if not t}
+    s0 = run_select(lake, budget=len(rows), alpha=0.5, beta=1.0, seed=0, test_share=0.0)
+    assert s0.counts["excluded_test_states"] == 0 and s0.counts["selected"] == len(rows)
