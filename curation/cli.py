@@ -409,9 +409,10 @@ def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_demo(args: argparse.Namespace) -> dict[str, Any]:
-    from curation.cluster.stage import run_cluster
+    from curation.nightly import NightlyConfig, run_nightly
+    from curation.nightly.config import SelectSection
     from curation.progress import rich_progress
-    from curation.states import run_states
+    from curation.report import build_report
     from curation.synth import SynthConfig, synthesize
 
     lake = args.lake
@@ -419,31 +420,35 @@ def cmd_demo(args: argparse.Namespace) -> dict[str, Any]:
     with rich_progress(not args.quiet) as progress:
         if not (lake / "drive_logs").is_dir():
             s = synthesize(lake, SynthConfig(vehicles=args.vehicles, days=args.days, seed=args.seed), progress=progress)
-            _say(args, f"[1/3] simulated {s.vehicles} vehicles × {s.dates} day(s): {s.rows:,} rows, {s.logs} logs "
-                       f"({s.seconds:.1f} s)")
+            _say(args, f"simulated {s.vehicles} vehicles × {s.dates} day(s): {s.rows:,} rows in {s.logs} logs "
+                       f"({s.seconds:.1f} s) -> {lake / 'drive_logs'}")
             out["synth"] = {"rows": s.rows, "logs": s.logs}
         else:
-            _say(args, f"[1/3] using the drive logs already in {lake / 'drive_logs'}")
-        r = run_states(lake, progress=progress)
-        c = r.counts
-        if r.nothing_new:
-            _say(args, "[2/3] trajectory-states: nothing new (all partitions already consumed)")
-        else:
-            _say(args, f"[2/3] built {c['states']:,} trajectory-states from {c['rows_read']:,} rows "
-                       f"in {r.timings['total_s']:.1f} s")
-        k = run_cluster(lake, progress=progress)
-        kc = k.counts
-        _say(args, f"[3/3] clustering ({k.mode}): {kc['clusters']:,} clusters, {kc['singletons']:,} singletons, "
-                   f"largest {kc['largest_cluster']:,} ({k.timings['total_s']:.1f} s)")
-    out["states"] = r.to_dict()
-    out["cluster"] = k.to_dict()
+            _say(args, f"using the drive logs already in {lake / 'drive_logs'}")
+        _say(args, "running the nightly job (states -> clusters and tags -> selection -> manifest) ...")
+        n = run_nightly(lake, config=NightlyConfig(select=SelectSection(budget=1000, alpha=0.5, beta=0.4)),
+                        progress=progress)
+    st = n.steps
+    if n.nothing_new:
+        _say(args, "nothing new: every partition was already processed (delete the lake folder to start over)")
+    if "states" in st and st["states"]["dates"]:
+        _say(args, f"  states:  {st['states']['states']:,} trajectory-states from {len(st['states']['dates'])} "
+                   f"date partition(s) ({n.timings.get('states_s', 0):.1f} s)")
+    if "cluster" in st and st["cluster"]["mode"] != "nothing_new":
+        _say(args, f"  cluster: {st['cluster']['clusters']:,} clusters ({st['cluster']['mode']}, "
+                   f"{n.timings.get('cluster_s', 0):.1f} s)")
+    if "select" in st:
+        _say(args, f"  select:  {st['select']['selected']:,} states to annotate -> {st['select']['manifest']}")
+    report = build_report(lake, run_id=n.run_id if not n.nothing_new else None)
+    _say(args, f"  report:  {report}")
+    out["nightly"] = n.to_dict()
+    out["report"] = str(report)
     _say(args, "")
     _say(args, "try:")
-    _say(args, f"  curation sql --lake {lake} \"SELECT date, count(*) AS states, avg(v) AS mean_speed_mps "
-               "FROM trajectory_states GROUP BY date ORDER BY date\"")
-    _say(args, f"  curation sql --lake {lake} \"SELECT cluster_id, size, centroid_v FROM clusters "
-               "WHERE active ORDER BY size DESC LIMIT 10\"")
-    _say(args, f"  curation sql --lake {lake} \"SELECT reason, sum(rows) FROM quarantine GROUP BY reason\"")
+    _say(args, f"  curation sql --lake {lake} \"SELECT * FROM novelty_over_time ORDER BY date\"")
+    _say(args, f"  curation sql --lake {lake} \"SELECT cluster_id, size, labeled_share FROM cluster_summary "
+               "ORDER BY size DESC LIMIT 10\"")
+    _say(args, f"  curation sql --lake {lake} \"SELECT reason, count(*) FROM selections GROUP BY reason\"")
     return out
 
 

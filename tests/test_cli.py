@@ -140,3 +140,12 @@ def test_import_sumo_then_states(tmp_path: Path, capsys: pytest.CaptureFixture[s
     assert main(["states", "--lake", str(lake), "--json"]) == 0
     st = last_json(capsys.readouterr().out)
     assert st["counts"]["states"] == 14  # 15 s of log at 10 Hz: keyframes 2.0 … 8.5 s
+
+
+def test_demo_runs_the_nightly_job(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    lake = tmp_path / "demo"
+    assert main(["demo", "--lake", str(lake), "--vehicles", "1", "--days", "1", "--json"]) == 0
+    out = last_json(capsys.readouterr().out)
+    assert out["nightly"]["exit_code"] == 0 and out["nightly"]["steps"]["select"]["selected"] == 1000
+    assert Path(out["report"]).is_file() and "<h2>Selection</h2>" in Path(out["report"]).read_text()
+    assert main(["demo", "--lake", str(lake), "-q"]) == 0  # a second run finds nothing new and says so
