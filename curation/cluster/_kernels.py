@@ -1,0 +1,280 @@
+"""numba kernels (distance blocks, sparse weighted UPGMA)."""
+from __future__ import annotations
+
+import numba as nb
+import math
+
+import numpy as np
+
+_opts = dict(nogil=True, cache=True, fastmath=False)
+
+
+@nb.njit(inline="always", **_opts)
+def dist(z, i, y, j):
+    s = 0.0
+    for k in range(12):
+        dx = z[i, 2 * k] - y[j, 2 * k]
+        dy = z[i, 2 * k + 1] - y[j, 2 * k + 1]
+        s += np.sqrt(dx * dx + dy * dy)
+    s += abs(z[i, 24] - y[j, 24]) + abs(z[i, 25] - y[j, 25]) + abs(z[i, 26] - y[j, 26])
+    return s
+
+
+@nb.njit(parallel=True, **_opts)
+def condensed_nb(z, out):
+    n = z.shape[0]
+    for i in nb.prange(n - 1):
+        base = i * n - i * (i + 1) // 2
+        for j in range(i + 1, n):
+            out[base + j - i - 1] = dist(z, i, z, j)
+
+
+@nb.njit(parallel=True, **_opts)
+def block_nb(za, zb, out):
+    for i in nb.prange(za.shape[0]):
+        for j in range(zb.shape[0]):
+            out[i, j] = dist(za, i, zb, j)
+
+
+@nb.njit(parallel=True, **_opts)
+def pairs_nb(z, ii, jj, out):
+    for k in nb.prange(ii.shape[0]):
+        out[k] = dist(z, ii[k], z, jj[k])
+
+
+@nb.njit(parallel=True, **_opts)
+def to_point_nb(z, c, out):
+    for i in nb.prange(z.shape[0]):
+        s = 0.0
+        for k in range(12):
+            dx = z[i, 2 * k] - c[2 * k]
+            dy = z[i, 2 * k + 1] - c[2 * k + 1]
+            s += np.sqrt(dx * dx + dy * dy)
+        s += abs(z[i, 24] - c[24]) + abs(z[i, 25] - c[25]) + abs(z[i, 26] - c[26])
+        out[i] = s
+
+
+# ----------------------------------------------------------------------------------------
+# expected distance between two micro-clusters modelled as isotropic Gaussian blobs
+# (per future point: Rice mean; per scalar: folded-normal mean). Equals dist() when both
+# variances are 0, so it is exact on unmerged points.
+@nb.njit(inline="always", **_opts)
+def _i0e_i1e(x):
+    if x < 3.75:
+        y = (x / 3.75) ** 2
+        i0 = 1.0 + y * (3.5156229 + y * (3.0899424 + y * (1.2067492 + y * (0.2659732 + y * (0.0360768 + y * 0.0045813)))))
+        i1 = x * (0.5 + y * (0.87890594 + y * (0.51498869 + y * (0.15084934 + y * (0.02658733 + y * (0.00301532 + y * 0.00032411))))))
+        ex = np.exp(-x)
+        return i0 * ex, i1 * ex
+    u = 3.75 / x
+    sq = 1.0 / np.sqrt(x)
+    i0 = sq * (0.39894228 + u * (0.01328592 + u * (0.00225319 + u * (-0.00157565 + u * (0.00916281 + u * (-0.02057706 + u * (0.02635537 + u * (-0.01647633 + u * 0.00392377))))))))
+    i1 = sq * (0.39894228 + u * (-0.03988024 + u * (-0.00362018 + u * (0.00163801 + u * (-0.01031555 + u * (0.02282967 + u * (-0.02895312 + u * (0.01787654 + u * -0.00420059))))))))
+    return i0, i1
+
+
+@nb.njit(inline="always", **_opts)
+def rice_mean(nu, s2):
+    if s2 <= 0.0:
+        return nu
+    t = nu * nu / (2.0 * s2)
+    if t > 30.0:
+        return nu + s2 / (2.0 * nu)
+    a, b = _i0e_i1e(0.5 * t)
+    return np.sqrt(s2) * 1.2533141373155003 * ((1.0 + t) * a + t * b)
+
+
+@nb.njit(inline="always", **_opts)
+def folded_mean(mu, s2):
+    mu = abs(mu)
+    if s2 <= 0.0:
+        return mu
+    sg = np.sqrt(s2)
+    return sg * 0.7978845608028654 * np.exp(-mu * mu / (2.0 * s2)) + mu * math.erf(mu / (sg * 1.4142135623730951))
+
+
+@nb.njit(inline="always", **_opts)
+def dist_c(z, V, i, y, W, j):
+    s = 0.0
+    for k in range(12):
+        dx = z[i, 2 * k] - y[j, 2 * k]
+        dy = z[i, 2 * k + 1] - y[j, 2 * k + 1]
+        s += rice_mean(np.sqrt(dx * dx + dy * dy), V[i, k] + W[j, k])
+    for k in range(3):
+        s += folded_mean(z[i, 24 + k] - y[j, 24 + k], V[i, 12 + k] + W[j, 12 + k])
+    return s
+
+
+@nb.njit(parallel=True, **_opts)
+def pairs_c_nb(z, V, ii, jj, out):
+    for k in nb.prange(ii.shape[0]):
+        out[k] = dist_c(z, V, ii[k], z, V, jj[k])
+
+
+# ----------------------------------------------------------------------------------------
+# binary heap on parallel arrays (used by _sparse2)
+@nb.njit(**_opts)
+def _hpush(hk, ha, hb, hva, hvb, size, key, a, b, va, vb):
+    if size >= hk.shape[0]:
+        m = hk.shape[0] * 2
+        nk = np.empty(m); nk[:size] = hk[:size]; hk = nk
+        na_ = np.empty(m, np.int64); na_[:size] = ha[:size]; ha = na_
+        nb_ = np.empty(m, np.int64); nb_[:size] = hb[:size]; hb = nb_
+        nva = np.empty(m, np.int64); nva[:size] = hva[:size]; hva = nva
+        nvb = np.empty(m, np.int64); nvb[:size] = hvb[:size]; hvb = nvb
+    i = size
+    hk[i] = key; ha[i] = a; hb[i] = b; hva[i] = va; hvb[i] = vb
+    while i > 0:
+        p = (i - 1) >> 1
+        if hk[p] <= hk[i]:
+            break
+        hk[p], hk[i] = hk[i], hk[p]
+        ha[p], ha[i] = ha[i], ha[p]
+        hb[p], hb[i] = hb[i], hb[p]
+        hva[p], hva[i] = hva[i], hva[p]
+        hvb[p], hvb[i] = hvb[i], hvb[p]
+        i = p
+    return hk, ha, hb, hva, hvb, size + 1
+
+
+@nb.njit(**_opts)
+def _hpop(hk, ha, hb, hva, hvb, size):
+    k, a, b, va, vb = hk[0], ha[0], hb[0], hva[0], hvb[0]
+    size -= 1
+    hk[0] = hk[size]; ha[0] = ha[size]; hb[0] = hb[size]; hva[0] = hva[size]; hvb[0] = hvb[size]
+    i = 0
+    while True:
+        l = 2 * i + 1
+        if l >= size:
+            break
+        r = l + 1
+        m = l
+        if r < size and hk[r] < hk[l]:
+            m = r
+        if hk[i] <= hk[m]:
+            break
+        hk[m], hk[i] = hk[i], hk[m]
+        ha[m], ha[i] = ha[i], ha[m]
+        hb[m], hb[i] = hb[i], hb[m]
+        hva[m], hva[i] = hva[i], hva[m]
+        hvb[m], hvb[i] = hvb[i], hvb[m]
+        i = m
+    return k, a, b, va, vb, size
+
+
+# ----------------------------------------------------------------------------------------
+# one bisection tree, cut at any radius (density control without rebuilding)
+@nb.njit(**_opts)
+def snap_tree_full(P, w, eps_min, noise_var, scal_eps, noise_rad):
+    """Bisection tree down to terminal nodes (one row, max d-radius <= eps_min, or a pure
+    noise group). Returns perm, node arrays (start, end, rad, terminal, left, right)."""
+    n = P.shape[0]
+    D = P.shape[1]
+    perm = np.arange(n)
+    cap = 2 * n + 2
+    ns = np.empty(cap, np.int64); ne = np.empty(cap, np.int64); nr = np.empty(cap)
+    term = np.zeros(cap, np.bool_); left = -np.ones(cap, np.int64); right = -np.ones(cap, np.int64)
+    nn = 1
+    ns[0] = 0; ne[0] = n
+    stack = [0]
+    c = np.empty(D)
+    tmp = np.empty(n)
+    while len(stack) > 0:
+        node = stack.pop()
+        s = ns[node]; e = ne[node]
+        W = 0.0
+        c[:] = 0.0
+        for t in range(s, e):
+            i = perm[t]
+            W += w[i]
+            for k in range(D):
+                c[k] += w[i] * P[i, k]
+        for k in range(D):
+            c[k] /= W
+        rad = 0.0
+        for t in range(s, e):
+            i = perm[t]
+            dd = 0.0
+            for k in range(12):
+                dx = P[i, 2 * k] - c[2 * k]
+                dy = P[i, 2 * k + 1] - c[2 * k + 1]
+                dd += np.sqrt(dx * dx + dy * dy)
+            dd += abs(P[i, 24] - c[24]) + abs(P[i, 25] - c[25]) + abs(P[i, 26] - c[26])
+            if dd > rad:
+                rad = dd
+        nr[node] = rad
+        noisy = False
+        if noise_var > 0.0 and rad > eps_min and rad <= noise_rad:
+            noisy = True
+            for k in range(12):
+                v = 0.0
+                for t in range(s, e):
+                    i = perm[t]
+                    dx = P[i, 2 * k] - c[2 * k]
+                    dy = P[i, 2 * k + 1] - c[2 * k + 1]
+                    v += w[i] * (dx * dx + dy * dy)
+                if 0.5 * v / W > noise_var:
+                    noisy = False
+                    break
+            if noisy:
+                for t in range(s, e):
+                    i = perm[t]
+                    if abs(P[i, 24] - c[24]) + abs(P[i, 25] - c[25]) + abs(P[i, 26] - c[26]) > scal_eps:
+                        noisy = False
+                        break
+        if e - s == 1 or rad <= eps_min or noisy:
+            term[node] = True
+            continue
+        best = -1.0
+        bk = 0
+        for k in range(D):
+            v = 0.0
+            for t in range(s, e):
+                i = perm[t]
+                q = P[i, k] - c[k]
+                v += w[i] * q * q
+            if v > best:
+                best = v
+                bk = k
+        thr = c[bk]
+        lo = s
+        hi = e - 1
+        while lo <= hi:
+            if P[perm[lo], bk] <= thr:
+                lo += 1
+            else:
+                t2 = perm[lo]; perm[lo] = perm[hi]; perm[hi] = t2
+                hi -= 1
+        mid = lo
+        if mid == s or mid == e:
+            for t in range(s, e):
+                tmp[t - s] = P[perm[t], bk]
+            order = np.argsort(tmp[: e - s])
+            seg = perm[s:e].copy()
+            for t in range(e - s):
+                perm[s + t] = seg[order[t]]
+            mid = (s + e) // 2
+        l = nn; r = nn + 1; nn += 2
+        ns[l] = s; ne[l] = mid; ns[r] = mid; ne[r] = e
+        left[node] = l; right[node] = r
+        stack.append(l); stack.append(r)
+    return perm, ns[:nn], ne[:nn], nr[:nn], term[:nn], left[:nn], right[:nn]
+
+
+@nb.njit(**_opts)
+def cut_tree(perm, ns, ne, nr, term, left, right, eps, assign):
+    """Leaves of the tree at radius eps: maximal nodes with rad <= eps or terminal."""
+    n = perm.shape[0]
+    leaf = np.empty(n if assign else 1, np.int64)
+    stack = [0]
+    k = 0
+    while len(stack) > 0:
+        node = stack.pop()
+        if term[node] or nr[node] <= eps:
+            if assign:
+                for t in range(ns[node], ne[node]):
+                    leaf[perm[t]] = k
+            k += 1
+        else:
+            stack.append(left[node]); stack.append(right[node])
+    return leaf, k

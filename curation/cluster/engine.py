@@ -1,0 +1,277 @@
+"""Scalable average-linkage (UPGMA) clustering cut at tau.
+
+Pipeline (see docs/decisions/0003-clustering-algorithm.md):
+ 1. exact duplicates -> one weighted point (exact, DESIGN fact 3);
+ 2. micro-clusters: recursive bisection of the unique points until every leaf has max
+    d-radius <= snap_radius (0 disables); a leaf becomes one weighted point at its
+    weighted centroid (the only approximation, bounded: it moves a state by <= snap_radius);
+ 3. L2 radius search on the points (superset of d-pairs, SPEC §3), exact d filter;
+ 4. connected components of the conservative graph d(c_a,c_b) <= tau + R_a + R_b,
+    a superset of the state-level tau-graph, so components are unions of true components;
+ 5. components with <= exact_max_states states: the reference (fastcluster + fcluster) on
+    their original states -> exact; larger ones: sparse weighted UPGMA (_sparse2.sparse_upgma)
+    on the weighted points with exact Lance-Williams sums per tau-adjacent pair, lazy
+    lower bounds resolved by brute force -> exact on the weighted points, so exact for the
+    states whenever no micro-cluster merged distinct states.
+No step needs n^2 memory: memory is O(n + edges between weighted points).
+"""
+from __future__ import annotations
+
+import logging
+import resource
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Optional
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from . import _kernels as K
+from ._sparse2 import sparse_upgma
+from ._neighbours import radius_pairs_d, estimate_edges
+from .exact import exact_labels, DEFAULT_MEMORY_LIMIT
+
+log = logging.getLogger(__name__)
+
+Progress = Optional[Callable[[int, int, str], None]]
+
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    tau: float = 10.0
+    # components with at most this many states are clustered by the exact reference
+    exact_max_states: int = 12000
+    # micro-cluster max d-radius, as a fraction of tau (0 = only exact duplicates merged:
+    # the sparse path is then exact). Used up to `scale_above` states.
+    snap_fraction: float = 0.0
+    # above this many states the scale mode is used: micro-clusters start at
+    # scale_snap_fraction * tau, pure-noise groups are merged (noise_sigma) and the density
+    # control below applies. Measured cost in accuracy: docs/benchmarks/clustering.md.
+    scale_above: int = 50000
+    scale_snap_fraction: float = 0.03
+    # memory limit for one exact (reference) component
+    memory_limit: int = DEFAULT_MEMORY_LIMIT
+    # position noise (m, per coordinate): groups whose spread is within noise_factor x this
+    # at every future point are merged into one weighted Gaussian blob (0 disables)
+    noise_sigma: float = 0.03
+    noise_factor: float = 1.5
+    # model each micro-cluster as a Gaussian blob (Rice / folded-normal expected
+    # distances) instead of a point at its centroid: removes the Jensen bias of snapping
+    spread_correction: bool = True
+    # density control (scale mode): the snap radius grows (x1.25 per step, at most
+    # max_snap_fraction * tau) until at most max_points weighted points remain and the
+    # estimated number of tau-pairs between them is at most max_edges
+    max_points: int = 400_000
+    max_edges: float = 20e6
+    max_snap_fraction: float = 0.3
+
+
+@dataclass
+class ClusterResult:
+    labels: np.ndarray          # (n,) int64, 0..k-1
+    exact: np.ndarray           # (n,) bool
+    report: dict = field(default_factory=dict)
+    component: Optional[np.ndarray] = None  # (n,) int64 component id (conservative tau-graph)
+
+
+def _peak_rss_bytes() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def dedup(z: np.ndarray):
+    """unique rows, inverse (n,), counts."""
+    zc = np.ascontiguousarray(z)
+    v = zc.view(np.dtype((np.void, zc.dtype.itemsize * zc.shape[1]))).ravel()
+    _, first, inv, cnt = np.unique(v, return_index=True, return_inverse=True, return_counts=True)
+    return zc[first], inv.ravel().astype(np.int64), cnt.astype(np.float64)
+
+
+def micro_clusters(U: np.ndarray, w: np.ndarray, eps: float, noise_sigma: float = 0.0,
+                   noise_factor: float = 1.5, max_points: int | None = None, eps_max: float | None = None,
+                   max_edges: float | None = None, tau: float = 10.0):
+    """Micro-clusters of the unique points: leaves of a bisection tree with max d-radius <= eps
+    (or pure-noise groups, noise_sigma > 0). Density control (max_edges given): eps grows
+    (x1.25 per step, at most eps_max) until there are at most max_points leaves and the
+    estimated number of leaf pairs within tau (row sample) is at most max_edges.
+
+    Returns (rep id per unique point, rep centroids, rep weights, rep max d-radius,
+    rep spread V (m,15), eps used)."""
+    m = len(U)
+    if (eps <= 0 and noise_sigma <= 0 and max_edges is None) or m <= 1:
+        return np.arange(m), U.copy(), w.copy(), np.zeros(m), np.zeros((m, 15)), eps
+    nv = (noise_factor * noise_sigma) ** 2 if noise_sigma > 0 else 0.0
+    # pure noise of sigma per coordinate: d to the centroid ~ 12 * 1.25 sigma; cap outliers
+    tree = K.snap_tree_full(U, w, float(max(eps, 0.0)), float(nv), float(max(eps, 0.0)), 12 * 2.5 * noise_sigma)
+    while True:
+        leaf, nleaf = K.cut_tree(*tree, float(eps), True)
+        if max_edges is None or eps_max is None or eps >= eps_max:
+            break
+        if max_points is not None and nleaf > max_points:
+            eps = min(eps * 1.25 if eps > 0 else 0.01 * eps_max, eps_max)
+            continue
+        W0 = np.bincount(leaf, weights=w, minlength=nleaf)
+        R0 = np.empty((nleaf, U.shape[1]))
+        for k in range(U.shape[1]):
+            R0[:, k] = np.bincount(leaf, weights=w * U[:, k], minlength=nleaf) / W0
+        est = estimate_edges(R0, tau)
+        log.debug("micro-clusters eps=%.3f points=%d estimated tau-pairs=%.3g", eps, nleaf, est)
+        if est <= max_edges:
+            break
+        eps = min(eps * 1.25 if eps > 0 else 0.01 * eps_max, eps_max)
+    del tree
+    W = np.bincount(leaf, weights=w, minlength=nleaf)
+    R = np.empty((nleaf, U.shape[1]))
+    for k in range(U.shape[1]):
+        R[:, k] = np.bincount(leaf, weights=w * U[:, k], minlength=nleaf) / W
+    dd = np.empty(m)
+    K.pairs_nb(np.vstack([U, R]), np.arange(m, dtype=np.int64), (leaf + m).astype(np.int64), dd)
+    rmax = np.zeros(nleaf)
+    np.maximum.at(rmax, leaf, dd)
+    # spread per rep: isotropic variance per future point, variance per scalar
+    V = np.zeros((nleaf, 15))
+    diff = U - R[leaf]
+    sq = diff * diff
+    for k in range(12):
+        V[:, k] = np.bincount(leaf, weights=w * 0.5 * (sq[:, 2 * k] + sq[:, 2 * k + 1]), minlength=nleaf) / W
+    for k in range(3):
+        V[:, 12 + k] = np.bincount(leaf, weights=w * sq[:, 24 + k], minlength=nleaf) / W
+    return leaf.astype(np.int64), R, W, rmax, V, eps
+
+
+def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | None = None,
+            progress: Progress = None) -> ClusterResult:
+    cfg = config or ClusterConfig()
+    if tau is None:
+        tau = cfg.tau
+    tau = float(tau)
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    n = len(z)
+    rep: dict = {"n": n, "tau": tau, "seconds": {}}
+    sec = rep["seconds"]
+    prog = progress or (lambda done, total, what: None)
+    if n == 0:
+        return ClusterResult(np.zeros(0, np.int64), np.zeros(0, bool), rep, np.zeros(0, np.int64))
+
+    t0 = time.perf_counter()
+    U, inv, w = dedup(z)
+    sec["dedup"] = time.perf_counter() - t0
+    rep["unique"] = len(U)
+    prog(1, 6, "dedup")
+
+    t0 = time.perf_counter()
+    scale = n > cfg.scale_above
+    rep["scale_mode"] = scale
+    eps = (cfg.scale_snap_fraction if scale else cfg.snap_fraction) * tau
+    noise = cfg.noise_sigma if scale else 0.0
+    leaf, P, W, rmax, V, eps = micro_clusters(U, w, eps, noise, cfg.noise_factor,
+                                              cfg.max_points if scale else None,
+                                              cfg.max_snap_fraction * tau if scale else None,
+                                              cfg.max_edges if scale else None, tau)
+    sec["micro_clusters"] = time.perf_counter() - t0
+    m = len(P)
+    rep["points"] = m
+    rep["snap_radius"] = eps
+    prog(2, 6, "micro-clusters")
+
+    t0 = time.perf_counter()
+    ii, jj, dd = radius_pairs_d(P, tau, rmax)
+    sec["neighbours"] = time.perf_counter() - t0
+    rep["edges"] = int(len(ii))
+    prog(3, 6, "neighbours")
+
+    t0 = time.perf_counter()
+    g = coo_matrix((np.ones(len(ii), np.int8), (ii, jj)), shape=(m, m))
+    ncomp, comp_p = connected_components(g, directed=False)
+    del g
+    comp_states = np.bincount(comp_p, weights=W, minlength=ncomp).astype(np.int64)
+    state_point = leaf[inv]
+    state_comp = comp_p[state_point]
+    sec["components"] = time.perf_counter() - t0
+    rep["components"] = int(ncomp)
+    rep["largest_component"] = int(comp_states.max())
+    prog(4, 6, "components")
+
+    # ---- small components: the exact reference on the original states
+    t0 = time.perf_counter()
+    labels = -np.ones(n, np.int64)
+    exact = np.zeros(n, bool)
+    small = comp_states <= cfg.exact_max_states
+    order = np.argsort(state_comp, kind="stable")
+    starts = np.searchsorted(state_comp[order], np.arange(ncomp + 1))
+    next_label = 0
+    # components of one state: singletons (vectorised)
+    one = np.flatnonzero(small & (comp_states == 1))
+    if len(one):
+        idx = order[starts[one]]
+        labels[idx] = np.arange(len(one)) + next_label
+        next_label += len(one)
+    multi = np.flatnonzero(small & (comp_states > 1))
+    rep["exact_reference_components"] = int(len(multi))
+    for q, c in enumerate(multi):
+        idx = order[starts[c]:starts[c + 1]]
+        if len(np.unique(inv[idx])) == 1:
+            lab = np.zeros(len(idx), np.int64)
+        else:
+            lab = exact_labels(z[idx], tau, cfg.memory_limit)
+        labels[idx] = lab + next_label
+        next_label += int(lab.max()) + 1
+        if q % 1000 == 0:
+            prog(q, len(multi), "exact components")
+    exact[small[state_comp]] = True
+    sec["exact_components"] = time.perf_counter() - t0
+
+    # ---- large components: sparse weighted UPGMA on the weighted points
+    t0 = time.perf_counter()
+    large = np.flatnonzero(~small)
+    rep["sparse_components"] = int(len(large))
+    rep["sparse_states"] = int(comp_states[large].sum()) if len(large) else 0
+    if len(large):
+        pl = np.flatnonzero(~small[comp_p])           # points in large components
+        loc = -np.ones(m, np.int64)
+        loc[pl] = np.arange(len(pl))
+        e_keep = ~small[comp_p[ii]]
+        li, lj = loc[ii[e_keep]], loc[jj[e_keep]]
+        Pl = np.ascontiguousarray(P[pl]); Vl = np.ascontiguousarray(V[pl])
+        if cfg.spread_correction:
+            ld = np.empty(len(li)); K.pairs_c_nb(Pl, Vl, li, lj, ld)
+        else:
+            ld = dd[e_keep]; Vl = np.zeros_like(Vl)
+        k2 = ld <= tau
+        li, lj, ld = li[k2], lj[k2], ld[k2]
+        del ii, jj, dd, e_keep, k2     # free the conservative edge list before the merge loop
+        rep["sparse_points"] = int(len(pl))
+        rep["sparse_edges"] = int(len(li))
+        prog(5, 6, "sparse upgma")
+        root, nmerge, nres, rpairs = sparse_upgma(Pl, Vl, W[pl], li, lj, ld, tau)
+        rep["sparse_merges"] = int(nmerge)
+        rep["sparse_resolved_pairs"] = int(nres)
+        rep["sparse_resolved_point_pairs"] = float(rpairs)
+        _, root_lab = np.unique(root, return_inverse=True)
+        point_lab = -np.ones(m, np.int64)
+        point_lab[pl] = root_lab.ravel() + next_label
+        st = np.flatnonzero(~small[state_comp])
+        labels[st] = point_lab[state_point[st]]
+        # exact where the component's weighted points are all single unique points
+        pure = np.bincount(leaf, minlength=m) == 1   # point = one unique state vector
+        comp_pure = np.ones(ncomp, bool)
+        np.logical_and.at(comp_pure, comp_p, pure)
+        exact[st] = comp_pure[state_comp[st]]
+    sec["sparse_upgma"] = time.perf_counter() - t0
+
+    # canonical labels 0..k-1 by first appearance
+    _, first, inv_l = np.unique(labels, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    labels = rank[inv_l.ravel()]
+    rep["clusters"] = int(len(first))
+    cnt = np.bincount(labels)
+    rep["singletons"] = int((cnt == 1).sum())
+    rep["largest_cluster"] = int(cnt.max())
+    rep["states_exact"] = int(exact.sum())
+    rep["shards"] = int(len(large))
+    rep["peak_rss_bytes"] = _peak_rss_bytes()
+    rep["edge_bytes_estimate"] = int(rep["edges"] * 24 + rep.get("sparse_edges", 0) * 48)
+    prog(6, 6, "done")
+    log.info("clustered %d states: %s", n, {k: v for k, v in rep.items() if k != "seconds"})
+    return ClusterResult(labels, exact, rep, state_comp)

@@ -1,0 +1,76 @@
+import numpy as np
+import pytest
+
+from curation.cluster.engine import ClusterConfig, cluster
+from curation.cluster.incremental import ClusterState, assign_stable_ids, cluster_incremental
+from curation.cluster.testing import generate_states
+from cluster_helpers import same_partition
+
+
+def test_stable_ids_rule():
+    prev = np.array([5, 5, 5, 7, 7, 9, -1, -1])
+    new = np.array([0, 0, 1, 1, 1, 2, 2, 3])
+    # cluster 0 {0,1}: overlap 2 with id 5; cluster 1 {2,3,4}: overlap 2 with 7, 1 with 5
+    # cluster 2 {5,6}: overlap 1 with 9; cluster 3 {7}: new -> counter from 10
+    ids = assign_stable_ids(prev, new)
+    assert ids.tolist() == [5, 5, 7, 7, 7, 9, 9, 10]
+
+
+def test_stable_ids_ties_and_split():
+    prev = np.array([3, 3, 3, 3])
+    new = np.array([1, 1, 0, 0])        # split in two equal halves: tie -> smallest member index
+    ids = assign_stable_ids(prev, new, next_id=100)
+    assert ids.tolist() == [3, 3, 100, 100]
+    # relabelling the new clustering does not change the result
+    assert assign_stable_ids(prev, new + 7, next_id=100).tolist() == ids.tolist()
+
+
+def test_stable_ids_persist_unchanged():
+    rng = np.random.default_rng(0)
+    lab = rng.integers(0, 50, 1000)
+    prev = rng.permutation(50)[lab] * 3
+    assert np.array_equal(assign_stable_ids(prev, lab), prev)
+
+
+def _split(n, seed, frac):
+    z = generate_states(n, seed=seed)
+    k = int(n * (1 - frac))
+    return z[:k], z[k:]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_incremental_small_components_exact(seed):
+    # exact_max_states above n: every component is re-clustered whole -> equal to scratch
+    z0, z1 = _split(2500, seed, 0.2)
+    cfg = ClusterConfig(exact_max_states=5000)
+    st = ClusterState.from_scratch(z0, 10.0, cfg)
+    st2, rep = cluster_incremental(st, z1)
+    full = cluster(np.vstack([z0, z1]), 10.0, cfg)
+    assert same_partition(st2.labels, full.labels)
+    assert st2.exact.all()
+
+
+def test_incremental_leaves_untouched_alone():
+    z0 = generate_states(1500, seed=3)
+    # new states far from everything: nothing old is re-clustered
+    z1 = z0[:20].copy(); z1[:, :24] += 500.0
+    cfg = ClusterConfig(exact_max_states=5000)
+    st = ClusterState.from_scratch(z0, 10.0, cfg)
+    st2, rep = cluster_incremental(st, z1)
+    assert rep["reclustered_prev_states"] == 0
+    assert np.array_equal(st2.ids[:1500], st.ids)
+    assert same_partition(st2.labels[:1500], st.labels)
+
+
+def test_incremental_giant_component_agrees():
+    from sklearn.metrics import adjusted_rand_score
+    z0, z1 = _split(4000, 5, 0.1)
+    cfg = ClusterConfig(exact_max_states=100, snap_fraction=0.0, noise_sigma=0.0)
+    st = ClusterState.from_scratch(z0, 10.0, cfg)
+    st2, rep = cluster_incremental(st, z1)
+    full = cluster(np.vstack([z0, z1]), 10.0, cfg)
+    assert rep["reclustered_prev_states"] < len(z0)
+    assert adjusted_rand_score(full.labels, st2.labels) > 0.97
+    # persisting clusters keep their ids
+    same = st2.ids[: len(z0)] == st.ids
+    assert same.mean() > 0.9
