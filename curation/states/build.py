@@ -65,30 +65,53 @@ def _set_variables(con: duckdb.DuckDBPyConnection, values: dict[str, Any]) -> No
         con.execute(f"SET VARIABLE {name} = ?", [value])
 
 
-def _drive_rows_sql(files: Sequence[DriveFile]) -> str:
-    """The view over the consumed files: contract columns, NULL for absent optional ones, and the
-    extra columns packed into one struct (identifiers quoted; no value is put into the text)."""
-    present: dict[str, None] = {}
+def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table]:
+    """The view over the consumed files, and the table of their partition values to register.
+
+    Contract columns, NULL for absent optional ones, and the extra columns (plus partition keys
+    other than date and vehicle_id) packed into one struct. Partition values come from the paths as
+    ``discover`` parsed them, joined on the file name, so files at different partition depths can be
+    read together (identifiers quoted; no value is put into the text).
+    """
+    file_cols: dict[str, None] = {}
+    keys: dict[str, None] = {}
     for f in files:
         for c in f.columns:
-            present.setdefault(c, None)
+            file_cols.setdefault(c, None)
         for k, _ in f.partition_keys:
-            present.setdefault(k, None)
+            if k != "date":
+                keys.setdefault(k, None)
+    meta = {"filename": [f.path for f in files], "date": [f.date for f in files]}
+    for k in keys:
+        meta[f"part_{k}"] = [dict(f.partition_keys).get(k) for f in files]
+    partitions = pa.table(meta, schema=pa.schema(
+        [("filename", pa.string()), ("date", pa.date32())] + [(f"part_{k}", pa.string()) for k in keys]))
     q = sqlfiles.quote_ident
-    cols = ["date"] + [q(c) for c in REQUIRED]
+    cols = ["p.date AS date"] + [f"r.{q(c)}" for c in REQUIRED]
     for c in OPTIONAL:
-        cols.append(q(c) if c in present else f"NULL::{_OPTIONAL_TYPES[c]} AS {q(c)}")
+        sources = []
+        if c in keys:
+            sources.append(f"p.{q('part_' + c)}")
+        if c in file_cols:
+            sources.append(f"r.{q(c)}")
+        if not sources:
+            cols.append(f"NULL::{_OPTIONAL_TYPES[c]} AS {q(c)}")
+        elif len(sources) == 1:
+            cols.append(f"{sources[0]} AS {q(c)}")
+        else:  # the partition path wins over a column of the same name
+            cols.append(f"coalesce(CAST({sources[0]} AS VARCHAR), CAST({sources[1]} AS VARCHAR)) AS {q(c)}")
     reserved = {"date", "filename", "file_row_number", *REQUIRED, *OPTIONAL}
-    extras = [c for c in present if c not in reserved]
-    if extras:
-        cols.append("struct_pack(" + ", ".join(f"{q(c)} := {q(c)}" for c in extras) + ") AS extra")
-    else:
-        cols.append("NULL AS extra")
-    cols += ["filename", "file_row_number"]
-    return (
-        "SELECT " + ", ".join(cols) + " FROM read_parquet(getvariable('files'), hive_partitioning = true,"
-        " union_by_name = true, filename = true, file_row_number = true)"
+    extras = [f"{q(c)} := r.{q(c)}" for c in file_cols if c not in reserved]
+    extras += [f"{q(k)} := p.{q('part_' + k)}" for k in keys if k not in reserved and k not in file_cols]
+    cols.append(("struct_pack(" + ", ".join(extras) + ")") if extras else "NULL")
+    cols[-1] += " AS extra"
+    cols += ["r.filename AS filename", "r.file_row_number AS file_row_number"]
+    sql = (
+        "SELECT " + ", ".join(cols) + " FROM read_parquet(getvariable('files'), hive_partitioning = false,"
+        " union_by_name = true, filename = true, file_row_number = true) AS r"
+        " JOIN file_partitions AS p ON r.filename = p.filename"
     )
+    return sql, partitions
 
 
 def _dirty_logs(h: np.ndarray, ts: np.ndarray) -> np.ndarray:
@@ -270,7 +293,9 @@ def _build(
 
     con = connect(threads)
     _set_variables(con, config.sql_variables() | {"files": [f.path for f in files]})
-    con.execute("CREATE TEMP VIEW drive_rows AS " + _drive_rows_sql(files))
+    drive_sql, partitions = _drive_rows_sql(files)
+    con.register("file_partitions", partitions)
+    con.execute("CREATE TEMP VIEW drive_rows AS " + drive_sql)
     con.execute("CREATE TEMP VIEW typed_rows AS " + sqlfiles.load("states/typed_rows"))
     total_steps = 4
     progress(0, total_steps, "states")

@@ -129,3 +129,69 @@ def test_killed_run_is_finished_by_the_rerun(logs: Path, tmp_path: Path, point: 
     assert got["states"].equals(want["states"])
     assert got["clusters"].equals(want["clusters"])
     assert got["selections"] == want["selections"]
+
+
+def test_readers_only_see_complete_versions_during_a_run(logs: Path, tmp_path: Path) -> None:
+    """Poll trajectory_states from another process's point of view while a nightly run commits."""
+    import time
+
+    lake = copy_lake(logs, tmp_path / "lake")
+    proc = subprocess.Popen([sys.executable, "-m", "curation.cli", "nightly", "--lake", str(lake), "-q"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    seen: dict[int, int] = {}
+    deadline = time.monotonic() + 300
+    while proc.poll() is None and time.monotonic() < deadline:
+        t = Lake(lake).delta("trajectory_states")
+        if t is not None:
+            v = t.version()
+            data = t.to_pyarrow_dataset().to_table(columns=["state_id", "cluster_id"])
+            ids = data.column("state_id")
+            assert len(set(ids.to_pylist())) == data.num_rows  # never a half-replaced partition
+            seen[v] = data.num_rows
+        time.sleep(0.05)
+    assert proc.wait(timeout=60) == 0, proc.stderr.read() if proc.stderr else ""
+    final = Lake(lake).read("trajectory_states")
+    assert seen, "the reader never saw the table"
+    # every version a reader saw was a complete one: all the states (the states commit, then the
+    # tag commit rewrite the same rows)
+    assert set(seen.values()) == {final.num_rows}
+
+
+def test_nightly_end_to_end_with_broken_input(logs: Path, tmp_path: Path) -> None:
+    """Several kinds of broken logs at once, and a log id that looks like a path: the night runs,
+    every defect is quarantined with its reason, nothing is written outside the lake."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    lake = copy_lake(logs, tmp_path / "sub" / "lake")
+    day = lake / "drive_logs" / "date=2024-01-01"
+    (day / "corrupt.parquet").write_bytes(b"PAR1 not really")
+    (day / "empty.parquet").write_bytes(b"")
+    t = np.arange(0, 30, 0.1)
+    ts = (1_704_067_200_000_000 + t * 1e6).astype(np.int64)
+    evil = pa.table({"log_id": ["../../../escape"] * len(t), "timestamp_us": ts, "x": 10.0 * t, "y": 0.0 * t,
+                     "yaw": 0.0 * t})
+    pq.write_table(evil, day / "evil.parquet")
+    nan_x = pa.table({"log_id": ["nan-log"] * len(t), "timestamp_us": ts, "x": np.where(t < 1, np.nan, t),
+                      "y": 0.0 * t, "yaw": 0.0 * t})
+    pq.write_table(nan_x, day / "nan.parquet")
+    pq.write_table(pa.table({"log_id": ["no-pose"], "timestamp_us": ts[:1]}), day / "missing.parquet")
+    before = set(p for p in tmp_path.rglob("*"))
+    s = run_nightly(lake, config=CFG)
+    assert s.exit_code == EXIT_OK
+    q = Lake(lake).read("quarantine").to_pylist()
+    reasons = {(r["reason"], r["source_file"]) for r in q}
+    rel = "drive_logs/date=2024-01-01/"
+    assert ("corrupt_file", rel + "corrupt.parquet") in reasons
+    assert ("corrupt_file", rel + "empty.parquet") in reasons or ("empty_file", rel + "empty.parquet") in reasons
+    assert ("missing_columns", rel + "missing.parquet") in reasons
+    assert sum(r["rows"] for r in q if r["reason"] == "non_finite_pose") == 10
+    st = Lake(lake).read("trajectory_states")
+    evil_states = [x for x in st.column("log_id").to_pylist() if x == "../../../escape"]
+    assert len(evil_states) > 0  # an odd id is data, not a path
+    created = set(p for p in tmp_path.rglob("*")) - before
+    assert all(lake in p.parents or p == lake for p in created)  # nothing outside the lake folder
+    runs = [r for r in Lake(lake).read("runs").to_pylist() if r["command"] == "states"]
+    counts = json.loads(runs[-1]["counts"])
+    assert counts["rows_quarantined"]["non_finite_pose"] == 10
+    assert counts["files_skipped"]["missing_columns"] == 1
