@@ -278,3 +278,37 @@ def cut_tree(perm, ns, ne, nr, term, left, right, eps, assign):
         else:
             stack.append(left[node]); stack.append(right[node])
     return leaf, k
+
+
+@nb.njit(**_opts)
+def components_nb(m, ii, jj):
+    """Connected components of the graph on m nodes with edges (ii[k], jj[k]): union-find with
+    path halving, O(E α(m)). Labels 0..k-1 in order of each component's smallest node."""
+    parent = np.arange(m)
+    for k in range(len(ii)):
+        a = ii[k]
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        b = jj[k]
+        while parent[b] != b:
+            parent[b] = parent[parent[b]]
+            b = parent[b]
+        if a != b:
+            if a < b:
+                parent[b] = a
+            else:
+                parent[a] = b
+    label = np.empty(m, np.int64)
+    k = 0
+    for x in range(m):
+        r = x
+        while parent[r] != r:
+            r = parent[r]
+        parent[x] = r
+        if r == x:
+            label[x] = k
+            k += 1
+        else:
+            label[x] = label[r]
+    return k, label

@@ -24,8 +24,6 @@ from dataclasses import dataclass, field
 from typing import Callable, Optional
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 from . import _kernels as K
 from ._sparse2 import sparse_upgma
@@ -181,9 +179,8 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
     prog(3, 6, "neighbours")
 
     t0 = time.perf_counter()
-    g = coo_matrix((np.ones(len(ii), np.int8), (ii, jj)), shape=(m, m))
-    ncomp, comp_p = connected_components(g, directed=False)
-    del g
+    ncomp, comp_p = K.components_nb(m, np.asarray(ii, np.int64), np.asarray(jj, np.int64))
+    ncomp = int(ncomp)
     comp_states = np.bincount(comp_p, weights=W, minlength=ncomp).astype(np.int64)
     state_point = leaf[inv]
     state_comp = comp_p[state_point]
