@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--start", type=_date, default=dt.date(2024, 1, 1), help="first date (YYYY-MM-DD)")
     s.add_argument("--seed", type=int, default=0)
     s.add_argument("--rows", type=_positive_int, default=None, help="approximate total rows (sizes the drives)")
+    s.add_argument("--engine", choices=["builtin", "sumo"], default="builtin",
+                   help="builtin simulator, or Eclipse SUMO on a road network (pip install 'curation[sumo]')")
+    s.add_argument("--net", type=Path, default=None, help="with --engine sumo: a SUMO .net.xml (default: a generated grid)")
+    s.add_argument("--hours-per-day", type=float, default=1.0, help="with --engine sumo: simulated hours per day")
     s.set_defaults(handler=cmd_synth)
 
     s = sub.add_parser("import", parents=[common], help="turn nuScenes or SUMO output into drive logs")
@@ -183,6 +187,8 @@ def cmd_synth(args: argparse.Namespace) -> dict[str, Any]:
     from curation.progress import rich_progress
     from curation.synth import SynthConfig, synthesize
 
+    if args.engine == "sumo":
+        return _synth_sumo(args)
     try:
         cfg = SynthConfig(vehicles=args.vehicles, days=args.days, start=args.start, seed=args.seed,
                           rows_target=args.rows)
@@ -230,6 +236,24 @@ def cmd_import_sumo(args: argparse.Namespace) -> dict[str, Any]:
     with rich_progress(not args.quiet) as progress:
         s = import_sumo(args.fcd, args.lake, vehicle_prefix=args.prefix, progress=progress, gap_s=args.gap_s, **kw)
     return _import_summary(args, s)
+
+
+def _synth_sumo(args: argparse.Namespace) -> dict[str, Any]:
+    import tempfile
+
+    from curation.progress import rich_progress
+    from curation.synth.sumo_engine import example_network, simulate_sumo
+
+    if args.rows is not None:
+        raise _usage("--rows applies to the builtin engine; with --engine sumo use --vehicles and --hours-per-day")
+    with tempfile.TemporaryDirectory(prefix="curation-sumo-") as tmp:
+        net = args.net or example_network(Path(tmp) / "grid.net.xml", seed=args.seed)
+        with rich_progress(not args.quiet) as progress:
+            s = simulate_sumo(args.lake, net, vehicles=args.vehicles, days=args.days, start=args.start,
+                              seed=args.seed, hours_per_day=args.hours_per_day, progress=progress)
+    _say(args, f"simulated with SUMO on {net if args.net else 'a generated grid'}: {s.rows:,} rows in {s.logs:,} logs "
+               f"over {len(s.dates)} day(s) ({s.seconds:.1f} s)")
+    return s.to_dict()
 
 
 def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
