@@ -495,7 +495,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from curation.logs import configure
 
-    level = logging.DEBUG if args.debug else logging.INFO if (args.verbose or args.log_json) else logging.WARNING
+    # the nightly job logs its milestones by default (schedulers keep them); other commands on -v
+    chatty = args.verbose or args.log_json or args.command == "nightly"
+    level = logging.DEBUG if args.debug else logging.INFO if chatty else logging.WARNING
     configure(level, json_lines=args.log_json)
     handler: Handler = args.handler
     try:

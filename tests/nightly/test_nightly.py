@@ -195,3 +195,26 @@ def test_nightly_end_to_end_with_broken_input(logs: Path, tmp_path: Path) -> Non
     counts = json.loads(runs[-1]["counts"])
     assert counts["rows_quarantined"]["non_finite_pose"] == 10
     assert counts["files_skipped"]["missing_columns"] == 1
+
+
+@pytest.mark.parametrize("after_s", [1.5, 4.0], ids=["early", "late"])
+def test_killed_at_an_arbitrary_moment_is_finished_by_the_rerun(logs: Path, tmp_path: Path, after_s: float) -> None:
+    """SIGKILL at a moment not chosen by the code (wherever the run happens to be)."""
+    import signal
+    import time
+
+    ref = copy_lake(logs, tmp_path / "ref")
+    run_nightly(ref, config=CFG)
+    lake = copy_lake(logs, tmp_path / "lake")
+    cfg = tmp_path / "n.toml"
+    cfg.write_text("[select]\nbudget = 300\nalpha = 0.5\nbeta = 0.4\nseed = 3\n")
+    proc = subprocess.Popen([sys.executable, "-m", "curation.cli", "nightly", "--lake", str(lake), "--config",
+                             str(cfg), "-q"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    time.sleep(after_s)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    run_nightly(lake, config=CFG)
+    got, want = snapshot(lake), snapshot(ref)
+    assert got["states"].equals(want["states"])
+    assert got["clusters"].equals(want["clusters"])
+    assert got["selections"] == want["selections"]
