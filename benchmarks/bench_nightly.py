@@ -13,13 +13,12 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import json
-import os
-import platform
 import resource
 import shutil
-import subprocess
 import time
 from pathlib import Path
+
+from _machine import commit, machine
 
 from curation.lake import Lake
 from curation.nightly import load_config, run_nightly
@@ -57,19 +56,11 @@ def main() -> None:
                         + ", ".join(f"{k} {v:.1f}" for k, v in tm.items() if k != "total_s") + " |")
     c = json.loads(runs["cluster"]["counts"]) if "cluster" in runs else {}
     st = json.loads(runs["states"]["counts"]) if "states" in runs else {}
-    model = "?"
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "?")
-    except OSError:
-        pass
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     lines = [
         "# One night on a 1M-state lake",
         "",
         f"- command: `python benchmarks/bench_nightly.py --rows {args.rows} --config {args.config}`",
-        f"- date: {dt.date.today().isoformat()}, commit {commit}; machine: {model}, {os.cpu_count()} logical CPUs, "
-        f"Python {platform.python_version()}",
+        f"- date: {dt.date.today().isoformat()}, commit {commit()}; machine: {machine()}",
         f"- lake: {st.get('rows_read', 0):,} raw rows, {st.get('states', 0):,} trajectory-states, "
         f"{st.get('logs', 0):,} logs, {st.get('dates', 0)} date partitions (cold start: nothing labeled yet)",
         f"- config: `{args.config}` (τ = {cfg.cluster.tau}, budget {cfg.select.budget}, α = {cfg.select.alpha}, "

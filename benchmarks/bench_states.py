@@ -20,32 +20,20 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import os
-import platform
 import shutil
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import duckdb
 
+from _machine import commit, machine
+
 from curation.states import run_states
 from curation.states.build import build_states
 from curation.states.discover import discover, inspect_file
 from curation.synth import SynthConfig, synthesize
-
-
-def machine() -> str:
-    model = "?"
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "?")
-    except OSError:
-        pass
-    mem = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    return f"{model}, {os.cpu_count()} logical CPUs, {mem:.0f} GiB RAM, Python {platform.python_version()}"
 
 
 def main() -> None:
@@ -93,12 +81,11 @@ def main() -> None:
               file=sys.stderr)
 
     med = {k: statistics.median(v) for k, v in res.items()}
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     lines = [
         "# Trajectory-state building: throughput",
         "",
         f"- command: `python benchmarks/bench_states.py --rows {args.rows} --repeats {args.repeats}`",
-        f"- date: {dt.date.today().isoformat()}, commit {commit or '?'}",
+        f"- date: {dt.date.today().isoformat()}, commit {commit()}",
         f"- machine: {machine()}; DuckDB {duckdb.__version__}",
         f"- lake: {n_rows:,} raw rows in {len(files)} files (simulated fleet, `curation.synth`), "
         f"{n_states:,} trajectory-states",

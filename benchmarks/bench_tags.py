@@ -15,27 +15,17 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import os
-import platform
 import statistics
 import time
 from pathlib import Path
 
 import numpy as np
 
+from _machine import machine
+
 from curation.cluster.distance import pairwise
 from curation.cluster.testing import generate_states
 from curation.tag import TYPICALITY_K, compute_tags, typicality
-
-
-def machine() -> str:
-    model = "?"
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next((ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name")), "?")
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} logical CPUs, Python {platform.python_version()}"
 
 
 def fake_clusters(z: np.ndarray, cell_m: float = 6.0) -> np.ndarray:
