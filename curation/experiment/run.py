@@ -78,7 +78,7 @@ class ExperimentResult:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-# ---- worker side (globals so that forked workers share the arrays) ---------------------------
+# ---- worker side (globals set once per worker process by the pool initializer) -----------------
 _TRAIN: StateArrays | None = None
 _TEST: StateArrays | None = None
 _SINGLE: np.ndarray | None = None
@@ -190,8 +190,9 @@ def run_experiment(
             if progress is not None:
                 progress(i + 1, len(jobs), "experiment")
     else:
-        _setup(train, test, cfg)  # inherited by the forked workers
-        with mp.get_context("fork").Pool(workers) as pool:
+        # spawned, not forked: a fork of a process whose DuckDB, numba or torch thread pools are
+        # running can deadlock in the child; the arrays are sent once to each worker
+        with mp.get_context("spawn").Pool(workers, initializer=_setup, initargs=(train, test, cfg)) as pool:
             for i, r in enumerate(pool.imap_unordered(_run_job, jobs)):
                 rows += r
                 if progress is not None:
