@@ -93,3 +93,27 @@ def sim_lake(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def day(s: str) -> dt.date:
     return dt.date.fromisoformat(s)
+
+
+@pytest.fixture(scope="session")
+def tagged_lake_src(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small clustered and tagged lake (≈ 6.5k states), built once per test session."""
+    from curation.cluster.stage import run_cluster
+    from curation.states import run_states
+    from curation.synth import SynthConfig, synthesize
+
+    root = tmp_path_factory.mktemp("tagged") / "lake"
+    synthesize(root, SynthConfig(vehicles=2, days=2, seed=5, rows_target=60_000))
+    run_states(root)
+    run_cluster(root)
+    return root
+
+
+@pytest.fixture
+def tagged_lake(tagged_lake_src: Path, tmp_path: Path) -> Path:
+    """A private copy of the tables of ``tagged_lake_src`` (tests may write to it)."""
+    import shutil
+
+    dst = tmp_path / "lake"
+    shutil.copytree(tagged_lake_src / "tables", dst / "tables")
+    return dst
