@@ -22,3 +22,14 @@ def machine() -> str:
 def commit() -> str:
     out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     return out or "?"
+
+
+def emit(lines: list[str], out: "os.PathLike[str] | None") -> None:
+    """Print the markdown result and, with ``--out``, write it to that file too."""
+    from pathlib import Path
+
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(text)

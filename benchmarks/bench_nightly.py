@@ -18,7 +18,7 @@ import shutil
 import time
 from pathlib import Path
 
-from _machine import commit, machine
+from _machine import commit, emit, machine
 
 from curation.lake import Lake
 from curation.nightly import load_config, run_nightly
@@ -75,10 +75,7 @@ def main() -> None:
         f"{c.get('largest_cluster', 0):,}); states whose cluster is exact: {c.get('exact_states', 0):,}; "
         f"selected: {s.steps.get('select', {}).get('selected', 0):,}.",
     ]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    emit(lines, args.out)
 
 
 if __name__ == "__main__":

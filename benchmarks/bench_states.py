@@ -28,7 +28,7 @@ from pathlib import Path
 
 import duckdb
 
-from _machine import commit, machine
+from _machine import commit, emit, machine
 
 from curation.states import run_states
 from curation.states.build import build_states
@@ -105,11 +105,7 @@ def main() -> None:
         f"All repeats (s): scan {', '.join(f'{x:.3f}' for x in res['scan_agg'])}; "
         f"build {', '.join(f'{x:.3f}' for x in res['build'])}.",
     ]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+    emit(lines, args.out)
 
 
 if __name__ == "__main__":

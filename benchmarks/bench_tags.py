@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from _machine import machine
+from _machine import emit, machine
 
 from curation.cluster.distance import pairwise
 from curation.cluster.testing import generate_states
@@ -131,10 +131,7 @@ def main() -> None:
     ]
     if args.end_to_end:
         lines += ["", end_to_end(z, ids, labeled)]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        args.out.write_text(text)
+    emit(lines, args.out)
 
 
 if __name__ == "__main__":

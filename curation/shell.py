@@ -40,13 +40,18 @@ def connect_lake(lake_dir: str | Path) -> tuple[duckdb.DuckDBPyConnection, list[
             con.register(name, t.to_pyarrow_dataset())
         names.append(name)
     views = sqlfiles.sql_dir() / "views"
-    if views.is_dir():
-        for f in sorted(views.glob("*.sql")):
+    pending = sorted(views.glob("*.sql")) if views.is_dir() else []
+    while pending:  # views may build on views: create them in dependency order
+        failed = []
+        for f in pending:
             try:
                 con.execute(f"CREATE TEMP VIEW {sqlfiles.quote_ident(f.stem)} AS " + f.read_text())
                 names.append(f.stem)
             except duckdb.Error:
-                continue  # a view over a table this lake does not have yet
+                failed.append(f)
+        if len(failed) == len(pending):
+            break  # what is left cannot bind on this lake
+        pending = failed
     return con, names
 
 

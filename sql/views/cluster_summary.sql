@@ -2,22 +2,18 @@
 -- question: what does each cluster look like — how big, how much of it is labeled, which state
 --           represents it, and when was it first and last seen?
 -- grain: one row per active cluster
--- inputs: clusters, trajectory_states, labels (needs the labels table; see
---         novel_states_by_date_vehicle)
+-- inputs: clusters, state_labels (trajectory_states, labels)
 -- parameters: none
-WITH labeled AS (
-    SELECT DISTINCT state_id FROM labels
-), members AS (
+WITH members AS (
     SELECT
-        t.cluster_id,
+        cluster_id,
         count(*)                                   AS states,
-        count(l.state_id)                          AS n_labeled,
-        min(t.date)                                AS first_date,
-        max(t.date)                                AS last_date
-    FROM trajectory_states AS t
-    LEFT JOIN labeled AS l USING (state_id)
-    WHERE t.cluster_id IS NOT NULL
-    GROUP BY t.cluster_id
+        count(*) FILTER (WHERE labeled)            AS n_labeled,
+        min(date)                                  AS first_date,
+        max(date)                                  AS last_date
+    FROM state_labels
+    WHERE cluster_id IS NOT NULL
+    GROUP BY cluster_id
 )
 SELECT
     c.cluster_id,

@@ -2,18 +2,15 @@
 -- question: which part of the behaviour space do the labels cover — small clusters and singletons
 --           (the rare behaviour) or the big, common ones?
 -- grain: one row per cluster size bucket (1, 2-4, 5-19, 20-99, 100+)
--- inputs: trajectory_states, labels (needs the labels table; see novel_states_by_date_vehicle)
+-- inputs: state_labels (trajectory_states, labels)
 -- parameters: none
 -- cluster_share: clusters with at least one labeled member / clusters; state_share: labeled
 -- states / states. Sizes are counted over trajectory_states (labeled and unlabeled members).
-WITH labeled AS (
-    SELECT DISTINCT state_id FROM labels
-), c AS (
-    SELECT t.cluster_id, count(*) AS size, count(l.state_id) AS n_labeled
-    FROM trajectory_states AS t
-    LEFT JOIN labeled AS l USING (state_id)
-    WHERE t.cluster_id IS NOT NULL
-    GROUP BY t.cluster_id
+WITH c AS (
+    SELECT cluster_id, count(*) AS size, count(*) FILTER (WHERE labeled) AS n_labeled
+    FROM state_labels
+    WHERE cluster_id IS NOT NULL
+    GROUP BY cluster_id
 ), b AS (
     SELECT
         *,

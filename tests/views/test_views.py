@@ -15,7 +15,7 @@ T0 = 1_704_067_200_000_000
 S = 1_000_000
 D1, D2 = dt.date(2024, 1, 1), dt.date(2024, 1, 2)
 VIEWS = ["cluster_summary", "labeled_coverage", "novel_states_by_date_vehicle", "novelty_over_time",
-         "selections_per_run"]
+         "selections_per_run", "state_labels"]
 
 
 def sid(log: str, t: int) -> str:
@@ -67,7 +67,19 @@ def rows(root: Path, view: str) -> list[dict]:
 
 def test_all_views_register(views_lake: Path):
     _, names = connect_lake(views_lake)
-    assert [n for n in names if n in VIEWS] == VIEWS
+    assert sorted(n for n in names if n in VIEWS) == VIEWS
+
+
+def test_state_labels_is_the_one_novelty_rule(views_lake: Path):
+    """The base view agrees, state by state, with the novel counts the other views report."""
+    con, _ = connect_lake(views_lake)
+    per_day = con.sql("SELECT date, sum(novel_states) FROM novel_states_by_date_vehicle GROUP BY date "
+                      "ORDER BY date").fetchall()
+    base = con.sql("SELECT date, count(*) FILTER (WHERE is_novel) FROM state_labels GROUP BY date "
+                   "ORDER BY date").fetchall()
+    assert per_day == base
+    unclustered = con.sql("SELECT count(*) FROM state_labels WHERE cluster_id IS NULL AND is_novel IS NOT NULL")
+    assert unclustered.fetchall() == [(0,)]
 
 
 def test_novel_states_by_date_vehicle(views_lake: Path):
