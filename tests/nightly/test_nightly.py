@@ -44,6 +44,23 @@ def snapshot(lake: Path) -> dict[str, object]:
     return {"states": st, "clusters": cl, "selections": sel}
 
 
+def reference_and_copy(logs: Path, tmp_path: Path) -> tuple[Path, Path, Path]:
+    """An uninterrupted night on one copy of the logs, a second copy for the interrupted one, and the
+    config file (same as CFG) for the CLI."""
+    ref = copy_lake(logs, tmp_path / "ref")
+    run_nightly(ref, config=CFG)
+    cfg = tmp_path / "n.toml"
+    cfg.write_text("[select]\nbudget = 300\nalpha = 0.5\nbeta = 0.4\nseed = 3\n")
+    return ref, copy_lake(logs, tmp_path / "lake"), cfg
+
+
+def assert_same_tables(lake: Path, ref: Path) -> None:
+    got, want = snapshot(lake), snapshot(ref)
+    assert got["states"].equals(want["states"])
+    assert got["clusters"].equals(want["clusters"])
+    assert got["selections"] == want["selections"]
+
+
 def test_exit_codes_and_idempotence(logs: Path, tmp_path: Path) -> None:
     lake = copy_lake(logs, tmp_path / "lake")
     first = run_nightly(lake, config=CFG)
@@ -110,11 +127,7 @@ def test_config_validation(tmp_path: Path) -> None:
 @pytest.mark.parametrize("point", ["states.committed", "cluster.tags_committed", "nightly.before_select",
                                    "select.committed"])
 def test_killed_run_is_finished_by_the_rerun(logs: Path, tmp_path: Path, point: str) -> None:
-    ref = copy_lake(logs, tmp_path / "ref")
-    run_nightly(ref, config=CFG)
-    lake = copy_lake(logs, tmp_path / "lake")
-    cfg = tmp_path / "n.toml"
-    cfg.write_text("[select]\nbudget = 300\nalpha = 0.5\nbeta = 0.4\nseed = 3\n")
+    ref, lake, cfg = reference_and_copy(logs, tmp_path)
     env = dict(os.environ, CURATION_FAILPOINT=point)
     r = subprocess.run([sys.executable, "-m", "curation.cli", "nightly", "--lake", str(lake), "--config", str(cfg),
                         "-q"], env=env, capture_output=True, text=True)
@@ -125,10 +138,7 @@ def test_killed_run_is_finished_by_the_rerun(logs: Path, tmp_path: Path, point: 
             Lake(lake).read(t)
     rerun = run_nightly(lake, config=CFG)  # the stale lock of the killed run is taken over
     assert rerun.exit_code in (EXIT_OK, EXIT_NOTHING_NEW)
-    got, want = snapshot(lake), snapshot(ref)
-    assert got["states"].equals(want["states"])
-    assert got["clusters"].equals(want["clusters"])
-    assert got["selections"] == want["selections"]
+    assert_same_tables(lake, ref)
 
 
 def test_readers_only_see_complete_versions_during_a_run(logs: Path, tmp_path: Path) -> None:
@@ -203,18 +213,11 @@ def test_killed_at_an_arbitrary_moment_is_finished_by_the_rerun(logs: Path, tmp_
     import signal
     import time
 
-    ref = copy_lake(logs, tmp_path / "ref")
-    run_nightly(ref, config=CFG)
-    lake = copy_lake(logs, tmp_path / "lake")
-    cfg = tmp_path / "n.toml"
-    cfg.write_text("[select]\nbudget = 300\nalpha = 0.5\nbeta = 0.4\nseed = 3\n")
+    ref, lake, cfg = reference_and_copy(logs, tmp_path)
     proc = subprocess.Popen([sys.executable, "-m", "curation.cli", "nightly", "--lake", str(lake), "--config",
                              str(cfg), "-q"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     time.sleep(after_s)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     run_nightly(lake, config=CFG)
-    got, want = snapshot(lake), snapshot(ref)
-    assert got["states"].equals(want["states"])
-    assert got["clusters"].equals(want["clusters"])
-    assert got["selections"] == want["selections"]
+    assert_same_tables(lake, ref)
