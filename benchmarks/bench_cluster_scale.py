@@ -53,6 +53,12 @@ def run_case(a):
             out["ari_vs_scratch"] = float(adjusted_rand_score(full.labels, st2.labels))
             out["singleton_agree_vs_scratch"] = float((s1 == s2).mean())
             out["ids_kept_share"] = float((st2.ids[: a.n] == st.ids).mean())
+            if a.perturb > 0:
+                # the yardstick: a from-scratch run on the same states moved by N(0, perturb²)
+                zp = z + np.random.default_rng(1000).normal(0.0, a.perturb, z.shape)
+                fp = cluster(zp, 10.0, cfg)
+                out["perturb_m"] = a.perturb
+                out["ari_scratch_vs_perturbed_scratch"] = float(adjusted_rand_score(full.labels, fp.labels))
     out["peak_rss_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     print(json.dumps(out, default=float), flush=True)
 
@@ -64,6 +70,9 @@ def main():
     ap.add_argument("--add", type=int, default=100_000)
     ap.add_argument("--seed", type=int, default=21)
     ap.add_argument("--compare", action="store_true", help="also run from scratch on the union and compare")
+    ap.add_argument("--perturb", type=float, default=0.0,
+                    help="with --compare: also compare the from-scratch run with one on the states moved by "
+                         "N(0, perturb²) (metres), the spread that noise alone causes")
     ap.add_argument("--out", default=".bench/cluster_scale.jsonl")
     a = ap.parse_args()
     if a.case != "all":

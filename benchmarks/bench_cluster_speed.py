@@ -5,6 +5,9 @@ median of per-round ratios are reported).
   PYTHONPATH=. python benchmarks/bench_cluster_speed.py --n 20000 --seed 11 --rounds 5
 
 Reference = condensed matrix (numba, both cores) + fastcluster average linkage + fcluster.
+Settings: ``default`` = the job's configuration (exact mode below 50k states: components up to 12k
+states through the reference, larger ones through the exact sparse UPGMA); ``exact`` = every
+component above 500 states through the sparse UPGMA; ``scale-S`` = scale mode forced on.
 """
 from __future__ import annotations
 
@@ -12,8 +15,6 @@ import argparse
 import json
 import statistics
 import time
-
-import numpy as np
 
 from curation.cluster.engine import ClusterConfig, cluster
 from curation.cluster.testing import generate_states
@@ -28,7 +29,8 @@ def main():
     ap.add_argument("--scale-snap", type=float, default=0.1)
     a = ap.parse_args()
     z = generate_states(a.n, seed=a.seed)
-    cfgs = {"exact": ClusterConfig(exact_max_states=500),
+    cfgs = {"default": ClusterConfig(),   # what `curation cluster` runs on a lake of this size
+            "exact": ClusterConfig(exact_max_states=500),
             f"scale-{a.scale_snap:g}": ClusterConfig(exact_max_states=500, scale_above=0, scale_snap_fraction=a.scale_snap)}
     for c in cfgs.values():
         cluster(generate_states(3000, seed=1), 10.0, c)      # JIT warm-up

@@ -5,26 +5,35 @@ scan of the same columns, measured in the same run.
     python benchmarks/bench_states.py --rows 2000000 --repeats 3
     python benchmarks/bench_states.py --out docs/benchmarks/states.md
 
-The lake is generated once under ``.bench/`` (reused when it exists). Timed, alternating, per repeat:
+The lake is generated once under ``.bench/`` (reused when it exists). Timed, one after the other, per
+repeat:
 
 * ``scan (aggregate)``: ``SELECT count(*), sum(x), sum(y), sum(yaw), sum(timestamp_us), min(log_id)``
   over the same files: reads and decodes the five contract columns, produces nothing;
 * ``scan (to Arrow)``: ``SELECT log_id, timestamp_us, x, y, yaw`` materialised as an Arrow table;
-* ``build``: ``curation.states.build_states`` (all checks, interpolation, keyframes, Arrow output);
+* ``scan (all columns, to Arrow)``: every column of the files (what the build reads), as Arrow;
+* ``build``: ``curation.states.build_states`` (all checks, interpolation, keyframes, Arrow output),
+  default engine (DuckDB scan + numba passes);
+* ``build, SQL engine``: the same with ``engine='sql'`` (every step in DuckDB, the previous default);
 * ``run``: ``curation.states.run_states`` on a fresh copy of the table folder (build + Delta commits).
 
-Medians are reported; the ratio build / scan is computed per repeat, then its median taken.
+Medians are reported, with the CPU seconds of this process (all threads) next to the wall time; the
+ratios are computed per repeat, then their median taken. The machine may be shared: the 1-minute
+load average is recorded before every repeat.
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
+import os
 import shutil
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import duckdb
 
@@ -36,11 +45,19 @@ from curation.states.discover import discover, inspect_file
 from curation.synth import SynthConfig, synthesize
 
 
+def timed(fn: Callable[[], Any]) -> tuple[float, float, Any]:
+    """(wall s, CPU s of this process, result) of one call."""
+    w, c = time.perf_counter(), time.process_time()
+    out = fn()
+    return time.perf_counter() - w, time.process_time() - c, out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--rows", type=int, default=5_200_000, help="approximate raw rows of the lake")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--dir", type=Path, default=Path(".bench"))
+    ap.add_argument("--no-sql", action="store_true", help="skip the SQL engine (the slow reference)")
     ap.add_argument("--out", type=Path, default=None, help="write the markdown result here")
     args = ap.parse_args()
 
@@ -57,53 +74,86 @@ def main() -> None:
     scan_agg = ("SELECT count(*), sum(x), sum(y), sum(yaw), sum(timestamp_us), min(log_id) "
                 "FROM read_parquet(getvariable('files'))")
     scan_arrow = "SELECT log_id, timestamp_us, x, y, yaw FROM read_parquet(getvariable('files'))"
+    scan_all = "SELECT * FROM read_parquet(getvariable('files'), union_by_name = true)"
     n_rows = con.sql("SELECT count(*) FROM read_parquet(getvariable('files'))").fetchall()[0][0]
+    n_cols = len(con.sql(scan_all + " LIMIT 0").columns)
 
-    res: dict[str, list[float]] = {"scan_agg": [], "scan_arrow": [], "build": [], "run": []}
-    ratio_agg, ratio_arrow = [], []
-    steps: dict[str, list[float]] = {}
+    steps: dict[str, Callable[[], Any]] = {
+        "scan_agg": lambda: con.sql(scan_agg).fetchall(),
+        "scan_arrow": lambda: con.sql(scan_arrow).to_arrow_table(),
+        "scan_all": lambda: con.sql(scan_all).to_arrow_table(),
+        "build": lambda: build_states(files),
+    }
+    if not args.no_sql:
+        steps["build_sql"] = lambda: build_states(files, engine="sql")
+
+    steps["run"] = lambda: run_states(lake)  # on an empty table folder (removed before, untimed)
+    wall: dict[str, list[float]] = {k: [] for k in steps}
+    cpu: dict[str, list[float]] = {k: [] for k in steps}
+    ratios: dict[str, list[float]] = {}
+    build_steps: dict[str, list[float]] = {}
+    loads: list[float] = []
     n_states = 0
-    build_states(files)  # warm the OS page cache and DuckDB
+    build_states(files)  # warm the OS page cache, DuckDB and the compiled kernels
     for i in range(args.repeats):
-        t = time.perf_counter(); con.sql(scan_agg).fetchall(); a = time.perf_counter() - t
-        t = time.perf_counter(); con.sql(scan_arrow).to_arrow_table(); b = time.perf_counter() - t
-        t = time.perf_counter(); r = build_states(files); c = time.perf_counter() - t
-        n_states = r.states.num_rows
-        shutil.rmtree(lake / "tables", ignore_errors=True)
-        t = time.perf_counter(); run_states(lake); d = time.perf_counter() - t
-        for k, v in zip(res, (a, b, c, d), strict=True):
-            res[k].append(v)
-        ratio_agg.append(c / a)
-        ratio_arrow.append(c / b)
-        for k, v in r.timings.items():
-            steps.setdefault(k, []).append(v)
-        print(f"repeat {i + 1}: scan {a:.3f} s, scan→arrow {b:.3f} s, build {c:.3f} s, run {d:.3f} s",
-              file=sys.stderr)
+        loads.append(os.getloadavg()[0])
+        for k, fn in steps.items():
+            if k == "run":
+                shutil.rmtree(lake / "tables", ignore_errors=True)
+            w, c, out = timed(fn)
+            wall[k].append(w)
+            cpu[k].append(c)
+            if k == "build":
+                n_states = out.states.num_rows
+                for s, v in out.timings.items():
+                    build_steps.setdefault(s, []).append(v)
+        for base in ("scan_agg", "scan_arrow", "scan_all"):
+            ratios.setdefault(base, []).append(wall["build"][-1] / wall[base][-1])
+        if "build_sql" in wall:
+            ratios.setdefault("sql_over_build", []).append(wall["build_sql"][-1] / wall["build"][-1])
+        print(f"repeat {i + 1} (load {loads[-1]:.2f}): "
+              + ", ".join(f"{k} {wall[k][-1]:.3f} s" for k in steps), file=sys.stderr)
 
-    med = {k: statistics.median(v) for k, v in res.items()}
+    med = {k: statistics.median(v) for k, v in wall.items()}
+    med_cpu = {k: statistics.median(v) for k, v in cpu.items()}
+    rm = {k: statistics.median(v) for k, v in ratios.items()}
+    labels = {
+        "scan_agg": "plain scan, aggregate (5 columns decoded)",
+        "scan_arrow": "plain scan, to Arrow (5 columns)",
+        "scan_all": f"plain scan, to Arrow (all {n_cols} columns the build reads)",
+        "build": "**build states** (`build_states`, DuckDB scan + numba passes)",
+        "build_sql": "build states, SQL engine (`engine='sql'`, the previous default)",
+        "run": "states run incl. Delta commits (`run_states`)",
+    }
+    cmd = f"python benchmarks/bench_states.py --rows {args.rows} --repeats {args.repeats}"
     lines = [
         "# Trajectory-state building: throughput",
         "",
-        f"- command: `python benchmarks/bench_states.py --rows {args.rows} --repeats {args.repeats}`",
+        f"- command: `{cmd}{' --no-sql' if args.no_sql else ''}`",
         f"- date: {dt.date.today().isoformat()}, commit {commit()}",
         f"- machine: {machine()}; DuckDB {duckdb.__version__}",
+        f"- 1-minute load average before each repeat: {', '.join(f'{x:.2f}' for x in loads)}",
         f"- lake: {n_rows:,} raw rows in {len(files)} files (simulated fleet, `curation.synth`), "
         f"{n_states:,} trajectory-states",
         "",
-        "| step | median s | raw rows/s |",
-        "|---|---:|---:|",
-        f"| plain scan, aggregate (5 columns decoded) | {med['scan_agg']:.3f} | {n_rows / med['scan_agg'] / 1e6:.1f} M |",
-        f"| plain scan, to Arrow (5 columns) | {med['scan_arrow']:.3f} | {n_rows / med['scan_arrow'] / 1e6:.1f} M |",
-        f"| **build states** (`build_states`) | {med['build']:.3f} | **{n_rows / med['build'] / 1e6:.1f} M** |",
-        f"| states run incl. Delta commits (`run_states`) | {med['run']:.3f} | {n_rows / med['run'] / 1e6:.1f} M |",
+        "| step | median wall s | median CPU s | raw rows/s (wall) |",
+        "|---|---:|---:|---:|",
+    ]
+    for k in steps:
+        rate = f"{n_rows / med[k] / 1e6:.1f} M"
+        lines.append(f"| {labels[k]} | {med[k]:.3f} | {med_cpu[k]:.3f} | "
+                     + (f"**{rate}**" if k == "build" else rate) + " |")
+    lines += [
         "",
-        f"Build / plain scan (median of per-repeat ratios): **{statistics.median(ratio_agg):.1f}×** the aggregate "
-        f"scan, **{statistics.median(ratio_arrow):.1f}×** the scan to Arrow.",
+        "Build / plain scan (median of per-repeat wall-time ratios): "
+        f"**{rm['scan_agg']:.1f}×** the aggregate scan, **{rm['scan_arrow']:.1f}×** the scan to Arrow, "
+        f"**{rm['scan_all']:.1f}×** the scan of all columns to Arrow."
+        + (f" SQL engine / default engine: **{rm['sql_over_build']:.1f}×**." if "sql_over_build" in rm else ""),
         "",
-        "Build steps (median s): " + ", ".join(f"{k} {statistics.median(v):.3f}" for k, v in steps.items()),
+        "Build steps (median s, per file group; the groups run in parallel): "
+        + ", ".join(f"{k} {statistics.median(v):.3f}" for k, v in build_steps.items()),
         "",
-        f"All repeats (s): scan {', '.join(f'{x:.3f}' for x in res['scan_agg'])}; "
-        f"build {', '.join(f'{x:.3f}' for x in res['build'])}.",
+        "All repeats (wall s): " + "; ".join(f"{k} {', '.join(f'{x:.3f}' for x in wall[k])}" for k in steps) + ".",
     ]
     emit(lines, args.out)
 

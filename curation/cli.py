@@ -32,6 +32,23 @@ def _date(value: str) -> dt.date:
         raise argparse.ArgumentTypeError(f"not a date (YYYY-MM-DD): {value!r}") from None
 
 
+def _location(value: str) -> Any:
+    """A path, or the URL of an object-store location (``s3://bucket/prefix``), kept as text."""
+    from curation.lake import location
+
+    try:
+        return location(value)
+    except CurationError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _storage_option(value: str) -> tuple[str, str]:
+    key, sep, val = value.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"a storage option is KEY=VALUE, got {value!r}")
+    return key.strip(), val
+
+
 def _positive_int(value: str) -> int:
     try:
         n = int(value)
@@ -49,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("-q", "--quiet", action="store_true", help="no progress bars or human summary")
     common.add_argument("-v", "--verbose", action="store_true", help="log stage milestones (counts, timings)")
     common.add_argument("--log-json", action="store_true", help="log as JSON lines (with the run id) on stderr")
+    common.add_argument("--storage-option", type=_storage_option, action="append", dest="storage_options",
+                        metavar="KEY=VALUE", help="object-store setting for an s3://, gs://, … lake, in deltalake's "
+                        "spelling (e.g. AWS_ENDPOINT_URL=http://localhost:9000); repeatable; completes the environment")
 
     p = argparse.ArgumentParser(
         prog="curation",
@@ -58,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("synth", parents=[common], help="generate a simulated fleet's drive logs")
-    s.add_argument("--lake", required=True, type=Path, help="lake folder (drive_logs/ is written there)")
+    s.add_argument("--lake", required=True, type=_location,
+                   help="lake folder or URL (s3://bucket/prefix; drive_logs/ is written there)")
     s.add_argument("--vehicles", type=_positive_int, default=8)
     s.add_argument("--days", type=_positive_int, default=1)
     s.add_argument("--start", type=_date, default=dt.date(2024, 1, 1), help="first date (YYYY-MM-DD)")
@@ -75,21 +96,21 @@ def build_parser() -> argparse.ArgumentParser:
     n = isub.add_parser("nuscenes", parents=[common], help="nuScenes ego poses (+ CAN bus) → one log per scene")
     n.add_argument("--dataroot", required=True, type=Path)
     n.add_argument("--version", default="v1.0-trainval")
-    n.add_argument("--lake", required=True, type=Path)
+    n.add_argument("--lake", required=True, type=_location)
     n.add_argument("--scenes", nargs="+", default=None, help="scene names, tokens or numbers (default: all)")
     n.add_argument("--no-can", action="store_true", help="ignore the CAN bus expansion")
     n.add_argument("--splits", type=Path, default=None, help="JSON: split name -> scene names")
     n.set_defaults(handler=cmd_import_nuscenes)
     u = isub.add_parser("sumo", parents=[common], help="SUMO floating-car data (XML or CSV) → one log per vehicle trip")
     u.add_argument("--fcd", required=True, type=Path)
-    u.add_argument("--lake", required=True, type=Path)
+    u.add_argument("--lake", required=True, type=_location)
     u.add_argument("--start", default=None, help="UTC time of simulation t=0 (ISO; default 2024-01-01T00:00:00Z)")
     u.add_argument("--prefix", default="", help="prefix for log ids")
     u.add_argument("--gap-s", type=float, default=5.0, help="a gap longer than this starts a new log")
     u.set_defaults(handler=cmd_import_sumo)
 
     s = sub.add_parser("states", parents=[common], help="build trajectory-states from new partitions")
-    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--date", type=_date, action="append", dest="dates", metavar="YYYY-MM-DD",
                    help="(re)build exactly this date partition; repeatable. Default: new or rewritten ones")
     s.add_argument("--max-gap-s", type=float, default=None, help="longest gap interpolated across (default 0.5)")
@@ -100,22 +121,24 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(handler=cmd_states)
 
     s = sub.add_parser("cluster", parents=[common], help="cluster the trajectory-states (UPGMA cut at tau)")
-    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--tau", type=float, default=None, help="cophenetic cut distance (default 10)")
     s.add_argument("--full", action="store_true", help="rebuild from scratch instead of incrementally")
     s.add_argument("--k-a", type=float, default=None, help="weight of |Δ acceleration| (default 1/20)")
     s.add_argument("--k-v", type=float, default=None, help="weight of |Δ speed| (default 1/40)")
     s.add_argument("--k-h", type=float, default=None, help="weight of |Δ heading rate| (default 1)")
+    s.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="run the shards in this process (local) or as Ray tasks (ray; RAY_ADDRESS selects the cluster)")
     s.set_defaults(handler=cmd_cluster)
 
     s = sub.add_parser("tag", parents=[common], help="recompute the novelty tags (after labels changed)")
-    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--typicality", action="store_true",
                    help="also recompute typicality (it depends on the states only, and is computed by `cluster`)")
     s.set_defaults(handler=cmd_tag)
 
     s = sub.add_parser("select", parents=[common], help="select states to annotate under a budget (SPEC §6)")
-    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--budget", required=True, type=int, help="number of states to select (B)")
     s.add_argument("--alpha", required=True, type=float, help="share of the budget for novel data, in [0, 1]")
     s.add_argument("--beta", required=True, type=float, help="most a cluster gives per phase, share of its size, in (0, 1]")
@@ -125,34 +148,34 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("labels", parents=[common], help="record annotations that came back")
     lsub = s.add_subparsers(dest="labels_command", required=True, metavar="ACTION")
     a = lsub.add_parser("add", parents=[common], help="a manifest (or part of it) was annotated")
-    a.add_argument("--lake", required=True, type=Path)
-    a.add_argument("--manifest", required=True, type=Path, help="manifest folder or its manifest.parquet")
-    a.add_argument("--states", type=Path, default=None,
+    a.add_argument("--lake", required=True, type=_location)
+    a.add_argument("--manifest", required=True, type=_location, help="manifest folder or its manifest.parquet")
+    a.add_argument("--states", type=_location, default=None,
                    help="Parquet/CSV/JSONL of the state_ids returned (default: the whole manifest)")
     a.add_argument("--no-retag", action="store_true", help="do not recompute the novelty tags afterwards")
     a.set_defaults(handler=cmd_labels_add)
     i = lsub.add_parser("import", parents=[common], help="labels produced elsewhere (state ids or log windows)")
-    i.add_argument("--lake", required=True, type=Path)
-    i.add_argument("path", type=Path, help="Parquet/CSV with state_id, or log_id + start_us + end_us")
+    i.add_argument("--lake", required=True, type=_location)
+    i.add_argument("path", type=_location, help="Parquet/CSV with state_id, or log_id + start_us + end_us")
     i.add_argument("--no-retag", action="store_true", help="do not recompute the novelty tags afterwards")
     i.set_defaults(handler=cmd_labels_import)
 
     s = sub.add_parser("sql", parents=[common], help="query the lake's tables with DuckDB")
-    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--lake", required=True, type=_location)
     s.add_argument("query", nargs="?", help="one SQL query; without it, an interactive session")
     s.add_argument("--format", choices=["table", "csv", "json"], default="table")
     s.add_argument("--max-rows", type=int, default=40, help="rows shown in table format")
     s.set_defaults(handler=cmd_sql)
 
     s = sub.add_parser("nightly", parents=[common], help="the nightly job: states → cluster → tags → select")
-    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--date", type=_date, default=None, help="only consider this drive-log date partition")
     s.add_argument("--config", type=Path, default=None, help="TOML config (see jobs/nightly.toml)")
     s.set_defaults(handler=cmd_nightly)
 
     s = sub.add_parser("retrain", parents=[common], help="train the predictor on the labeled pool and evaluate it")
-    s.add_argument("--lake", required=True, type=Path)
-    s.add_argument("--manifest", type=Path, default=None, help="the manifest whose labels triggered this run")
+    s.add_argument("--lake", required=True, type=_location)
+    s.add_argument("--manifest", type=_location, default=None, help="the manifest whose labels triggered this run")
     s.add_argument("--command", default=None,
                    help="your own training command; placeholders {train_manifest}, {test_manifest}, {output_dir}")
     s.add_argument("--epochs", type=_positive_int, default=30)
@@ -160,21 +183,22 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(handler=cmd_retrain)
 
     s = sub.add_parser("experiment", parents=[common], help="active learning vs random at equal annotation cost")
-    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--quick", action="store_true", help="a reduced sweep that runs in a few minutes")
-    s.add_argument("--out", type=Path, default=None, help="output folder (default: <lake>/experiments/<run>)")
+    s.add_argument("--out", type=_location, default=None,
+                   help="local output folder (default: <lake>/experiments/<run>; required for a lake on object storage)")
     s.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     s.add_argument("--workers", type=_positive_int, default=2)
     s.set_defaults(handler=cmd_experiment)
 
     s = sub.add_parser("report", parents=[common], help="write the HTML report of a run")
-    s.add_argument("--lake", required=True, type=Path)
+    s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--run", default=None, help="run id (default: the latest run)")
-    s.add_argument("--out", type=Path, default=None, help="output file (default: <lake>/reports/<run>/report.html)")
+    s.add_argument("--out", type=_location, default=None, help="output file (default: <lake>/reports/<run>/report.html)")
     s.set_defaults(handler=cmd_report)
 
     s = sub.add_parser("demo", parents=[common], help="generate a demo lake and run the job on it")
-    s.add_argument("--lake", type=Path, default=Path("demo-lake"))
+    s.add_argument("--lake", type=_location, default=Path("demo-lake"))
     s.add_argument("--vehicles", type=_positive_int, default=8)
     s.add_argument("--days", type=_positive_int, default=2)
     s.add_argument("--seed", type=int, default=0)
@@ -197,7 +221,7 @@ def cmd_synth(args: argparse.Namespace) -> dict[str, Any]:
     with rich_progress(not args.quiet) as progress:
         s = synthesize(args.lake, cfg, progress=progress)
     out = {
-        "lake": str(args.lake.resolve()),
+        "lake": args.lake.url,
         "rows": s.rows,
         "logs": s.logs,
         "vehicles": s.vehicles,
@@ -206,12 +230,12 @@ def cmd_synth(args: argparse.Namespace) -> dict[str, Any]:
         "seconds": round(s.seconds, 3),
     }
     _say(args, f"wrote {s.rows:,} rows in {s.logs} logs of {s.vehicles} vehicles over {s.dates} day(s) "
-               f"to {args.lake / 'drive_logs'} ({s.files} files, {s.seconds:.1f} s)")
+               f"to {args.lake.drive_logs} ({s.files} files, {s.seconds:.1f} s)")
     return out
 
 
 def _import_summary(args: argparse.Namespace, s: Any) -> dict[str, Any]:
-    _say(args, f"imported {s.rows:,} rows in {s.logs:,} logs to {args.lake / 'drive_logs'} "
+    _say(args, f"imported {s.rows:,} rows in {s.logs:,} logs to {args.lake.drive_logs} "
                f"({s.files} files, {len(s.dates)} date(s), {s.seconds:.1f} s)")
     if s.skipped:
         _say(args, "skipped: " + ", ".join(f"{k}={v}" for k, v in s.skipped.items()))
@@ -280,7 +304,7 @@ def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
                  + "  (see the quarantine table)")
         if c.get("gaps"):
             _say(args, f"{c['gaps']} gap(s) longer than {cfg.max_gap_s} s ({c['gap_seconds']:.0f} s of log) not bridged")
-        _say(args, f"table: {Path(s.lake) / 'tables' / 'trajectory_states'} (version {s.table_version})")
+        _say(args, f"table: {args.lake.table_path('trajectory_states')} (version {s.table_version})")
     return d
 
 
@@ -298,8 +322,12 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
     for name in ("k_a", "k_v", "k_h"):
         if getattr(weights, name) < 0:
             raise _usage(f"--{name.replace('_', '-')} must be >= 0, got {getattr(weights, name)}")
+    from curation.backends import check_backend
+
+    backend = check_backend(args.backend)
     with rich_progress(not args.quiet) as progress:
-        s = run_cluster(args.lake, tau=args.tau, weights=weights, full=args.full, progress=progress)
+        s = run_cluster(args.lake, tau=args.tau, weights=weights, full=args.full, progress=progress,
+                        backend=backend)
     c = s.counts
     if s.mode == "nothing_new":
         _say(args, f"nothing new: all {c['states']:,} states are already clustered ({c['clusters']:,} clusters)")
@@ -402,8 +430,13 @@ def cmd_retrain(args: argparse.Namespace) -> dict[str, Any]:
 
 def cmd_experiment(args: argparse.Namespace) -> dict[str, Any]:
     from curation.experiment import run_experiment
+    from curation.lake import is_url
     from curation.progress import rich_progress
 
+    if is_url(args.out) or (args.out is None and not args.lake.local):
+        # the experiment writes its CSV, tables and figures with local file operations
+        raise _usage(f"the experiment writes to a local folder: give --out DIR (the lake {args.lake.url} "
+                     "is on object storage)" if args.out is None else f"--out must be a local folder, got {args.out}")
     with rich_progress(not args.quiet) as progress:
         r = run_experiment(args.lake, quick=args.quick, seeds=tuple(args.seeds), out_dir=args.out,
                            workers=args.workers, progress=progress)
@@ -440,15 +473,15 @@ def cmd_demo(args: argparse.Namespace) -> dict[str, Any]:
     from curation.synth import SynthConfig, synthesize
 
     lake = args.lake
-    out: dict[str, Any] = {"lake": str(lake.resolve())}
+    out: dict[str, Any] = {"lake": lake.url}
     with rich_progress(not args.quiet) as progress:
-        if not (lake / "drive_logs").is_dir():
+        if not lake.isdir(lake.drive_logs):
             s = synthesize(lake, SynthConfig(vehicles=args.vehicles, days=args.days, seed=args.seed), progress=progress)
             _say(args, f"simulated {s.vehicles} vehicles × {s.dates} day(s): {s.rows:,} rows in {s.logs} logs "
-                       f"({s.seconds:.1f} s) -> {lake / 'drive_logs'}")
+                       f"({s.seconds:.1f} s) -> {lake.drive_logs}")
             out["synth"] = {"rows": s.rows, "logs": s.logs}
         else:
-            _say(args, f"using the drive logs already in {lake / 'drive_logs'}")
+            _say(args, f"using the drive logs already in {lake.drive_logs}")
         _say(args, "running the nightly job (states -> clusters and tags -> selection -> manifest) ...")
         n = run_nightly(lake, config=NightlyConfig(select=SelectSection(budget=1000, alpha=0.5, beta=0.4)),
                         progress=progress)
@@ -469,10 +502,10 @@ def cmd_demo(args: argparse.Namespace) -> dict[str, Any]:
     out["report"] = str(report)
     _say(args, "")
     _say(args, "try:")
-    _say(args, f"  curation sql --lake {lake} \"SELECT * FROM novelty_over_time ORDER BY date\"")
-    _say(args, f"  curation sql --lake {lake} \"SELECT cluster_id, size, labeled_share FROM cluster_summary "
+    _say(args, f"  curation sql --lake {lake.url} \"SELECT * FROM novelty_over_time ORDER BY date\"")
+    _say(args, f"  curation sql --lake {lake.url} \"SELECT cluster_id, size, labeled_share FROM cluster_summary "
                "ORDER BY size DESC LIMIT 10\"")
-    _say(args, f"  curation sql --lake {lake} \"SELECT reason, count(*) FROM selections GROUP BY reason\"")
+    _say(args, f"  curation sql --lake {lake.url} \"SELECT reason, count(*) FROM selections GROUP BY reason\"")
     return out
 
 
@@ -483,6 +516,20 @@ class _UsageError(CurationError):
 
 def _usage(msg: str) -> _UsageError:
     return _UsageError(msg)
+
+
+def _open_lake(args: argparse.Namespace) -> None:
+    """``--lake`` (a folder or a URL) and the ``--storage-option`` flags become one Lake."""
+    options = dict(getattr(args, "storage_options", None) or [])
+    if getattr(args, "lake", None) is None:
+        if options:
+            raise _usage("--storage-option applies to commands with --lake")
+        return
+    from curation.lake import Lake, is_url
+
+    if options and not is_url(args.lake):
+        log.warning("--storage-option is ignored: %s is a local lake", args.lake)
+    args.lake = Lake(args.lake, options)
 
 
 def _say(args: argparse.Namespace, text: str) -> None:
@@ -501,6 +548,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     configure(level, json_lines=args.log_json)
     handler: Handler = args.handler
     try:
+        _open_lake(args)
         summary = handler(args)
     except CurationError as exc:
         if args.debug:

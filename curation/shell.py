@@ -1,8 +1,9 @@
 """``curation sql``: a DuckDB session over the lake, with every curated table registered as a view.
 
 The Delta tables are exposed through pyarrow datasets (lazy, with projection and filter pushdown),
-so the same SQL runs on a laptop lake and a large one. Analyst views shipped in ``sql/views/`` are
-created on top when present.
+so the same SQL runs on a laptop lake and a large one, local or on an object store (deltalake reads
+the tables with the lake's storage options; ``read_parquet('s3://…')`` works too, through fsspec).
+Analyst views shipped in ``sql/views/`` are created on top when present.
 """
 
 from __future__ import annotations
@@ -17,19 +18,20 @@ import duckdb
 
 from curation import sqlfiles, tables
 from curation.errors import CurationError, LakeError
-from curation.lake import Lake
+from curation.lake import Lake, in_partition_order
 
 
 class QueryError(CurationError):
     """A query of ``curation sql`` failed; the message is DuckDB's."""
 
 
-def connect_lake(lake_dir: str | Path) -> tuple[duckdb.DuckDBPyConnection, list[str]]:
+def connect_lake(lake_dir: str | Path | Lake) -> tuple[duckdb.DuckDBPyConnection, list[str]]:
     """An in-memory DuckDB connection with the lake's tables registered under their names."""
-    lake = Lake(lake_dir)
-    if not lake.root.is_dir():
+    lake = lake_dir if isinstance(lake_dir, Lake) else Lake(lake_dir)
+    if not lake.isdir(lake.root):
         raise LakeError(f"no lake at {lake.root}", lake=str(lake.root))
     con = duckdb.connect(":memory:")
+    lake.register(con)
     names = []
     for name, schema in tables.SCHEMAS.items():
         t = lake.delta(name)
@@ -37,7 +39,7 @@ def connect_lake(lake_dir: str | Path) -> tuple[duckdb.DuckDBPyConnection, list[
             # a table this lake has not written yet reads as empty, so queries and views still bind
             con.register(name, schema.empty_table())
         else:
-            con.register(name, t.to_pyarrow_dataset())
+            con.register(name, in_partition_order(t.to_pyarrow_dataset()))
         names.append(name)
     views = sqlfiles.sql_dir() / "views"
     pending = sorted(views.glob("*.sql")) if views.is_dir() else []
@@ -86,9 +88,10 @@ def run_query(con: duckdb.DuckDBPyConnection, query: str, *, fmt: str = "table",
     return len(rows)
 
 
-def interactive(con: duckdb.DuckDBPyConnection, names: list[str], lake_dir: str | Path) -> None:
+def interactive(con: duckdb.DuckDBPyConnection, names: list[str], lake_dir: str | Path | Lake) -> None:
     """A minimal read-eval-print loop: statements end with ';', '.tables' lists, '.quit' leaves."""
-    print(f"curation sql on {Path(lake_dir).resolve()} — tables: {', '.join(names) or '(none yet)'}")
+    where = lake_dir.url if isinstance(lake_dir, Lake) else Lake(lake_dir).url
+    print(f"curation sql on {where} — tables: {', '.join(names) or '(none yet)'}")
     print("End statements with ';'. .tables lists the tables, .quit leaves.")
     buf: list[str] = []
     while True:

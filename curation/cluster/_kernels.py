@@ -29,6 +29,16 @@ def condensed_nb(z, out):
             out[base + j - i - 1] = dist(z, i, z, j)
 
 
+@nb.njit(**_opts)
+def condensed_serial_nb(z, out):
+    """condensed_nb on one thread: for small sets, where starting the threads costs more."""
+    n = z.shape[0]
+    for i in range(n - 1):
+        base = i * n - i * (i + 1) // 2
+        for j in range(i + 1, n):
+            out[base + j - i - 1] = dist(z, i, z, j)
+
+
 @nb.njit(parallel=True, **_opts)
 def block_nb(za, zb, out):
     for i in nb.prange(za.shape[0]):

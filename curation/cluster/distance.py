@@ -83,8 +83,9 @@ def condensed(z: np.ndarray) -> np.ndarray:
     """Condensed distance vector (scipy order) for the reference, n(n-1)/2 float64."""
     z = np.asarray(z, dtype=np.float64)
     n = len(z)
-    from ._kernels import condensed_nb
+    from ._kernels import condensed_nb, condensed_serial_nb
     out = np.empty(n * (n - 1) // 2, dtype=np.float64)
     if n > 1:
-        condensed_nb(np.ascontiguousarray(z), out)
+        # below ~1000 states (0.5M pairs) the parallel kernel's start-up costs more than it saves
+        (condensed_nb if n > 1000 else condensed_serial_nb)(np.ascontiguousarray(z), out)
     return out

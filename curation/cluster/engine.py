@@ -20,14 +20,16 @@ from __future__ import annotations
 import logging
 import resource
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
+import numba as nb
 import numpy as np
 
 from . import _kernels as K
 from ._sparse2 import sparse_upgma
-from ._neighbours import radius_pairs_d, estimate_edges
+from ._neighbours import Grid, radius_pairs_d, estimate_edges
 from .exact import exact_labels, DEFAULT_MEMORY_LIMIT
 
 log = logging.getLogger(__name__)
@@ -63,6 +65,9 @@ class ClusterConfig:
     max_points: int = 400_000
     max_edges: float = 20e6
     max_snap_fraction: float = 0.3
+    # incremental runs: when the components touched by the new states hold at least this share
+    # of the previous states, the whole lake is re-clustered (curation/cluster/incremental.py)
+    full_recluster_share: float = 0.5
 
 
 @dataclass
@@ -137,8 +142,74 @@ def micro_clusters(U: np.ndarray, w: np.ndarray, eps: float, noise_sigma: float 
     return leaf.astype(np.int64), R, W, rmax, V, eps
 
 
+def _pairs_piece(cells: tuple[int, int], grid: Grid):
+    """Ray task: the neighbour pairs found from one contiguous range of grid cells."""
+    nb.set_num_threads(1)
+    return grid.pairs(*cells)
+
+
+def _exact_piece(batch: list[np.ndarray], z: np.ndarray, tau: float, memory_limit: int) -> list[np.ndarray]:
+    """Ray task: the exact reference on a batch of small components (state index arrays)."""
+    return [exact_labels(z[idx], tau, memory_limit) for idx in batch]
+
+
+def _sparse_piece(piece: tuple, tau: float):
+    """Ray task: sparse weighted UPGMA of one large component (its points and tau-edges)."""
+    P, V, w, li, lj, ld = piece
+    return sparse_upgma(P, V, w, li, lj, ld, tau)
+
+
+def _ray_pieces(backend: str) -> int:
+    from curation.backends import ray_workers
+
+    return 4 * ray_workers() if backend == "ray" else 1
+
+
+def _batches(sizes: np.ndarray, pieces: int) -> list[np.ndarray]:
+    """Split items (in order) into at most ``pieces`` contiguous batches of about equal size**2 work."""
+    work = np.cumsum(sizes.astype(np.float64) ** 2)
+    if len(work) == 0:
+        return []
+    cuts = np.searchsorted(work, work[-1] * np.arange(1, pieces) / pieces, side="right")
+    bounds = np.unique(np.concatenate([[0], cuts, [len(sizes)]]))
+    return [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+
+def _sparse_on_ray(P, V, w, li, lj, ld, tau, comp, backend):
+    """sparse_upgma per large component, one Ray task each; roots mapped back to global ids."""
+    from curation.backends import map_pieces
+
+    ucomp, cinv = np.unique(comp, return_inverse=True)
+    cinv = cinv.ravel()
+    members = [np.flatnonzero(cinv == k) for k in range(len(ucomp))]   # increasing: ties break alike
+    loc = np.empty(len(P), np.int64)
+    for mem in members:
+        loc[mem] = np.arange(len(mem))
+    ecomp = cinv[li]
+    pieces = []
+    for k, mem in enumerate(members):
+        e = np.flatnonzero(ecomp == k)
+        pieces.append((np.ascontiguousarray(P[mem]), np.ascontiguousarray(V[mem]), w[mem],
+                       loc[li[e]], loc[lj[e]], ld[e]))
+    parts = map_pieces(_sparse_piece, pieces, {"tau": tau}, backend)
+    root = np.empty(len(P), np.int64)
+    nmerge = nres = 0
+    rpairs = 0.0
+    for mem, (r, a, b, c) in zip(members, parts):
+        root[mem] = mem[r]
+        nmerge += int(a); nres += int(b); rpairs += float(c)
+    return root, nmerge, nres, rpairs
+
+
 def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | None = None,
-            progress: Progress = None) -> ClusterResult:
+            progress: Progress = None, backend: str = "local") -> ClusterResult:
+    """Flat UPGMA clusters of the rows of ``z`` cut at ``tau``.
+
+    ``backend='ray'`` runs the shards as Ray tasks: the neighbour search in contiguous ranges of
+    grid cells, the small components in batches through the exact reference, and each large
+    component's sparse UPGMA as its own task. The pieces share nothing and are merged in a fixed
+    order, so the result equals the local one (up to exact ties between merge heights, which
+    exact UPGMA itself leaves open)."""
     cfg = config or ClusterConfig()
     if tau is None:
         tau = cfg.tau
@@ -173,7 +244,15 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
     prog(2, 6, "micro-clusters")
 
     t0 = time.perf_counter()
-    ii, jj, dd = radius_pairs_d(P, tau, rmax)
+    if backend == "ray" and m >= 2:
+        from curation.backends import map_pieces
+
+        grid = Grid(P, tau, rmax)
+        parts = map_pieces(_pairs_piece, grid.split(_ray_pieces(backend)), {"grid": grid}, backend)
+        ii, jj, dd = (np.concatenate([p[k] for p in parts]) for k in range(3))
+        del grid, parts
+    else:
+        ii, jj, dd = radius_pairs_d(P, tau, rmax)
     sec["neighbours"] = time.perf_counter() - t0
     rep["edges"] = int(len(ii))
     prog(3, 6, "neighbours")
@@ -189,41 +268,18 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
     rep["largest_component"] = int(comp_states.max())
     prog(4, 6, "components")
 
-    # ---- small components: the exact reference on the original states
-    t0 = time.perf_counter()
     labels = -np.ones(n, np.int64)
     exact = np.zeros(n, bool)
     small = comp_states <= cfg.exact_max_states
-    order = np.argsort(state_comp, kind="stable")
-    starts = np.searchsorted(state_comp[order], np.arange(ncomp + 1))
-    next_label = 0
-    # components of one state: singletons (vectorised)
-    one = np.flatnonzero(small & (comp_states == 1))
-    if len(one):
-        idx = order[starts[one]]
-        labels[idx] = np.arange(len(one)) + next_label
-        next_label += len(one)
-    multi = np.flatnonzero(small & (comp_states > 1))
-    rep["exact_reference_components"] = int(len(multi))
-    for q, c in enumerate(multi):
-        idx = order[starts[c]:starts[c + 1]]
-        if len(np.unique(inv[idx])) == 1:
-            lab = np.zeros(len(idx), np.int64)
-        else:
-            lab = exact_labels(z[idx], tau, cfg.memory_limit)
-        labels[idx] = lab + next_label
-        next_label += int(lab.max()) + 1
-        if q % 1000 == 0:
-            prog(q, len(multi), "exact components")
-    exact[small[state_comp]] = True
-    sec["exact_components"] = time.perf_counter() - t0
 
-    # ---- large components: sparse weighted UPGMA on the weighted points
-    t0 = time.perf_counter()
+    # ---- large components: sparse weighted UPGMA on the weighted points, in a thread (numba
+    # releases the GIL) while this thread runs the small components through the reference
     large = np.flatnonzero(~small)
     rep["sparse_components"] = int(len(large))
     rep["sparse_states"] = int(comp_states[large].sum()) if len(large) else 0
+    sparse_job = None
     if len(large):
+        t0 = time.perf_counter()
         pl = np.flatnonzero(~small[comp_p])           # points in large components
         loc = -np.ones(m, np.int64)
         loc[pl] = np.arange(len(pl))
@@ -236,11 +292,64 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
             ld = dd[e_keep]; Vl = np.zeros_like(Vl)
         k2 = ld <= tau
         li, lj, ld = li[k2], lj[k2], ld[k2]
-        del ii, jj, dd, e_keep, k2     # free the conservative edge list before the merge loop
+        del e_keep, k2
         rep["sparse_points"] = int(len(pl))
         rep["sparse_edges"] = int(len(li))
         prog(5, 6, "sparse upgma")
-        root, nmerge, nres, rpairs = sparse_upgma(Pl, Vl, W[pl], li, lj, ld, tau)
+
+        def run_sparse(Pl=Pl, Vl=Vl, Wl=W[pl], li=li, lj=lj, ld=ld, comp=comp_p[pl], t0=t0):
+            if backend == "ray":
+                out = _sparse_on_ray(Pl, Vl, Wl, li, lj, ld, tau, comp, backend)
+            else:
+                out = sparse_upgma(Pl, Vl, Wl, li, lj, ld, tau)
+            sec["sparse_upgma"] = time.perf_counter() - t0
+            return out
+
+        del li, lj, ld, Pl, Vl
+        pool = ThreadPoolExecutor(max_workers=1)
+        sparse_job = pool.submit(run_sparse)
+        pool.shutdown(wait=False)
+    del ii, jj, dd     # free the conservative edge list during the merge loop
+
+    # ---- small components: the exact reference on the original states
+    t0 = time.perf_counter()
+    order = np.argsort(state_comp, kind="stable")
+    starts = np.searchsorted(state_comp[order], np.arange(ncomp + 1))
+    next_label = 0
+    # components of one state: singletons (vectorised)
+    one = np.flatnonzero(small & (comp_states == 1))
+    if len(one):
+        idx = order[starts[one]]
+        labels[idx] = np.arange(len(one)) + next_label
+        next_label += len(one)
+    multi = np.flatnonzero(small & (comp_states > 1))
+    rep["exact_reference_components"] = int(len(multi))
+    if backend == "ray" and len(multi):
+        from curation.backends import map_pieces
+
+        comps = [order[starts[c]:starts[c + 1]] for c in multi]
+        batches = _batches(comp_states[multi], _ray_pieces(backend))
+        parts = map_pieces(_exact_piece, [[comps[q] for q in b] for b in batches],
+                           {"z": z, "tau": tau, "memory_limit": cfg.memory_limit}, backend)
+        for b, labs in zip(batches, parts):
+            for q, lab in zip(b, labs):
+                labels[comps[q]] = lab + next_label
+                next_label += int(lab.max()) + 1
+    for q, c in enumerate(multi if backend != "ray" else ()):
+        idx = order[starts[c]:starts[c + 1]]
+        if len(np.unique(inv[idx])) == 1:
+            lab = np.zeros(len(idx), np.int64)
+        else:
+            lab = exact_labels(z[idx], tau, cfg.memory_limit)
+        labels[idx] = lab + next_label
+        next_label += int(lab.max()) + 1
+        if q % 1000 == 0:
+            prog(q, len(multi), "exact components")
+    exact[small[state_comp]] = True
+    sec["exact_components"] = time.perf_counter() - t0
+
+    if sparse_job is not None:
+        root, nmerge, nres, rpairs = sparse_job.result()
         rep["sparse_merges"] = int(nmerge)
         rep["sparse_resolved_pairs"] = int(nres)
         rep["sparse_resolved_point_pairs"] = float(rpairs)
@@ -254,7 +363,8 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
         comp_pure = np.ones(ncomp, bool)
         np.logical_and.at(comp_pure, comp_p, pure)
         exact[st] = comp_pure[state_comp[st]]
-    sec["sparse_upgma"] = time.perf_counter() - t0
+    else:
+        sec["sparse_upgma"] = 0.0
 
     # canonical labels 0..k-1 by first appearance
     _, first, inv_l = np.unique(labels, return_index=True, return_inverse=True)

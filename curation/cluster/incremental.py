@@ -3,12 +3,17 @@
 Rule for the region that is re-clustered when new states arrive:
   * a previous flat cluster is *touched* if some new state lies within tau of one of its
     members (found conservatively: d(new, centroid) <= tau + radius of the cluster);
-  * a touched cluster in a previous component of at most `ClusterConfig.exact_max_states`
-    states pulls in its whole component (so these components are re-clustered exactly,
-    equal to a from-scratch run);
-  * in larger components only the touched clusters (plus `ring` rounds of clusters touched
-    by those) are dissolved and re-clustered together with the new states; everything
-    else keeps its labels. This is an approximation, measured in docs/benchmarks.
+  * a touched cluster pulls in its whole (conservative tau-) component: the touched components
+    are re-clustered with the new states, the others keep their labels. New states cannot change
+    an untouched component (DESIGN fact 4), so in exact mode (lakes up to
+    `ClusterConfig.scale_above` states) day-by-day clustering equals a from-scratch run, state for
+    state; in scale mode the re-clustered part gets its own micro-clusters (measured agreement
+    in docs/benchmarks/clustering.md);
+  * when the touched components hold at least `ClusterConfig.full_recluster_share` of the
+    previous states (on fleet data one giant component holds nearly all of them), the whole
+    lake is re-clustered: the same cost, and then the result equals `--full` by construction.
+    Measured before this rule: re-clustering only the touched clusters of a giant component
+    cost more than a full run (113 s vs 92 s at 500k + 100k) and agreed with it at ARI 0.946.
 
 Stable ids (assign_stable_ids): each new cluster inherits the previous id that has the
 largest member overlap with it; conflicts are resolved greedily by (overlap desc,
@@ -20,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Optional
 
 import numpy as np
@@ -29,7 +34,7 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from . import _kernels as K
-from .engine import ClusterConfig, ClusterResult, cluster, Progress
+from .engine import ClusterConfig, cluster, Progress
 
 log = logging.getLogger(__name__)
 
@@ -86,10 +91,11 @@ class ClusterState:
     report: dict = field(default_factory=dict)
 
     @classmethod
-    def from_scratch(cls, z, tau=None, config: ClusterConfig | None = None, progress: Progress = None):
+    def from_scratch(cls, z, tau=None, config: ClusterConfig | None = None, progress: Progress = None,
+                     backend: str = "local"):
         cfg = config or ClusterConfig()
         tau = cfg.tau if tau is None else float(tau)
-        r = cluster(z, tau, cfg, progress)
+        r = cluster(z, tau, cfg, progress, backend=backend)
         ids = r.labels.copy()
         return cls(np.ascontiguousarray(z, dtype=np.float64), r.labels, ids, r.exact, r.component,
                    tau, cfg, int(ids.max()) + 1 if len(ids) else 0, r.report)
@@ -112,12 +118,17 @@ def _cluster_geometry(z, labels):
     return C, R, cnt
 
 
-def _touched_clusters(C, R, q, tau, chunk=20000):
-    """clusters with d(q_i, C_c) <= tau + R_c for some i (superset of clusters within tau)."""
+def _touched_clusters(C, R, q, tau, chunk=20000, enough=None):
+    """clusters with d(q_i, C_c) <= tau + R_c for some i (superset of clusters within tau).
+
+    ``enough(hit)``, if given, is asked after every chunk of q; True stops the search early (the
+    caller has learnt what it needs: e.g. that the whole lake will be re-clustered anyway)."""
     tree = cKDTree(C)
     rad = tau + float(R.max())
     hit = np.zeros(len(C), bool)
     for s in range(0, len(q), chunk):
+        if s and enough is not None and enough(hit):
+            break
         sub = cKDTree(q[s:s + chunk])
         rec = sub.sparse_distance_matrix(tree, rad, output_type="ndarray")
         qi = rec["i"].astype(np.int64) + s
@@ -130,7 +141,7 @@ def _touched_clusters(C, R, q, tau, chunk=20000):
 
 def cluster_incremental(prev: ClusterState, new_z: np.ndarray, tau: float | None = None,
                         config: ClusterConfig | None = None, ring: int = 0,
-                        progress: Progress = None) -> tuple[ClusterState, dict]:
+                        progress: Progress = None, backend: str = "local") -> tuple[ClusterState, dict]:
     """Add new states to a previous clustering; returns (new state, report).
 
     States are ordered previous states first, then new_z."""
@@ -143,34 +154,53 @@ def cluster_incremental(prev: ClusterState, new_z: np.ndarray, tau: float | None
     sec = rep["seconds"]
     z = np.vstack([prev.z, new_z])
     if n0 == 0:
-        st = ClusterState.from_scratch(new_z, tau, cfg, progress)
+        st = ClusterState.from_scratch(new_z, tau, cfg, progress, backend=backend)
         return st, st.report
 
     t0 = time.perf_counter()
     C, R, csize = _cluster_geometry(prev.z, prev.labels)
-    hit = _touched_clusters(C, R, new_z, tau)
+    comp = prev.component
+    ncomp_prev = int(comp.max()) + 1
+    comp_size = np.bincount(comp, minlength=ncomp_prev)
+    comp_of_cluster = np.zeros(len(C), np.int64)
+    comp_of_cluster[prev.labels] = comp        # a cluster never spans two components
+
+    def enough(hit):   # the touched components already hold enough of the lake to rebuild it
+        touched = np.zeros(ncomp_prev, bool)
+        touched[comp_of_cluster[hit]] = True
+        return comp_size[touched].sum() >= cfg.full_recluster_share * n0 and ring == 0
+
+    hit = _touched_clusters(C, R, new_z, tau, enough=enough)
     # ring: clusters touched by touched clusters
     for _ in range(ring):
         sel = np.flatnonzero(hit)
         hit2 = _touched_clusters(C, R, C[sel], tau + float(R[sel].max()) if len(sel) else tau)
         hit |= hit2
     sec["touched"] = time.perf_counter() - t0
-    comp = prev.component
-    ncomp_prev = int(comp.max()) + 1
-    comp_size = np.bincount(comp, minlength=ncomp_prev)
     state_hit = hit[prev.labels]
     touched_comp = np.zeros(ncomp_prev, bool)
     touched_comp[comp[state_hit]] = True
-    whole = touched_comp & (comp_size <= cfg.exact_max_states)
-    partial = touched_comp & ~whole
-    sel_old = np.flatnonzero(whole[comp] | (partial[comp] & state_hit))
+    # every touched component is re-clustered whole (DESIGN fact 4: new states change only the
+    # components they touch, and nothing less than a whole component is exact); when those hold
+    # most of the lake, the whole lake is re-clustered instead (the same cost, and then
+    # incremental == --full by construction)
+    whole = touched_comp
+    partial = np.zeros(ncomp_prev, bool)
+    touched_share = float(comp_size[touched_comp].sum()) / n0
+    rep["touched_share"] = touched_share
+    rep["rebuilt"] = touched_share >= cfg.full_recluster_share
+    if rep["rebuilt"]:
+        sel_old = np.arange(n0)
+    else:
+        sel_old = np.flatnonzero(whole[comp])
+    # (when rebuilt, the search may have stopped early: the counts below are then lower bounds)
     rep["touched_clusters"] = int(hit.sum())
     rep["touched_components"] = int(touched_comp.sum())
     rep["reclustered_prev_states"] = int(len(sel_old))
 
     t0 = time.perf_counter()
     sub_idx = np.concatenate([sel_old, np.arange(n0, n0 + n1)])
-    sub = cluster(z[sub_idx], tau, cfg, progress)
+    sub = cluster(z[sub_idx], tau, cfg, progress, backend=backend)
     sec["recluster"] = time.perf_counter() - t0
     rep["recluster_report"] = sub.report
 

@@ -75,9 +75,10 @@ def run_cluster(
     config: ClusterConfig | None = None,
     progress: ProgressFn | None = None,
     run_id: str | None = None,
+    backend: str = "local",
 ) -> ClusterSummary:
     """Cluster the lake's trajectory-states; one commit to ``trajectory_states`` (the tags), one to
-    ``clusters``, one row in ``runs``."""
+    ``clusters``, one row in ``runs``. ``backend='ray'`` runs the shards as Ray tasks (same result)."""
     lake = lake if isinstance(lake, Lake) else Lake(lake)
     cfg = config or ClusterConfig()
     tau = float(cfg.tau if tau is None else tau)
@@ -102,7 +103,7 @@ def run_cluster(
     prev_id = _int_or(table.column("cluster_id"), -1)[order]
     timings["read_s"] = time.perf_counter() - t0
 
-    params = {"tau": tau, "weights": asdict(weights), "config": asdict(cfg)}
+    params = {"tau": tau, "weights": asdict(weights), "config": asdict(cfg), "backend": backend}
     last = _last_cluster_params(lake)
     clusters_prev = lake.read("clusters") if lake.has_table("clusters") else CLUSTERS.empty_table()
     max_table = int(pc.max(clusters_prev.column("cluster_id")).as_py()) if clusters_prev.num_rows else -1
@@ -132,7 +133,7 @@ def run_cluster(
         _record(lake, run_id, started, params, summary, "success")
         return summary
     if mode == "full":
-        st = ClusterState.from_scratch(z, tau, cfg, progress)
+        st = ClusterState.from_scratch(z, tau, cfg, progress, backend=backend)
         ids = assign_stable_ids(prev_id, st.labels, next_id=next_id)
         exact, component = st.exact, st.component
         counts["reclustered_states"] = n
@@ -146,13 +147,19 @@ def run_cluster(
             _bool_or(table.column("cluster_exact"), False)[order][old],
             _int_or(table.column("cluster_component"), 0)[order][old], tau, cfg, next_id,
         )
-        st, report = cluster_incremental(prev_state, z[new], tau, cfg, progress=progress)
+        st, report = cluster_incremental(prev_state, z[new], tau, cfg, progress=progress, backend=backend)
         pos = np.concatenate([old, new])  # cluster_incremental orders previous states first
         ids = np.empty(n, np.int64)
         exact = np.empty(n, bool)
         component = np.empty(n, np.int64)
         ids[pos], exact[pos], component[pos] = st.ids, st.exact, st.component
         counts["reclustered_states"] = int(report.get("reclustered_prev_states", 0)) + len(new)
+        if report.get("rebuilt"):
+            reason = (f"new states touch components holding ≥ {report['touched_share']:.0%} of the clustered states: "
+                      "all re-clustered (equal to --full)")
+        else:
+            reason = (f"new states touch {report.get('touched_components', 0)} component(s), "
+                      f"{report.get('touched_share', 0.0):.0%} of the clustered states; the rest kept")
     timings["cluster_s"] = time.perf_counter() - t0
     counts |= _cluster_counts(ids)
     counts["exact_states"] = int(exact.sum())

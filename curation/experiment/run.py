@@ -3,16 +3,22 @@
 Every state of the lake already has its ground-truth future, so "annotating" a state is free: the
 loop is select → (oracle) label → retrain from scratch → evaluate on the fixed test split.
 
-- training split: the states of the non-test logs (:func:`curation.retrain.data.test_split_mask`);
-  selection sees only them. Clusters come from the lake (clustered over all states); ``is_singleton``
-  is recomputed inside the training split (a cluster whose other members are all test states is a
-  singleton there), as ``select`` requires;
+- splits, by a stable hash of ``log_id`` (:func:`split_masks`): the fixed test split of SPEC §9
+  (hash unit < ``test_share``), a validation split (``test_share`` ≤ unit < ``test_share + val_share``)
+  and the training split (the rest). Selection sees only the training split, for every policy; the
+  validation states are never selectable and never scored as test (they are annotated once, up front,
+  and only the validation schedule reads them). Clusters come from the lake (clustered over all
+  states); ``is_singleton`` is recomputed inside the training split (a cluster whose other members
+  are all test or validation states is a singleton there), as ``select`` requires;
 - pools of ``pool_shares`` (10 … 50 %) of the training split, grown in rounds from an empty pool:
   round k selects ``N_k − |pool|`` states with SPEC §6 ``select`` (α, β, seed) given the pool so far;
 - policies: ``active`` (every α × β of the sweep), ``random`` (uniform, nested pools of the same
-  sizes) and ``schedule`` (α picked per round without a sweep: :func:`scheduled_alpha`);
+  sizes), ``schedule-share`` (α from the pool size: :func:`scheduled_alpha`) and ``schedule-val``
+  (α chosen per round on the validation split: :func:`_run_job`, docs/decisions/0009);
 - at every pool size a model is trained from scratch (same :class:`TrainConfig` and seed for every
-  policy) and scored on every test state.
+  policy) and scored on every test state (and on every validation state, ``val_minADE_5``).
+  ``model="knn"`` replaces the reference predictor by the 10-nearest-neighbour predictor of
+  :mod:`curation.experiment.knn`.
 """
 
 from __future__ import annotations
@@ -30,10 +36,11 @@ from typing import Any
 
 import numpy as np
 
+from curation.experiment.knn import KnnPredictor
 from curation.lake import Lake
-from curation.retrain.data import DEFAULT_TEST_SHARE, StateArrays, load_states, test_split_mask
-from curation.retrain.metrics import compute_metrics
 from curation.retrain.baseline import constant_velocity
+from curation.retrain.data import DEFAULT_TEST_SHARE, StateArrays, load_states, log_hash_unit
+from curation.retrain.metrics import compute_metrics
 from curation.retrain.model import ModelConfig
 from curation.retrain.training import TrainConfig, train_reference
 from curation.select.algorithm import select
@@ -46,23 +53,47 @@ POOL_SHARES = (0.1, 0.2, 0.3, 0.4, 0.5)
 QUICK_ALPHAS = (0.0, 0.5, 1.0)
 QUICK_BETAS = (0.4, 1.0)
 QUICK_POOL_SHARES = (0.1, 0.2)
+DEFAULT_VAL_SHARE = 0.1
+MODELS = ("mlp", "knn")
+RANDOM, ACTIVE, SCHEDULE_SHARE, SCHEDULE_VAL = "random", "active", "schedule-share", "schedule-val"
+SCHEDULES = (SCHEDULE_SHARE, SCHEDULE_VAL)
+#: the validation schedule picks the candidate with the lowest mean of this metric on the validation split
+VAL_METRIC = "minADE_5"
 
-#: the experiment's training budget: every model gets the same number of gradient steps
-EXPERIMENT_TRAIN = TrainConfig(epochs=1, min_steps=800, batch_size=256)
+#: the experiment's training budget: a fixed number of epochs (steps grow with the pool), the
+#: learning rate and batch measured in docs/benchmarks/experiment.md
+EXPERIMENT_TRAIN = TrainConfig(epochs=30, min_steps=800, batch_size=512, lr=3e-3,
+                               model=ModelConfig(hidden=128, layers=2))
 QUICK_TRAIN = TrainConfig(epochs=1, min_steps=120, batch_size=256, model=ModelConfig(hidden=64, layers=2))
 
 REPORT_METRICS = ("minADE_1", "minADE_5", "minADE_10", "minFDE_1", "minFDE_5", "MissRate_2_5", "MissRate_2_10")
 
 
 def scheduled_alpha(pool_share: float, slope: float = 2.0) -> float:
-    """The novelty schedule: α = min(1, slope · pool share after the round) — typical data first,
+    """The pool-share schedule: α = min(1, slope · pool share after the round) — typical data first,
     novel data as the pool grows (0.2, 0.4, … 1.0 at 10 … 50 % with the default slope 2)."""
     return float(min(1.0, max(0.0, slope * pool_share)))
 
 
+def split_masks(log_ids: Sequence[str] | np.ndarray, test_share: float = DEFAULT_TEST_SHARE,
+                val_share: float = DEFAULT_VAL_SHARE) -> tuple[np.ndarray, np.ndarray]:
+    """(test, val): two disjoint (n,) bool masks by the sha256 hash unit u of each row's log
+    (:func:`curation.retrain.data.log_hash_unit`): test ⇔ u < test_share (the SPEC §9 split, as
+    :func:`curation.retrain.data.test_split_mask`), val ⇔ test_share ≤ u < test_share + val_share."""
+    if not 0.0 <= test_share < 1.0:
+        raise ValueError(f"test_share must be in [0, 1), got {test_share!r}")
+    if not 0.0 <= val_share < 1.0 - test_share:
+        raise ValueError(f"val_share must be in [0, 1 − test_share), got {val_share!r}")
+    ids = np.asarray(log_ids, dtype=object)
+    uniq, inv = np.unique(ids, return_inverse=True)
+    u = np.array([log_hash_unit(str(s)) for s in uniq], np.float64)[inv.reshape(-1)]
+    test = u < test_share
+    return test, ~test & (u < test_share + val_share)
+
+
 @dataclass(frozen=True)
 class Job:
-    policy: str  # 'active' | 'random' | 'schedule'
+    policy: str  # 'active' | 'random' | 'schedule-share' | 'schedule-val'
     alpha: float | None
     beta: float | None
     seed: int
@@ -78,27 +109,45 @@ class ExperimentResult:
     info: dict[str, Any] = field(default_factory=dict)
 
 
+def fit_model(pool: StateArrays, model: str, train_config: TrainConfig, seed: int) -> Any:
+    """Train the experiment's model on ``pool``; the result has ``predict(past, v, a, h)``."""
+    if model == "knn":
+        return KnnPredictor(10).fit(pool.past, pool.v, pool.a, pool.h, pool.fut)
+    return train_reference(pool.past, pool.v, pool.a, pool.h, pool.fut, replace(train_config, seed=seed))
+
+
+def _score(model: Any, s: StateArrays) -> dict[str, float]:
+    pred, prob = model.predict(s.past, s.v, s.a, s.h)
+    return compute_metrics(pred, prob, s.fut)
+
+
 # ---- worker side (globals set once per worker process by the pool initializer) -----------------
 _TRAIN: StateArrays | None = None
 _TEST: StateArrays | None = None
+_VAL: StateArrays | None = None
 _SINGLE: np.ndarray | None = None
 _CFG: dict[str, Any] = {}
 
 
-def _setup(train: StateArrays, test: StateArrays, cfg: dict[str, Any]) -> None:
-    global _TRAIN, _TEST, _SINGLE, _CFG
-    _TRAIN, _TEST, _CFG = train, test, cfg
+def _setup(train: StateArrays, test: StateArrays, val: StateArrays | None, cfg: dict[str, Any]) -> None:
+    global _TRAIN, _TEST, _VAL, _SINGLE, _CFG
+    _TRAIN, _TEST, _VAL, _CFG = train, test, val, cfg
     _, inv, counts = np.unique(train.cluster_id, return_inverse=True, return_counts=True)
     _SINGLE = counts[inv] == 1
 
 
 def _run_job(job: Job) -> list[dict[str, Any]]:
+    """All rounds of one (policy, α, β, seed). ``schedule-val``: at round k, for every candidate α,
+    select the round's budget (same β and selection seed as the fixed-α jobs) given the pool so far,
+    train the round's model on pool ∪ selection and score it on the validation split; keep the
+    candidate with the lowest validation minADE_5 (ties: the lower α) — its selection and its model."""
     assert _TRAIN is not None and _TEST is not None and _SINGLE is not None
-    train, test = _TRAIN, _TEST
+    train, test, val = _TRAIN, _TEST, _VAL
     n = len(train)
     sizes: list[int] = _CFG["sizes"]
     shares: list[float] = _CFG["shares"]
     tcfg: TrainConfig = _CFG["train_config"]
+    kind: str = _CFG["model"]
     labeled = np.zeros(n, bool)
     order = np.random.default_rng([job.seed, 7]).permutation(n)  # random policy: nested prefixes
     rows = []
@@ -106,28 +155,54 @@ def _run_job(job: Job) -> list[dict[str, Any]]:
         budget = size - int(labeled.sum())
         reasons: dict[str, int] = {}
         alpha = job.alpha
-        if job.policy == "random":
+        scores = ""
+        val_score: float | None = None
+        t0 = time.perf_counter()
+        if job.policy == RANDOM:
             labeled[order[:size]] = True
+            model = fit_model(train.take(np.flatnonzero(labeled)), kind, tcfg, job.seed)
+        elif job.policy == SCHEDULE_VAL:
+            if val is None:
+                raise ValueError("the validation schedule needs a non-empty validation split")
+            best: tuple[float, float, np.ndarray, Any, dict[str, int]] | None = None
+            parts = []
+            for cand in _CFG["candidates"]:
+                sel = select(train.state_id, train.cluster_id, _SINGLE, labeled, budget, cand, job.beta,
+                             seed=job.seed * 1000 + k)
+                trial = labeled.copy()
+                trial[sel.indices] = True
+                m = fit_model(train.take(np.flatnonzero(trial)), kind, tcfg, job.seed)
+                v = _score(m, val)[VAL_METRIC]
+                parts.append(f"{cand:g}:{v:.4f}")
+                if best is None or v < best[0]:
+                    best = (v, cand, trial, m, sel.counts())
+            assert best is not None
+            val_score, alpha, labeled, model, reasons = best
+            scores = " ".join(parts)
         else:
-            if job.policy == "schedule":
+            if job.policy == SCHEDULE_SHARE:
                 alpha = scheduled_alpha(share, _CFG["schedule_slope"])
             sel = select(train.state_id, train.cluster_id, _SINGLE, labeled, budget, alpha, job.beta,
                          seed=job.seed * 1000 + k)
             labeled[sel.indices] = True
             reasons = sel.counts()
-        idx = np.flatnonzero(labeled)
-        t0 = time.perf_counter()
-        model = train_reference(train.past[idx], train.v[idx], train.a[idx], train.h[idx], train.fut[idx],
-                                replace(tcfg, seed=job.seed))
+            model = fit_model(train.take(np.flatnonzero(labeled)), kind, tcfg, job.seed)
         secs = time.perf_counter() - t0
-        pred, prob = model.predict(test.past, test.v, test.a, test.h)
-        m = compute_metrics(pred, prob, test.fut)
+        m = _score(model, test)
         rows.append({"policy": job.policy, "alpha": alpha, "beta": job.beta, "seed": job.seed, "round": k + 1,
-                     "pool_share": share, "pool_size": int(idx.size), "test_states": len(test),
+                     "pool_share": share, "pool_size": int(labeled.sum()), "test_states": len(test),
                      "novel_picks": reasons.get("novel_cluster", 0) + reasons.get("novel_singleton", 0),
                      "familiar_picks": reasons.get("familiar", 0), "random_fill_picks": reasons.get("random_fill", 0),
-                     "train_seconds": round(secs, 3), **m})
+                     "train_seconds": round(secs, 3), **m,
+                     "val_minADE_5": (val_score if val_score is not None else
+                                      _score(model, val)["minADE_5"] if val is not None else float("nan")),
+                     "val_candidates": scores})
     return rows
+
+
+def _sort_key(r: dict[str, Any]) -> tuple[Any, ...]:
+    return (r["policy"], r["alpha"] if r["policy"] == ACTIVE else -1.0,
+            r["beta"] if r["beta"] is not None else -1.0, r["seed"], r["round"])
 
 
 # ---- driver ----------------------------------------------------------------------------------
@@ -142,16 +217,23 @@ def run_experiment(
     train_config: TrainConfig | None = None,
     out_dir: str | os.PathLike[str] | None = None,
     test_share: float = DEFAULT_TEST_SHARE,
+    val_share: float = DEFAULT_VAL_SHARE,
     schedule_slope: float = 2.0,
-    schedule_beta: float = 0.6,
+    schedule_beta: float = 0.2,
+    schedule_candidates: Sequence[float] | None = None,
+    model: str = "mlp",
     workers: int = 1,
     progress: Callable[[int, int, str], None] | None = None,
 ) -> ExperimentResult:
-    """Run the sweep and write ``runs.csv``, ``table.md`` and ``experiment_minade5.png`` to ``out_dir``
-    (default ``<lake>/experiments/<timestamp>``). ``quick`` uses α ∈ {0, .5, 1}, β ∈ {.4, 1}, pools of
-    10 and 20 %, one seed and a small, short model (unless the arguments say otherwise)."""
+    """Run the sweep and write ``runs.csv``, ``table.md``, ``summary.json`` and the figures to
+    ``out_dir`` (default ``<lake>/experiments/<timestamp>``). ``quick`` uses α ∈ {0, .5, 1},
+    β ∈ {.4, 1}, pools of 10 and 20 %, one seed and a small, short model (unless the arguments say
+    otherwise). The validation schedule's candidates default to the sweep's α values; it is left out
+    (with a warning) when the validation split is empty or ``val_share`` is 0."""
     lake = lake if isinstance(lake, Lake) else Lake(lake)
     t_all = time.perf_counter()
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}, got {model!r}")
     if quick:
         alphas = alphas if alphas is not None else QUICK_ALPHAS
         betas = betas if betas is not None else QUICK_BETAS
@@ -160,9 +242,12 @@ def run_experiment(
         train_config = train_config or QUICK_TRAIN
     alphas = tuple(alphas if alphas is not None else ALPHAS)
     betas = tuple(betas if betas is not None else BETAS)
+    candidates = tuple(sorted(schedule_candidates if schedule_candidates is not None else alphas))
     shares = tuple(sorted(pool_shares if pool_shares is not None else POOL_SHARES))
     if not shares or not all(0 < s <= 1 for s in shares):
         raise ValueError(f"pool_shares must be in (0, 1], got {shares}")
+    if not candidates or not all(0 <= a <= 1 for a in candidates):
+        raise ValueError(f"schedule_candidates must be in [0, 1], got {candidates}")
     tcfg = train_config or EXPERIMENT_TRAIN
     out = Path(out_dir) if out_dir is not None else lake.root / "experiments" / time.strftime("%Y%m%dT%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
@@ -170,21 +255,29 @@ def run_experiment(
     states = load_states(lake)
     if (states.cluster_id < 0).any():
         raise ValueError(f"{int((states.cluster_id < 0).sum())} states have no cluster_id: run `curation cluster`")
-    test_mask = test_split_mask(states.log_id.tolist(), test_share)
-    train, test = states.take(np.flatnonzero(~test_mask)), states.take(np.flatnonzero(test_mask))
+    test_mask, val_mask = split_masks(states.log_id, test_share, val_share)
+    train = states.take(np.flatnonzero(~test_mask & ~val_mask))
+    test = states.take(np.flatnonzero(test_mask))
+    val = states.take(np.flatnonzero(val_mask)) if val_mask.any() else None
     if len(test) == 0 or len(train) == 0:
         raise ValueError(f"need both train and test logs, got {len(train)} train / {len(test)} test states")
     sizes = [max(1, round(s * len(train))) for s in shares]
-    cfg = {"sizes": sizes, "shares": list(shares), "train_config": tcfg, "schedule_slope": schedule_slope}
+    cfg = {"sizes": sizes, "shares": list(shares), "train_config": tcfg, "schedule_slope": schedule_slope,
+           "candidates": candidates, "model": model}
 
-    jobs = [Job("random", None, None, s) for s in seeds]
-    jobs += [Job("schedule", None, schedule_beta, s) for s in seeds]
-    jobs += [Job("active", a, b, s) for s in seeds for a in alphas for b in betas]
-    log.info("experiment: %d train / %d test states, %d jobs × %d pool sizes", len(train), len(test), len(jobs),
-             len(sizes))
+    jobs = []
+    if val is not None:  # the longest jobs first, so that they do not finish last
+        jobs += [Job(SCHEDULE_VAL, None, schedule_beta, s) for s in seeds]
+    else:
+        log.warning("experiment: empty validation split (val_share %s): no validation schedule", val_share)
+    jobs += [Job(RANDOM, None, None, s) for s in seeds]
+    jobs += [Job(SCHEDULE_SHARE, None, schedule_beta, s) for s in seeds]
+    jobs += [Job(ACTIVE, a, b, s) for s in seeds for a in alphas for b in betas]
+    log.info("experiment: %d train / %d validation / %d test states, %d jobs × %d pool sizes, model %s",
+             len(train), 0 if val is None else len(val), len(test), len(jobs), len(sizes), model)
     rows: list[dict[str, Any]] = []
     if workers <= 1:
-        _setup(train, test, cfg)
+        _setup(train, test, val, cfg)
         for i, job in enumerate(jobs):
             rows += _run_job(job)
             if progress is not None:
@@ -192,20 +285,26 @@ def run_experiment(
     else:
         # spawned, not forked: a fork of a process whose DuckDB, numba or torch thread pools are
         # running can deadlock in the child; the arrays are sent once to each worker
-        with mp.get_context("spawn").Pool(workers, initializer=_setup, initargs=(train, test, cfg)) as pool:
+        with mp.get_context("spawn").Pool(workers, initializer=_setup, initargs=(train, test, val, cfg)) as pool:
             for i, r in enumerate(pool.imap_unordered(_run_job, jobs)):
                 rows += r
                 if progress is not None:
                     progress(i + 1, len(jobs), "experiment")
-    rows.sort(key=lambda r: (r["policy"], r["alpha"] if r["alpha"] is not None else -1,
-                             r["beta"] if r["beta"] is not None else -1, r["seed"], r["round"]))
+    rows.sort(key=_sort_key)
     cv_pred, cv_prob = constant_velocity(test.v, test.h)
-    info = {"lake": str(lake.root), "train_states": len(train), "test_states": len(test),
-            "train_logs": len(set(train.log_id.tolist())), "test_logs": len(set(test.log_id.tolist())),
+    info = {"lake": str(lake.root), "model": model, "train_states": len(train), "test_states": len(test),
+            "val_states": 0 if val is None else len(val), "train_logs": len(set(train.log_id.tolist())),
+            "test_logs": len(set(test.log_id.tolist())),
+            "val_logs": 0 if val is None else len(set(val.log_id.tolist())),
+            "test_share": test_share, "val_share": val_share,
             "clusters_in_train": int(np.unique(train.cluster_id).size), "pool_sizes": sizes,
             "pool_shares": list(shares), "alphas": list(alphas), "betas": list(betas), "seeds": list(seeds),
-            "schedule": f"alpha = min(1, {schedule_slope} * pool share), beta = {schedule_beta}",
-            "train_config": asdict(tcfg), "constant_velocity": compute_metrics(cv_pred, cv_prob, test.fut),
+            "schedule_share": f"alpha = min(1, {schedule_slope} * pool share), beta = {schedule_beta}",
+            "schedule_val": (f"alpha per round = argmin of validation {VAL_METRIC} over {list(candidates)}, "
+                             f"beta = {schedule_beta}") if val is not None else None,
+            "schedule_beta": schedule_beta, "schedule_candidates": list(candidates),
+            "train_config": asdict(tcfg) if model == "mlp" else {"knn_k": 10},
+            "constant_velocity": compute_metrics(cv_pred, cv_prob, test.fut),
             "seconds": round(time.perf_counter() - t_all, 1), "workers": workers}
     from curation.experiment.report import write_outputs
 

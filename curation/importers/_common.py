@@ -3,7 +3,8 @@
 Files are written the way :mod:`curation.synth.writer` writes them: Parquet under
 ``<lake>/drive_logs/date=YYYY-MM-DD/[vehicle_id=<v>/]<name>.parquet``, rows sorted by
 (log_id, timestamp_us), written to a hidden temporary name in the same folder and renamed into
-place (readers never see half a file; discovery skips names starting with ``.``). A file's name is
+place (readers never see half a file; discovery skips names starting with ``.``; on an object
+store, where an object appears whole when written, directly under its name). A file's name is
 a function of the input only, so importing the same input again replaces the same files; a file
 of the same name left in another partition by an earlier import (e.g. another ``--start``) is
 removed after the new files are in place.
@@ -27,6 +28,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from curation.errors import InputError
+from curation.lake import Lake, Location, is_url, join, name_of
 
 __all__ = [
     "ImportSummary",
@@ -182,20 +184,27 @@ class DriveLogWriter:
     partition by this writer.
     """
 
-    def __init__(self, lake: str | os.PathLike[str], stem_prefix: str) -> None:
+    def __init__(self, lake: str | os.PathLike[str] | Lake, stem_prefix: str) -> None:
         if not stem_prefix:
             raise ValueError("stem_prefix must not be empty")
-        self.lake = Path(lake).resolve()
-        self.root = self.lake / "drive_logs"
+        self.store = lake if isinstance(lake, Lake) else Lake(lake)
+        self.lake = self.store.root
+        self.root = self.store.drive_logs
         self.stem_prefix = stem_prefix
-        self.written: list[Path] = []
-        self._existing: dict[str, list[Path]] | None = None
+        self.written: list[Any] = []  # Path, or URL on an object store
+        self._existing: dict[str, list[Any]] | None = None
 
-    def _index(self) -> dict[str, list[Path]]:
+    def _index(self) -> dict[str, list[Any]]:
         """Files already in the lake named like ours: name → paths."""
         if self._existing is None:
-            found: dict[str, list[Path]] = {}
-            if self.root.is_dir():
+            found: dict[str, list[Any]] = {}
+            if not self.store.local:
+                if self.store.isdir(self.root):
+                    for url in self.store.find(self.root):
+                        n = name_of(url)
+                        if n.startswith(self.stem_prefix) and n.endswith(".parquet"):
+                            found.setdefault(n, []).append(url)
+            elif self.root.is_dir():  # type: ignore[union-attr]
                 for dirpath, _dirs, names in os.walk(self.root):
                     for n in names:
                         if n.startswith(self.stem_prefix) and n.endswith(".parquet"):
@@ -203,18 +212,22 @@ class DriveLogWriter:
             self._existing = found
         return self._existing
 
-    def path_for(self, date: dt.date, name: str, vehicle: str | None = None) -> Path:
+    def path_for(self, date: dt.date, name: str, vehicle: str | None = None) -> Location:
         if not name.startswith(self.stem_prefix) or not name.endswith(".parquet") or "/" in name:
             raise ValueError(f"bad file name {name!r}")
-        d = self.root / f"date={date.isoformat()}"
+        d = join(self.root, f"date={date.isoformat()}")
         if vehicle is not None:
-            d = d / f"vehicle_id={safe_name(vehicle)}"
-        return d / name
+            d = join(d, f"vehicle_id={safe_name(vehicle)}")
+        return join(d, name)
 
-    def write(self, date: dt.date, name: str, table: pa.Table, vehicle: str | None = None) -> Path:
+    def write(self, date: dt.date, name: str, table: pa.Table, vehicle: str | None = None) -> Location:
         """Write ``table`` (already a :func:`drive_table`) atomically; returns the final path."""
         self._index()  # snapshot before the first write
         path = self.path_for(date, name, vehicle)
+        if is_url(path):
+            self.store.write_parquet(path, table, compression="snappy", row_group_size=1 << 20)
+            self.written.append(path)
+            return path
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.parent / f".{name}.{os.getpid()}.tmp"
         try:
@@ -231,6 +244,17 @@ class DriveLogWriter:
 
         Call after all writes. Empty partition folders left behind are removed too.
         """
+        if not self.store.local:
+            written_urls = set(self.written)
+            wanted = set(names) if names is not None else {name_of(p) for p in self.written}
+            removed = []
+            for name in sorted(wanted):
+                for old in self._index().get(name, []):
+                    if old in written_urls or not self.store.exists(old):
+                        continue
+                    self.store.remove(old)  # an object store has no empty folders to prune
+                    removed.append(old)
+            return removed
         written = {p.resolve() for p in self.written}
         wanted = set(names) if names is not None else {p.name for p in self.written}
         removed = []
@@ -255,24 +279,30 @@ def _prune_empty(folder: Path, stop: Path) -> None:
 
 
 # ---- import records ------------------------------------------------------------------------------
-def record_path(lake: str | os.PathLike[str], name: str) -> Path:
-    return Path(lake).resolve() / "imports" / f"{safe_name(name)}.json"
+def record_path(lake: str | os.PathLike[str] | Lake, name: str) -> Location:
+    return (lake if isinstance(lake, Lake) else Lake(lake)).path("imports", f"{safe_name(name)}.json")
 
 
-def read_record(lake: str | os.PathLike[str], name: str) -> dict[str, Any] | None:
+def read_record(lake: str | os.PathLike[str] | Lake, name: str) -> dict[str, Any] | None:
     """The JSON import record ``<lake>/imports/<name>.json``, or None (missing or unreadable)."""
-    p = record_path(lake, name)
+    store = lake if isinstance(lake, Lake) else Lake(lake)
+    p = record_path(store, name)
     try:
-        with open(p, encoding="utf-8") as fh:
+        with store.open(p, "r") as fh:
             data = json.load(fh)
     except (OSError, ValueError):
         return None
     return data if isinstance(data, dict) else None
 
 
-def write_record(lake: str | os.PathLike[str], name: str, record: Mapping[str, Any]) -> Path:
-    """Write ``<lake>/imports/<name>.json`` atomically (temporary name, then rename)."""
-    p = record_path(lake, name)
+def write_record(lake: str | os.PathLike[str] | Lake, name: str, record: Mapping[str, Any]) -> Location:
+    """Write ``<lake>/imports/<name>.json`` atomically (temporary name, then rename; on an object
+    store directly: an object appears whole)."""
+    store = lake if isinstance(lake, Lake) else Lake(lake)
+    p = record_path(store, name)
+    if is_url(p):
+        store.write_text(p, json.dumps(_jsonable(record), indent=1, sort_keys=True, allow_nan=False) + "\n")
+        return p
     p.parent.mkdir(parents=True, exist_ok=True)
     tmp = p.parent / f".{p.name}.{os.getpid()}.tmp"
     with open(tmp, "w", encoding="utf-8") as fh:

@@ -37,6 +37,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from curation.lake import Lake
 from curation.progress import ProgressFn, null_progress
 
 from ._common import (
@@ -421,7 +422,7 @@ def import_nuscenes(
     progress = progress or null_progress
     root = Path(dataroot).expanduser().resolve()
     paths = _table_paths(root, version)
-    summary = ImportSummary(source="nuscenes", lake=str(Path(lake).resolve()))
+    summary = ImportSummary(source="nuscenes", lake=Lake(lake).url)
 
     scene_recs = _load_json_list(paths["scene"], "nuScenes table scene.json")
     _require(scene_recs, ("token", "name", "log_token"), paths["scene"])
@@ -496,7 +497,7 @@ def import_nuscenes(
         sources[name] = source
         scene_info[name] = {
             "rows": n, "date": day.isoformat(), "vehicle_id": vehicle, "pose_source": source,
-            "file": path.relative_to(writer.lake).as_posix(),
+            "file": writer.store.relative(path),
             "first_us": int(table.column("timestamp_us")[0].as_py()),
             "last_us": int(table.column("timestamp_us")[-1].as_py()),
         }

@@ -36,6 +36,7 @@ from typing import IO, Any
 import numpy as np
 import pyarrow as pa
 
+from curation.lake import Lake, location
 from curation.progress import ProgressFn, null_progress
 
 from ._common import (
@@ -320,7 +321,7 @@ def import_sumo(
             fixed_day = date if isinstance(date, dt.date) else dt.date.fromisoformat(str(date))
         except ValueError as exc:
             raise ImporterError(f"date {date!r} is not YYYY-MM-DD") from exc
-    summary = ImportSummary(source="sumo", lake=str(Path(lake).resolve()))
+    summary = ImportSummary(source="sumo", lake=Lake(lake).url)
     size = path.stat().st_size
     cols = _Columns()
     progress(0, size, "sumo fcd")
@@ -420,7 +421,7 @@ def import_sumo(
         "source": "sumo", "fcd": str(path.resolve()), "fcd_bytes": size, "imported_at": now_iso(),
         "start_us": start_us, "date": fixed_day.isoformat() if fixed_day else None,
         "vehicle_prefix": vehicle_prefix, "gap_s": float(gap_s), "rows": summary.rows, "logs": summary.logs,
-        "files": [Path(f).relative_to(writer.lake).as_posix() for f in summary.files],
+        "files": [writer.store.relative(location(f)) for f in summary.files],
         "dates": summary.dates, "skipped": dict(sorted(summary.skipped.items())),
         "notes": summary.notes,
     }

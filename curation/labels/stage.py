@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 
 from curation import sqlfiles
 from curation.errors import CurationError
-from curation.lake import Lake, new_run_id, record_run
+from curation.lake import Lake, Location, files, is_url, join, location, name_of, new_run_id, parent_of, record_run
 
 log = logging.getLogger(__name__)
 
@@ -72,21 +72,22 @@ class LabelsSummary:
 
 
 def read_id_file(path: PathLike) -> pa.Table:
-    """Read a Parquet, CSV or JSON-lines file (by extension) into a table."""
-    p = Path(path)
-    if not p.is_file():
+    """Read a Parquet, CSV or JSON-lines file (by extension) into a table (a local file or a URL)."""
+    p = location(path)
+    if not files.isfile(p):
         raise LabelsError(f"no such file: {p}", path=str(p))
-    ext = p.suffix.lower()
+    ext = Path(name_of(p)).suffix.lower()
     try:
+        src: Any = pa.BufferReader(files.read_bytes(p)) if is_url(p) else p
         if ext in (".parquet", ".pq"):
-            return pq.read_table(p)
+            return pq.read_table(src)
         if ext in (".csv", ".tsv"):
             opts = pacsv.ParseOptions(delimiter="\t" if ext == ".tsv" else ",")
-            return pacsv.read_csv(p, parse_options=opts,
+            return pacsv.read_csv(src, parse_options=opts,
                                   convert_options=pacsv.ConvertOptions(column_types={"state_id": pa.string(),
                                                                                      "log_id": pa.string()}))
         if ext in (".jsonl", ".ndjson", ".json"):
-            return pajson.read_json(p)
+            return pajson.read_json(src)
     except (pa.ArrowInvalid, OSError) as exc:
         raise LabelsError(f"cannot read {p}: {str(exc).splitlines()[0]}", path=str(p)) from exc
     raise LabelsError(f"unsupported file type {ext!r} for {p}: use .parquet, .csv or .jsonl", path=str(p))
@@ -105,8 +106,8 @@ def add_labels(
     run_id = run_id or new_run_id()
     started = dt.datetime.now(dt.UTC)
     t0 = time.perf_counter()
-    mdir, manifest = _read_manifest(manifest_path)
-    manifest_run_id = _manifest_run_id(mdir)
+    mdir, manifest = _read_manifest(lake, manifest_path)
+    manifest_run_id = _manifest_run_id(lake, mdir)
     rows = manifest.select(["state_id", "log_id", "timestamp_us"])
     given = None
     if state_ids is not None:
@@ -136,7 +137,8 @@ def import_labels(lake: Lake | str, path: PathLike, run_id: str | None = None) -
     t0 = time.perf_counter()
     data = read_id_file(path)
     states = lake.read("trajectory_states", columns=["state_id", "log_id", "timestamp_us"])
-    summary = LabelsSummary(run_id, str(lake.root), "labels import", "import", str(Path(path).resolve()))
+    shown = str(path) if is_url(location(path)) else str(Path(location(path)).resolve())
+    summary = LabelsSummary(run_id, str(lake.root), "labels import", "import", shown)
     cols = set(data.column_names)
     if "state_id" in cols:
         given = _ids_from(data)
@@ -223,24 +225,26 @@ def _commit(lake: Lake, s: LabelsSummary, rows: pa.Table, started: dt.datetime, 
              s.already_labeled, s.unknown)
 
 
-def _read_manifest(path: PathLike) -> tuple[Path, pa.Table]:
-    p = Path(path).resolve()
-    mdir = p if p.is_dir() else p.parent
-    f = mdir / "manifest.parquet"
-    if not f.is_file():
+def _read_manifest(lake: Lake, path: PathLike) -> tuple[Location, pa.Table]:
+    p = location(path)
+    if not is_url(p):
+        p = Path(p).resolve()
+    mdir = p if lake.isdir(p) else parent_of(p)
+    f = join(mdir, "manifest.parquet")
+    if not lake.isfile(f):
         raise LabelsError(f"no manifest at {p} (expected a folder written by `curation select`, or its "
                           "manifest.parquet)", path=str(p))
-    return mdir, pq.read_table(f)
+    return mdir, lake.read_parquet(f)
 
 
-def _manifest_run_id(mdir: Path) -> str:
-    summary = mdir / "summary.json"
-    if summary.is_file():
+def _manifest_run_id(lake: Lake, mdir: Location) -> str:
+    summary = join(mdir, "summary.json")
+    if lake.isfile(summary):
         try:
-            return str(json.loads(summary.read_text())["run_id"])
+            return str(json.loads(lake.read_text(summary))["run_id"])
         except (ValueError, KeyError):
             pass
-    return mdir.name
+    return name_of(mdir)
 
 
 def _ids_from(values: Sequence[str] | PathLike | pa.Table) -> pa.Array:

@@ -92,14 +92,17 @@ def run_nightly(
     from curation.select import run_select
     from curation.states import StatesConfig, run_states
 
-    lake = lake if isinstance(lake, Lake) else Lake(lake)
     cfg = config or NightlyConfig()
+    if isinstance(lake, Lake):
+        lake = Lake(lake.root, {**cfg.storage, **lake.options}) if cfg.storage else lake
+    else:
+        lake = Lake(lake, cfg.storage)
     run_id = run_id or new_run_id()
     lake.require_drive_logs()
     started = dt.datetime.now(dt.UTC)
     t_all = time.perf_counter()
     summary = NightlySummary(run_id, str(lake.root), EXIT_OK)
-    with run_context(run_id), LakeLock(lake.root, run_id, cfg.run.stale_lock_hours * 3600) as lock:
+    with run_context(run_id), LakeLock(lake, run_id, cfg.run.stale_lock_hours * 3600) as lock:
         if lock.took_over:
             summary.steps["stale_lock_taken_over"] = lock.took_over
         try:
@@ -118,7 +121,8 @@ def run_nightly(
                 t0 = time.perf_counter()
                 c = cfg.cluster
                 cl = run_cluster(lake, tau=c.tau, weights=DistanceWeights(c.k_a, c.k_v, c.k_h),
-                                 config=ClusterConfig(tau=c.tau), progress=progress, run_id=run_id)
+                                 config=ClusterConfig(tau=c.tau), progress=progress, run_id=run_id,
+                                 backend=cfg.run.backend)
                 summary.timings["cluster_s"] = time.perf_counter() - t0
                 log.info("cluster (%s): %s clusters in %.1f s", cl.mode, cl.counts.get("clusters"),
                          summary.timings["cluster_s"])

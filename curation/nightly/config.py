@@ -34,7 +34,7 @@ class SelectSection:
 
 @dataclass(frozen=True)
 class RunSection:
-    backend: str = "local"  # 'local' (threads) or 'ray' (Ray tasks; RAY_ADDRESS selects the cluster)
+    backend: str = "local"  # 'local' (threads) or 'ray' (states and clustering as Ray tasks; RAY_ADDRESS selects the cluster)
     stale_lock_hours: float = 12.0
 
 
@@ -44,6 +44,9 @@ class NightlyConfig:
     cluster: ClusterSection = field(default_factory=ClusterSection)
     select: SelectSection = field(default_factory=SelectSection)
     run: RunSection = field(default_factory=RunSection)
+    # storage options of an object-store lake (deltalake spelling: AWS_ENDPOINT_URL = "...", ...);
+    # credentials are better left to the environment
+    storage: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         c, s = self.cluster, self.select
@@ -66,7 +69,10 @@ class NightlyConfig:
             raise ConfigError(f"run.backend must be 'local' or 'ray', got {self.run.backend!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        """The configuration as recorded in ``runs.params`` (storage option names only, no values)."""
+        out = asdict(self)
+        out["storage"] = sorted(self.storage)
+        return out
 
 
 _SECTIONS = {"states": StatesSection, "cluster": ClusterSection, "select": SelectSection, "run": RunSection}
@@ -85,8 +91,13 @@ def load_config(path: str | Path | None) -> NightlyConfig:
         raise ConfigError(f"{p}: not valid TOML: {exc}") from None
     parts: dict[str, Any] = {}
     for section, values in raw.items():
+        if section == "storage":
+            if not isinstance(values, dict) or any(isinstance(v, dict | list) for v in values.values()):
+                raise ConfigError(f"{p}: [storage] must be a table of KEY = \"value\" storage options")
+            parts["storage"] = {k.upper(): (str(v).lower() if isinstance(v, bool) else str(v)) for k, v in values.items()}
+            continue
         if section not in _SECTIONS:
-            raise ConfigError(f"{p}: unknown section [{section}] (known: {', '.join(_SECTIONS)})")
+            raise ConfigError(f"{p}: unknown section [{section}] (known: {', '.join(_SECTIONS)}, storage)")
         if not isinstance(values, dict):
             raise ConfigError(f"{p}: [{section}] must be a table")
         known = {f.name for f in fields(_SECTIONS[section])}

@@ -1,8 +1,10 @@
 """One run per lake at a time: a lock file that survives its holder's crash and is detected stale.
 
-The lock is ``<lake>/_curation.lock``, created atomically (O_CREAT | O_EXCL) with the holder's host,
-pid, run id and start time. A lock is stale when its holder's process is gone (same host) or it is
-older than ``stale_after_s``; a stale lock is taken over (with a warning), a live one refused.
+The lock is ``<lake>/_curation.lock``, created atomically (O_CREAT | O_EXCL on a local disk; a
+conditional write, create-if-absent, on an object store) with the holder's host, pid, run id and
+start time. A lock is stale when its holder's process is gone (same host) or it is older than
+``stale_after_s``; a stale lock is taken over (with a warning), a live one refused. On a store
+without conditional writes the create is a check and then a write, so the lock is advisory there.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from pathlib import Path
 from types import TracebackType
 
 from curation.errors import CurationError
+from curation.lake import Lake, parent_of
 
 log = logging.getLogger(__name__)
 
@@ -39,15 +42,16 @@ def _alive(pid: int) -> bool:
 
 
 class LakeLock:
-    def __init__(self, lake_root: Path, run_id: str, stale_after_s: float = 12 * 3600) -> None:
-        self.path = Path(lake_root) / "_curation.lock"
+    def __init__(self, lake: Lake | str | Path, run_id: str, stale_after_s: float = 12 * 3600) -> None:
+        self.lake = lake if isinstance(lake, Lake) else Lake(lake)
+        self.path = self.lake.path("_curation.lock")
         self.run_id = run_id
         self.stale_after_s = stale_after_s
         self.took_over: dict | None = None
 
     def holder(self) -> dict | None:
         try:
-            return json.loads(self.path.read_text())
+            return json.loads(self.lake.read_text(self.path))
         except (FileNotFoundError, json.JSONDecodeError):
             return None
 
@@ -64,12 +68,12 @@ class LakeLock:
         return info.get("host") == socket.gethostname() and not _alive(int(info.get("pid", -1)))
 
     def acquire(self) -> None:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.lake.makedirs(parent_of(self.path))
         body = json.dumps({"host": socket.gethostname(), "pid": os.getpid(), "run_id": self.run_id,
                            "started_at": dt.datetime.now(dt.UTC).isoformat()})
         for _ in range(2):
             try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+                self.lake.create_exclusive(self.path, body.encode())
             except FileExistsError:
                 info = self.holder()
                 if not self._stale(info):
@@ -80,17 +84,15 @@ class LakeLock:
                     ) from None
                 log.warning("taking over a stale lock %s: %s", self.path, info)
                 self.took_over = info
-                self.path.unlink(missing_ok=True)
+                self.lake.remove(self.path)
                 continue
-            with os.fdopen(fd, "w") as f:
-                f.write(body)
             return
         raise LockedError(f"could not take {self.path}: another run took it at the same moment")
 
     def release(self) -> None:
         info = self.holder()
         if info and info.get("run_id") == self.run_id and info.get("pid") == os.getpid():
-            self.path.unlink(missing_ok=True)
+            self.lake.remove(self.path)
 
     def __enter__(self) -> LakeLock:
         self.acquire()

@@ -26,7 +26,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from curation.errors import LakeError
-from curation.lake import Lake
+from curation.lake import Lake, Location, join, location, parent_of
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +68,8 @@ def _fut(t: pa.Table) -> np.ndarray:
     return np.asarray(t.column("fut_xy").combine_chunks().flatten().flatten()).reshape(n, 12, 2)
 
 
-def build_report(lake: Lake | str, run_id: str | None = None, out: Path | None = None, seed: int = 0) -> Path:
+def build_report(lake: Lake | str, run_id: str | None = None, out: Path | str | None = None,
+                 seed: int = 0) -> Location:
     """Write ``<lake>/reports/<run_id>/report.html`` (or ``out``) and return its path."""
     import matplotlib
 
@@ -150,12 +151,13 @@ def build_report(lake: Lake | str, run_id: str | None = None, out: Path | None =
         sections.append(f'<h2>Selection</h2><img src="{_png(fig)}">')
 
     # retraining metrics
-    metrics_path = lake.tables_dir / "metrics"
-    if metrics_path.is_dir():
+    metrics_path = join(lake.tables_dir, "metrics")
+    if lake.isdir(metrics_path):
         try:
-            from deltalake import DeltaTable
-
-            m = DeltaTable(str(metrics_path)).to_pyarrow_dataset().to_table().to_pylist()
+            t = lake.delta("metrics")
+            if t is None:
+                raise LakeError(f"{metrics_path} is not a Delta table")
+            m = t.to_pyarrow_dataset().to_table().to_pylist()
             m = sorted(m, key=lambda r: str(r.get("created_at")))[-30:]
             rows = "".join("<tr>" + "".join(f"<td>{html.escape(str(r.get(k)))}</td>" for k in
                                             ("model", "pool_size", "metric", "value", "created_at")) + "</tr>" for r in m)
@@ -183,7 +185,7 @@ def build_report(lake: Lake | str, run_id: str | None = None, out: Path | None =
 h1{{font-size:22px}}h2{{font-size:16px;margin-top:28px;border-bottom:1px solid #ddd}}
 img{{max-width:100%}}table{{border-collapse:collapse;font-size:12px}}td,th{{border:1px solid #ddd;padding:3px 6px}}
 code{{background:#f4f4f4}}</style></head><body><h1>curation report</h1>{head}{''.join(sections)}</body></html>"""
-    path = out or (lake.root / "reports" / str(run_id) / "report.html")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(page, encoding="utf-8")
+    path = location(out) if out is not None else lake.path("reports", str(run_id), "report.html")
+    lake.makedirs(parent_of(path))
+    lake.write_text(path, page)
     return path

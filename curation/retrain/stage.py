@@ -46,7 +46,7 @@ import pyarrow.parquet as pq
 
 from curation import __version__
 from curation.errors import CurationError
-from curation.lake import Lake, dumps, new_run_id
+from curation.lake import Lake, Location, dumps, files, join, location, name_of, new_run_id, parent_of
 from curation.retrain.baseline import constant_velocity
 from curation.retrain.data import DEFAULT_TEST_SHARE, StateArrays, load_states, test_split_mask
 from curation.retrain.metrics import METRIC_NAMES, compute_metrics
@@ -94,19 +94,20 @@ class RetrainSummary:
         }
 
 
-def manifest_run_id(manifest: str | Path) -> str:
+def manifest_run_id(manifest: str | Path, lake: Lake | None = None) -> str:
     """The selection run id of a manifest (its folder's ``summary.json``, else the folder name)."""
-    p = Path(manifest)
-    folder = p if p.is_dir() else p.parent
-    summary = folder / "summary.json"
-    if summary.is_file():
+    fs = lake or files
+    p = location(manifest)
+    folder = p if fs.isdir(p) else parent_of(p)
+    summary = join(folder, "summary.json")
+    if fs.isfile(summary):
         try:
-            rid = json.loads(summary.read_text()).get("run_id")
+            rid = json.loads(fs.read_text(summary)).get("run_id")
             if rid:
                 return str(rid)
         except (OSError, ValueError):
             pass
-    return folder.name
+    return name_of(folder)
 
 
 def run_retrain(
@@ -151,12 +152,12 @@ def _run(lake: Lake, run_id: str, manifest: str | Path | None, cfg: TrainConfig,
     mrid = None
     counts: dict[str, Any] = {"states": len(states), "labeled": int(labeled.sum())}
     if manifest is not None:
-        mpath = Path(manifest)
-        mfile = mpath / "manifest.parquet" if mpath.is_dir() else mpath
-        if not mfile.is_file():
+        mpath = location(manifest)
+        mfile = join(mpath, "manifest.parquet") if lake.isdir(mpath) else mpath
+        if not lake.isfile(mfile):
             raise RetrainError(f"no manifest at {mfile}", run_id=run_id, manifest=str(mpath))
-        mrid = manifest_run_id(mpath)
-        ids = pq.read_table(mfile, columns=["state_id"]).column("state_id").to_pylist()
+        mrid = manifest_run_id(mpath, lake)
+        ids = lake.read_parquet(mfile, columns=["state_id"]).column("state_id").to_pylist()
         m_labeled = int(np.isin(np.asarray(ids, dtype=object), states.state_id[labeled]).sum())
         counts.update(manifest_states=len(ids), manifest_labeled=m_labeled)
         if ids and m_labeled == 0:
@@ -175,19 +176,22 @@ def _run(lake: Lake, run_id: str, manifest: str | Path | None, cfg: TrainConfig,
     timings["load_s"] = time.perf_counter() - t_all
 
     results: dict[str, dict[str, float]] = {}
-    model_dir: Path | None = lake.root / "models" / run_id
+    model_dir: Location = lake.path("models", run_id)
     t0 = time.perf_counter()
-    if command is None:
-        model = train_reference(train.past, train.v, train.a, train.h, train.fut, cfg)
-        timings["train_s"] = time.perf_counter() - t0
-        model.meta.update(run_id=run_id, manifest_run_id=mrid, test_share=test_share)
-        model.save(model_dir)
-        pred, prob = model.predict(held.past, held.v, held.a, held.h)
-        results["reference"] = compute_metrics(pred, prob, held.fut)
-    else:
-        pred, prob = run_command(command, train, held, model_dir)
-        timings["command_s"] = time.perf_counter() - t0
-        results["custom"] = compute_metrics(pred, prob, held.fut)
+    # the model files (or the user command's work folder) are written locally; on an object store
+    # they are uploaded to <lake>/models/<run_id>/ afterwards
+    with lake.local_folder(model_dir) as work_dir:
+        if command is None:
+            model = train_reference(train.past, train.v, train.a, train.h, train.fut, cfg)
+            timings["train_s"] = time.perf_counter() - t0
+            model.meta.update(run_id=run_id, manifest_run_id=mrid, test_share=test_share)
+            model.save(work_dir)
+            pred, prob = model.predict(held.past, held.v, held.a, held.h)
+            results["reference"] = compute_metrics(pred, prob, held.fut)
+        else:
+            pred, prob = run_command(command, train, held, work_dir, shown_dir=model_dir)
+            timings["command_s"] = time.perf_counter() - t0
+            results["custom"] = compute_metrics(pred, prob, held.fut)
     pred, prob = constant_velocity(held.v, held.h)
     results["constant_velocity"] = compute_metrics(pred, prob, held.fut)
 
@@ -231,8 +235,12 @@ def command_argv(command: str, values: dict[str, str]) -> list[str]:
     return out
 
 
-def run_command(command: str, train: StateArrays, test: StateArrays, output_dir: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Run a user's training command (module docstring) and return its pred (n, M, 12, 2), prob (n, M)."""
+def run_command(command: str, train: StateArrays, test: StateArrays, output_dir: Path,
+                shown_dir: Location | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Run a user's training command (module docstring) and return its pred (n, M, 12, 2), prob (n, M).
+
+    ``output_dir`` is local; ``shown_dir`` is where its files end up (named in error messages)."""
+    shown = output_dir if shown_dir is None else shown_dir
     output_dir.mkdir(parents=True, exist_ok=True)
     paths = {"train_manifest": str(output_dir / "train_manifest.parquet"),
              "test_manifest": str(output_dir / "test_manifest.parquet"), "output_dir": str(output_dir)}
@@ -248,7 +256,7 @@ def run_command(command: str, train: StateArrays, test: StateArrays, output_dir:
     if proc.returncode != 0:
         tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or [""]
         raise RetrainError(f"the training command exited with status {proc.returncode}: {tail[0]} "
-                           f"(full output in {output_dir / 'command.log'})")
+                           f"(full output in {join(shown, 'command.log')})")
     return read_predictions(output_dir / PREDICTIONS_FILE, test.state_id)
 
 

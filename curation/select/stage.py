@@ -3,7 +3,9 @@
 ``run_select`` reads the tagged ``trajectory_states`` and the ``labels`` table, runs the budgeted
 selection of SPEC §6 (:func:`curation.select.algorithm.select`) and writes
 
-- ``<lake>/manifests/<run_id>/`` (built under a temporary name, then renamed: all or nothing):
+- ``<lake>/manifests/<run_id>/`` (built under a temporary name, then renamed: all or nothing; on an
+  object store, which cannot rename, written in place with ``summary.json`` and
+  ``retrain_job.json`` last, so a folder without them is an interrupted write):
   ``manifest.parquet`` / ``manifest.jsonl`` (one row per selected state), ``segments.parquet`` /
   ``segments.jsonl`` (the windows merged into scene segments per log), ``summary.json`` and
   ``retrain_job.json``;
@@ -27,12 +29,11 @@ import duckdb
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from curation import sqlfiles
 from curation.errors import LakeError
 from curation.failpoints import failpoint
-from curation.lake import Lake, new_run_id, record_run
+from curation.lake import Lake, Location, is_url, join, location, new_run_id, record_run
 from curation.select.algorithm import ROUNDING_EPS, NotClusteredError, SelectConfig, select
 from curation.tables import SELECTIONS
 
@@ -70,7 +71,7 @@ class SelectSummary:
 
     @property
     def manifest_path(self) -> str:
-        return str(Path(self.manifest_dir) / "manifest.parquet")
+        return str(join(location(self.manifest_dir), "manifest.parquet"))
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -127,8 +128,8 @@ def run_select(
     if states_dt is None:
         raise LakeError(f"no trajectory_states table in {lake.root}: run `curation states` and "
                         "`curation cluster` first", lake=str(lake.root), table="trajectory_states")
-    final_dir = lake.manifests_dir / run_id
-    if final_dir.exists():
+    final_dir = join(lake.manifests_dir, run_id)
+    if lake.exists(final_dir):
         raise LakeError(f"manifest folder {final_dir} already exists (run_id {run_id!r} was used before)",
                         lake=str(lake.root))
 
@@ -246,32 +247,43 @@ def segments_table(manifest: pa.Table) -> pa.Table:
                                ("seconds", pa.float64()), ("states", pa.int64())]))
 
 
-def write_manifest(lake: Lake, final_dir: Path, manifest: pa.Table, segments: pa.Table,
+def write_manifest(lake: Lake, final_dir: Location, manifest: pa.Table, segments: pa.Table,
                    summary: SelectSummary) -> None:
-    """Write the manifest folder under a temporary name in ``manifests/`` and rename it into place."""
-    lake.manifests_dir.mkdir(parents=True, exist_ok=True)
-    tmp = lake.manifests_dir / f".tmp-{summary.run_id}-{uuid.uuid4().hex[:8]}"
-    tmp.mkdir()
+    """Write the manifest folder under a temporary name in ``manifests/`` and rename it into place
+    (on an object store: in place, ``summary.json`` and ``retrain_job.json`` last)."""
+    in_place = is_url(final_dir)
+    if in_place:
+        folder: Location = final_dir
+    else:
+        lake.makedirs(lake.manifests_dir)
+        folder = join(lake.manifests_dir, f".tmp-{summary.run_id}-{uuid.uuid4().hex[:8]}")
+        Path(folder).mkdir()
     try:
-        pq.write_table(manifest, tmp / "manifest.parquet")
-        _write_jsonl(manifest, tmp / "manifest.jsonl")
-        pq.write_table(segments, tmp / "segments.parquet")
-        _write_jsonl(segments, tmp / "segments.jsonl")
-        (tmp / "summary.json").write_text(json.dumps(summary.to_dict(), indent=2, sort_keys=True, default=str) + "\n")
+        lake.write_parquet(join(folder, "manifest.parquet"), manifest)
+        _write_jsonl(manifest, join(folder, "manifest.jsonl"), lake)
+        lake.write_parquet(join(folder, "segments.parquet"), segments)
+        _write_jsonl(segments, join(folder, "segments.jsonl"), lake)
+        lake.write_text(join(folder, "summary.json"),
+                        json.dumps(summary.to_dict(), indent=2, sort_keys=True, default=str) + "\n")
+        manifest_file = join(final_dir, "manifest.parquet")
         job = {
-            "manifest": str(final_dir / "manifest.parquet"),
+            "manifest": str(manifest_file),
             "lake": str(lake.root),
-            "command": f"curation retrain --lake {lake.root} --manifest {final_dir / 'manifest.parquet'}",
+            "command": f"curation retrain --lake {lake.root} --manifest {manifest_file}",
         }
-        (tmp / "retrain_job.json").write_text(json.dumps(job, indent=2) + "\n")
-        os.rename(tmp, final_dir)
+        lake.write_text(join(folder, "retrain_job.json"), json.dumps(job, indent=2) + "\n")
+        if not in_place:
+            os.rename(folder, final_dir)
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
+        if in_place:
+            lake.remove(folder, recursive=True)
+        else:
+            shutil.rmtree(folder, ignore_errors=True)
         raise
 
 
-def _write_jsonl(table: pa.Table, path: Path) -> None:
-    with path.open("w", encoding="utf-8") as f:
+def _write_jsonl(table: pa.Table, path: Location, lake: Lake) -> None:
+    with lake.open(path, "w") as f:
         for row in table.to_pylist():
             f.write(json.dumps(row, default=_json_default, sort_keys=False) + "\n")
 

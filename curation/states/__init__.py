@@ -96,7 +96,8 @@ def run_states(
     t_start = time.perf_counter()
     requested = sorted(set(dates)) if dates is not None else None
 
-    found = discover(lake.root, requested)
+    lake.make_default()  # footers and DuckDB scans see file URLs only: they use this lake's filesystem
+    found = discover(lake, requested)
     fingerprints = {d: fingerprint(fs) for d, fs in found.files.items()}
     if requested is not None and force:
         todo = [d for d in requested if d in found.files]
@@ -110,10 +111,16 @@ def run_states(
 
     problems: list[FileProblem] = list(found.problems)
     good: list[DriveFile] = []
-    for d in todo:
-        for f in found.files[d]:
-            checked = inspect_file(f)
-            (problems if isinstance(checked, FileProblem) else good).append(checked)  # type: ignore[arg-type]
+    candidates = [f for d in todo for f in found.files[d]]
+    if lake.local:
+        checked_files = map(inspect_file, candidates)
+    else:  # footers on an object store: one round trip each, so several at a time (order kept)
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(16) as pool:
+            checked_files = iter(list(pool.map(inspect_file, candidates)))
+    for checked in checked_files:
+        (problems if isinstance(checked, FileProblem) else good).append(checked)  # type: ignore[arg-type]
 
     # states outside the dates being built (empty on a first run: the check still runs, so a log
     # copied under two dates of this run is caught too)

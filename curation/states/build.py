@@ -1,15 +1,23 @@
-"""Build trajectory-states from drive-log files with DuckDB (the SQL is in ``sql/states/``).
+"""Build trajectory-states from drive-log files: DuckDB scans, types and checks the rows, linear
+passes over time-ordered rows do the rest (decision 0002; the SQL is in ``sql/states/``).
 
-The pipeline never sorts the raw rows:
+The pipeline never sorts the raw rows (except those of a log that arrives out of order):
 
 1. ``typed_rows``: casts and per-row validity (bad rows are quarantined by ``checks/bad_rows``);
-2. an order check in file order (numpy over two fetched columns) finds logs whose timestamps are
-   not strictly increasing; only those go through de-duplication (``clean_rows_dedup``);
-3. ``pose_buckets``: one hash aggregate per (log, 500-ms bucket) keeps the first and last sample and
-   a least-squares line (its residual reveals jumps inside the bucket);
-4. ``pose_intervals`` / ``pose_grid``: grid poses interpolated between the samples around each
-   grid time, never across a gap or a jump;
-5. ``trajectory_states``: 500-ms keyframes with 6 s of future and 2 s of past, vehicle frame.
+2. an order check in scan order finds logs whose timestamps are not one strictly increasing run;
+   only those are sorted and de-duplicated (as ``clean_rows_dedup`` does; the rows set aside are
+   quarantined by ``checks/duplicate_timestamps``);
+3. buckets (``pose_buckets``): per (log, 500-ms bucket) the first and last sample and a
+   least-squares line (its residual reveals jumps inside the bucket);
+4. intervals and grid (``pose_intervals`` / ``pose_grid``): grid poses interpolated between the
+   samples around each grid time, never across a gap or a jump;
+5. keyframes (``trajectory_states``): 500-ms keyframes with 6 s of future and 2 s of past,
+   vehicle frame.
+
+With ``engine='kernels'`` (default) DuckDB runs ``typed_rows`` once (``pose_rows.sql``) and steps
+2-5 are numba passes over the fetched columns (``_kernels``); the checks then run in SQL over the
+buckets. With ``engine='sql'`` every step is the SQL of its file: the readable reference, kept in
+agreement by ``tests/states/test_engines.py``.
 """
 
 from __future__ import annotations
@@ -28,14 +36,19 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from curation import sqlfiles
+from curation.errors import ConfigError
+from curation.lake import register_filesystems
 from curation.progress import ProgressFn, null_progress
-from curation.states.config import FUTURE_STEPS, PAST_STEPS, StatesConfig
+from curation.states import _kernels
+from curation.states.config import FUTURE_STEPS, GRID_STEP_US, PAST_STEPS, StatesConfig
 from curation.states.discover import OPTIONAL, REQUIRED, DriveFile, FileProblem, shard_files
 
 log = logging.getLogger(__name__)
 
 _OPTIONAL_TYPES = {"vehicle_id": "VARCHAR", "speed": "DOUBLE", "accel": "DOUBLE", "yaw_rate": "DOUBLE"}
 _QUARANTINE_COLS = ["date", "source_file", "log_id", "timestamp_us", "reason", "detail"]
+#: ``kernels``: the linear passes over time-ordered rows in numba; ``sql``: all in DuckDB (reference)
+ENGINES = ("kernels", "sql")
 
 
 @dataclass
@@ -81,11 +94,14 @@ def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table]:
         for k, _ in f.partition_keys:
             if k != "date":
                 keys.setdefault(k, None)
-    meta = {"filename": [f.path for f in files], "date": [f.date for f in files]}
+    paths = [f.path for f in files]
+    rank = {p: i for i, p in enumerate(sorted(paths))}  # the order of ORDER BY filename
+    meta = {"filename": paths, "date": [f.date for f in files], "file_rank": [rank[p] for p in paths]}
     for k in keys:
         meta[f"part_{k}"] = [dict(f.partition_keys).get(k) for f in files]
     partitions = pa.table(meta, schema=pa.schema(
-        [("filename", pa.string()), ("date", pa.date32())] + [(f"part_{k}", pa.string()) for k in keys]))
+        [("filename", pa.string()), ("date", pa.date32()), ("file_rank", pa.int32())]
+        + [(f"part_{k}", pa.string()) for k in keys]))
     q = sqlfiles.quote_ident
     cols = ["p.date AS date"] + [f"r.{q(c)}" for c in REQUIRED]
     for c in OPTIONAL:
@@ -105,7 +121,7 @@ def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table]:
     extras += [f"{q(k)} := p.{q('part_' + k)}" for k in keys if k not in reserved and k not in file_cols]
     cols.append(("struct_pack(" + ", ".join(extras) + ")") if extras else "NULL")
     cols[-1] += " AS extra"
-    cols += ["r.filename AS filename", "r.file_row_number AS file_row_number"]
+    cols += ["r.filename AS filename", "p.file_rank AS file_rank", "r.file_row_number AS file_row_number"]
     sql = (
         "SELECT " + ", ".join(cols) + " FROM read_parquet(getvariable('files'), hive_partitioning = false,"
         " union_by_name = true, filename = true, file_row_number = true) AS r"
@@ -155,16 +171,21 @@ def build_states(
     files: Sequence[DriveFile],
     config: StatesConfig | None = None,
     *,
-    lake_root: Path | None = None,
+    lake_root: Path | str | None = None,
     existing_states: pa.Table | None = None,
     threads: int | None = None,
     progress: ProgressFn | None = None,
     backend: str = "local",
+    engine: str = "kernels",
 ) -> BuildResult:
     """Build the trajectory-states of ``files`` (already footer-checked, see ``discover``).
 
-    The files are split into groups that share no log; each group is one single-threaded DuckDB
-    pipeline, run in threads (``backend='local'``) or as Ray tasks (``backend='ray'``).
+    The files are split into groups that share no log; each group is one single-threaded pipeline,
+    run in threads (``backend='local'``) or as Ray tasks (``backend='ray'``).
+
+    engine: ``'kernels'`` (default): DuckDB scans, types and validates the rows, the linear passes
+        over time-ordered rows run in numba (``_kernels``); ``'sql'``: every step in DuckDB
+        (``sql/states/``, the readable reference). Both give the same states, quarantine and counts.
 
     existing_states: (state_id, date) of states already in the table outside the dates being
         built; a new state whose id exists under an earlier date is quarantined, not duplicated.
@@ -172,6 +193,8 @@ def build_states(
     """
     config = config or StatesConfig()
     progress = progress or null_progress
+    if engine not in ENGINES:
+        raise ConfigError(f"engine must be one of {ENGINES}, got {engine!r}")
     if backend == "ray":
         from curation.backends import ray_workers
 
@@ -180,13 +203,14 @@ def build_states(
         workers = threads or os.cpu_count() or 1
     shards = shard_files(list(files), workers)
     if len(shards) <= 1 and backend == "local":
-        result, problems = _build_with_retries(list(files), config, existing_states, threads, progress)
+        result, problems = _build_with_retries(list(files), config, existing_states, threads, progress, engine)
     else:
         # one single-threaded DuckDB pipeline per group of files: DuckDB's parallel hash aggregate
         # costs about twice the CPU of a serial one here, and the groups share no log
         from curation.backends import map_pieces
 
-        parts = map_pieces(_build_group, shards, {"config": config, "existing_states": existing_states}, backend,
+        parts = map_pieces(_build_group, shards,
+                           {"config": config, "existing_states": existing_states, "engine": engine}, backend,
                            on_done=lambda i: progress(i, len(shards), "states"))
         result = _merge([p[0] for p in parts])
         problems = [fp for p in parts for fp in p[1]]
@@ -195,17 +219,17 @@ def build_states(
             # log appears under two dates in files of different groups: checked again here
             result = _drop_cross_group_duplicates(result, existing_states)
     if lake_root is not None:
-        prefix = str(lake_root.resolve()) + "/"
+        prefix = _root_prefix(lake_root)
         problems = [FileProblem(p.rel, p.date, p.reason, p.detail.replace(prefix, ""), p.rows) for p in problems]
         _relativize(result, lake_root)
     result.file_problems = problems
     return result
 
 
-def _build_group(group: list[DriveFile], config: StatesConfig,
-                 existing_states: pa.Table | None) -> tuple[BuildResult, list[FileProblem]]:
+def _build_group(group: list[DriveFile], config: StatesConfig, existing_states: pa.Table | None,
+                 engine: str = "kernels") -> tuple[BuildResult, list[FileProblem]]:
     """One group of files, one single-threaded pipeline (a thread or a Ray task)."""
-    return _build_with_retries(group, config, existing_states, 1, null_progress)
+    return _build_with_retries(group, config, existing_states, 1, null_progress, engine)
 
 
 def _build_with_retries(
@@ -214,11 +238,12 @@ def _build_with_retries(
     existing_states: pa.Table | None,
     threads: int | None,
     progress: ProgressFn,
+    engine: str = "kernels",
 ) -> tuple[BuildResult, list[FileProblem]]:
     problems: list[FileProblem] = []
     while True:
         try:
-            return _build(files, config, existing_states, threads, progress), problems
+            return _build(files, config, existing_states, threads, progress, engine), problems
         except _CorruptFile as exc:
             problems.append(exc.problem)
             files = [f for f in files if f.rel != exc.problem.rel]
@@ -269,11 +294,16 @@ def _drop_cross_group_duplicates(result: BuildResult, existing_states: pa.Table)
     return result
 
 
-def _relativize(result: BuildResult, lake_root: Path) -> None:
+def _root_prefix(lake_root: Path | str) -> str:
+    """The lake root as file paths start with it: a resolved folder, or a URL (s3://bucket/lake)."""
+    return (lake_root if isinstance(lake_root, str) and "://" in lake_root else str(Path(lake_root).resolve())) + "/"
+
+
+def _relativize(result: BuildResult, lake_root: Path | str) -> None:
     q = result.quarantine
     if q.num_rows == 0:
         return
-    prefix = str(lake_root.resolve()) + "/"
+    prefix = _root_prefix(lake_root)
     src = [None if s is None else s.removeprefix(prefix) for s in q.column("source_file").to_pylist()]
     result.quarantine = q.set_column(q.schema.get_field_index("source_file"), "source_file", pa.array(src, pa.string()))
 
@@ -284,6 +314,7 @@ def _build(
     existing_states: pa.Table | None,
     threads: int | None,
     progress: ProgressFn,
+    engine: str = "kernels",
 ) -> BuildResult:
     timings: dict[str, float] = {}
     counts: dict[str, Any] = {"files": len(files)}
@@ -292,6 +323,7 @@ def _build(
         return BuildResult(pa.table({}), empty_q, [], counts | {"rows_read": 0, "states": 0}, timings)
 
     con = connect(threads)
+    register_filesystems(con, [f.path for f in files])  # files on an object store: read through fsspec
     _set_variables(con, config.sql_variables() | {"files": [f.path for f in files]})
     drive_sql, partitions = _drive_rows_sql(files)
     con.register("file_partitions", partitions)
@@ -299,45 +331,10 @@ def _build(
     con.execute("CREATE TEMP VIEW typed_rows AS " + sqlfiles.load("states/typed_rows"))
     total_steps = 4
     progress(0, total_steps, "states")
-
-    # 1-2. validity and order check (one pass, file order)
-    t0 = time.perf_counter()
-    try:
-        pre = con.sql(sqlfiles.load("states/precheck")).fetchnumpy()
-    except duckdb.Error as exc:
-        raise _CorruptFile(_probe_files(con, files, exc)) from exc
-    ok = np.asarray(pre["ok"], dtype=bool)
-    h = np.asarray(pre["h"], dtype=np.uint64)
-    ts = np.asarray(pre["ts"])
-    counts["rows_read"] = int(ok.size)
-    n_bad = int(ok.size - np.count_nonzero(ok))
-    dirty = _dirty_logs(h[ok], ts[ok].astype(np.int64) if n_bad == 0 else np.asarray(ts[ok], dtype=np.int64))
-    counts["logs_reordered_or_duplicated"] = int(dirty.size)
-    timings["check_rows_s"] = time.perf_counter() - t0
-    progress(1, total_steps, "states")
-
-    if dirty.size:
-        con.register("dirty_logs", pa.table({"h": pa.array(dirty, pa.uint64())}))
-        con.execute("CREATE TEMP VIEW clean_rows AS " + sqlfiles.load("states/clean_rows_dedup"))
+    if engine == "sql":
+        states, n_bad, dirty = _states_sql(con, files, counts, timings, progress)
     else:
-        con.execute("CREATE TEMP VIEW clean_rows AS " + sqlfiles.load("states/clean_rows"))
-
-    # 3. buckets (the only other pass over the raw rows)
-    t0 = time.perf_counter()
-    try:
-        con.execute("CREATE TEMP VIEW pose_buckets AS " + sqlfiles.load("states/pose_buckets"))
-        con.execute("CREATE TEMP TABLE pose_intervals AS " + sqlfiles.load("states/pose_intervals"))
-    except duckdb.Error as exc:
-        raise _CorruptFile(_probe_files(con, files, exc)) from exc
-    con.execute("CREATE TEMP VIEW pose_grid AS " + sqlfiles.load("states/pose_grid"))
-    timings["buckets_s"] = time.perf_counter() - t0
-    progress(2, total_steps, "states")
-
-    # 4. keyframes
-    t0 = time.perf_counter()
-    states = pack_xy(con.sql(sqlfiles.load("states/trajectory_states")).to_arrow_table())
-    timings["keyframes_s"] = time.perf_counter() - t0
-    progress(3, total_steps, "states")
+        states, n_bad, dirty = _states_kernels(con, files, partitions, config, counts, timings, progress)
 
     # audits
     t0 = time.perf_counter()
@@ -378,6 +375,247 @@ def _build(
     counts["rows_quarantined"] = _count_by_reason(quarantine, only_rows=True)
     con.close()
     return BuildResult(states, quarantine, [], counts, timings)
+
+
+def _states_sql(
+    con: duckdb.DuckDBPyConnection,
+    files: list[DriveFile],
+    counts: dict[str, Any],
+    timings: dict[str, float],
+    progress: ProgressFn,
+) -> tuple[pa.Table, int, np.ndarray]:
+    """The reference engine: every step in SQL (``sql/states/``). Returns (states, number of bad
+    rows, hashes of the logs that went through de-duplication); leaves ``pose_intervals`` and,
+    when there are such logs, ``dirty_logs`` in ``con`` for the checks."""
+    total_steps = 4
+    # 1-2. validity and order check (one pass, file order)
+    t0 = time.perf_counter()
+    try:
+        pre = con.sql(sqlfiles.load("states/precheck")).fetchnumpy()
+    except duckdb.Error as exc:
+        raise _CorruptFile(_probe_files(con, files, exc)) from exc
+    ok = np.asarray(pre["ok"], dtype=bool)
+    h = np.asarray(pre["h"], dtype=np.uint64)
+    ts = np.asarray(pre["ts"])
+    counts["rows_read"] = int(ok.size)
+    n_bad = int(ok.size - np.count_nonzero(ok))
+    dirty = _dirty_logs(h[ok], ts[ok].astype(np.int64) if n_bad == 0 else np.asarray(ts[ok], dtype=np.int64))
+    counts["logs_reordered_or_duplicated"] = int(dirty.size)
+    timings["check_rows_s"] = time.perf_counter() - t0
+    progress(1, total_steps, "states")
+
+    if dirty.size:
+        con.register("dirty_logs", pa.table({"h": pa.array(dirty, pa.uint64())}))
+        con.execute("CREATE TEMP VIEW clean_rows AS " + sqlfiles.load("states/clean_rows_dedup"))
+    else:
+        con.execute("CREATE TEMP VIEW clean_rows AS " + sqlfiles.load("states/clean_rows"))
+
+    # 3. buckets (the only other pass over the raw rows)
+    t0 = time.perf_counter()
+    try:
+        con.execute("CREATE TEMP VIEW pose_buckets AS " + sqlfiles.load("states/pose_buckets"))
+        con.execute("CREATE TEMP TABLE pose_intervals AS " + sqlfiles.load("states/pose_intervals"))
+    except duckdb.Error as exc:
+        raise _CorruptFile(_probe_files(con, files, exc)) from exc
+    con.execute("CREATE TEMP VIEW pose_grid AS " + sqlfiles.load("states/pose_grid"))
+    timings["buckets_s"] = time.perf_counter() - t0
+    progress(2, total_steps, "states")
+
+    # 4. keyframes
+    t0 = time.perf_counter()
+    states = pack_xy(con.sql(sqlfiles.load("states/trajectory_states")).to_arrow_table())
+    timings["keyframes_s"] = time.perf_counter() - t0
+    progress(3, total_steps, "states")
+    return states, n_bad, dirty
+
+
+def _column(table: pa.Table, name: str, dtype: Any) -> np.ndarray:
+    """One fixed-width column without nulls as a numpy array (no copy when it is one chunk)."""
+    col = table.column(name)
+    if col.num_chunks == 1:
+        return np.asarray(col.chunk(0).to_numpy(zero_copy_only=False), dtype=dtype)
+    return np.asarray(col.to_numpy(), dtype=dtype)
+
+
+def _states_kernels(
+    con: duckdb.DuckDBPyConnection,
+    files: list[DriveFile],
+    partitions: pa.Table,
+    config: StatesConfig,
+    counts: dict[str, Any],
+    timings: dict[str, float],
+    progress: ProgressFn,
+) -> tuple[pa.Table, int, np.ndarray]:
+    """The default engine: DuckDB scans and types the rows once (``pose_rows.sql``); the order
+    check, de-duplication, buckets, grid and keyframes are linear passes over the fetched columns
+    (``_kernels``). Same results and same relations left in ``con`` as :func:`_states_sql`."""
+    total_steps = 4
+    step = GRID_STEP_US
+    t0 = time.perf_counter()
+    try:
+        # one record batch, so that the numeric columns are numpy arrays without a copy
+        rows = con.sql(sqlfiles.load("states/pose_rows")).to_arrow_table(
+            batch_size=max(1, sum(f.num_rows for f in files)))
+    except duckdb.Error as exc:
+        raise _CorruptFile(_probe_files(con, files, exc)) from exc
+    h = _column(rows, "h", np.uint64)
+    ts = _column(rows, "ts", np.int64)
+    ok = _column(rows, "ok", np.bool_)
+    frank = _column(rows, "file_rank", np.int32)
+    x, y, yaw = (_column(rows, c, np.float64) for c in ("x", "y", "yaw"))
+    speed, accel, yaw_rate = (_column(rows, c, np.float64) for c in ("speed", "accel", "yaw_rate"))
+    nbo = _column(rows, "n_bad_optional", np.int32)
+    # day of each file, by rank (the dates of the partitions table)
+    day = np.empty(partitions.num_rows, dtype=np.int32)
+    day[partitions.column("file_rank").to_numpy()] = partitions.column("date").cast(pa.int32()).to_numpy()
+    timings["scan_s"] = time.perf_counter() - t0
+
+    # order check: a log whose good rows are not one strictly increasing run in scan order is
+    # sorted and de-duplicated like clean_rows_dedup.sql (first by file name and row number)
+    t0 = time.perf_counter()
+    counts["rows_read"] = int(ok.size)
+    n_bad = int(ok.size - np.count_nonzero(ok))
+    run_h, bad_h = _kernels.order_runs(h, ts, ok)
+    uniq, n_runs = np.unique(run_h, return_counts=True)
+    dirty = np.union1d(np.unique(bad_h), uniq[n_runs > 1]).astype(np.uint64)
+    counts["logs_reordered_or_duplicated"] = int(dirty.size)
+    if dirty.size:
+        in_dirty = np.isin(h, dirty) & ok
+        sel = np.flatnonzero(in_dirty)
+        frn = _column(rows, "file_row_number", np.int64)[sel]
+        sel_day = day[frank[sel]]
+        order = np.lexsort((frn, frank[sel], ts[sel], h[sel], sel_day))
+        sel, sel_day = sel[order], sel_day[order]
+        first = np.ones(sel.size, dtype=bool)
+        first[1:] = (h[sel[1:]] != h[sel[:-1]]) | (ts[sel[1:]] != ts[sel[:-1]]) | (sel_day[1:] != sel_day[:-1])
+        use = np.concatenate([np.flatnonzero(ok & ~in_dirty), sel[first]])
+        con.register("dirty_logs", pa.table({"h": pa.array(dirty, pa.uint64())}))
+    elif n_bad:
+        use = np.flatnonzero(ok)
+    else:
+        use = np.arange(ok.size, dtype=np.int64)
+    timings["check_rows_s"] = time.perf_counter() - t0
+    progress(1, total_steps, "states")
+
+    # buckets and the intervals between them (pose_buckets.sql, pose_intervals.sql)
+    t0 = time.perf_counter()
+    (group_start, b, n, f_row, l_row, rss, _vx, _vy, nbad, pb, gap_us, inner, prev_inner, boundary,
+     interval_ok) = _kernels.pose_buckets(use, h, day, frank, ts, x, y, nbo, step, config.max_gap_us,
+                                          float(config.jump_m), float(config.max_speed_mps))
+    log_ids = rows.column("log_id")
+    group = np.cumsum(group_start, dtype=np.int64) - 1  # (date, log) group of each bucket
+    first_rows = f_row[group_start]
+    l_ts, l_x, l_y = ts[l_row], x[l_row], y[l_row]
+
+    def prev(v: np.ndarray) -> pa.Array:  # the previous bucket's value in the same log, else NULL
+        return pa.array(np.r_[v[:1], v[:-1]], mask=group_start)
+
+    con.register("pose_interval_rows", pa.table({
+        "date": pa.array(day[frank[first_rows]][group], pa.int32()).cast(pa.date32()),
+        "log_id": pa.DictionaryArray.from_arrays(pa.array(group, pa.int32()), log_ids.take(pa.array(first_rows))),
+        "b": b, "n": n, "pb": pa.array(pb, mask=group_start),
+        "f_ts": ts[f_row], "l_ts": l_ts, "p_ts": prev(l_ts),
+        "f_x": x[f_row], "f_y": y[f_row], "p_x": prev(l_x), "p_y": prev(l_y),
+        "rss": rss, "n_bad_optional": nbad, "gap_us": pa.array(gap_us, mask=group_start),
+        "inner_jump": inner, "prev_inner_jump": prev_inner,
+        "boundary_jump": boundary, "interval_ok": interval_ok,
+    }))
+    # the columns of pose_intervals.sql that the checks read
+    con.execute("CREATE TEMP VIEW pose_intervals AS SELECT *, struct_pack(x := f_x, y := f_y) AS f "
+                "FROM pose_interval_rows")
+    timings["buckets_s"] = time.perf_counter() - t0
+    progress(2, total_steps, "states")
+
+    # grid poses and keyframes (pose_grid.sql, trajectory_states.sql)
+    t0 = time.perf_counter()
+    gstart, gm, gf, brk, pose = _kernels.pose_grid(group_start, b, f_row, l_row, pb, prev_inner, interval_ok,
+                                                   ts, x, y, yaw, speed, accel, yaw_rate, step)
+    gi, k_yaw, k_v, k_a, k_h, k_src, fut, past = _kernels.keyframes(gstart, gm, brk, pose, step, FUTURE_STEPS,
+                                                                     PAST_STEPS)
+    src = gf[gi]
+    src_rows = pa.array(src)
+    gt = gm[gi] * step
+    log_id = log_ids.take(src_rows)
+    states = pa.table({
+        "state_id": _state_ids(log_ids, src, gt),
+        "date": pa.array(day[frank[src]], pa.int32()).cast(pa.date32()),
+        "log_id": log_id,
+        "vehicle_id": rows.column("vehicle_id").take(src_rows),
+        "timestamp_us": gt,
+        "x": pose[gi, 0], "y": pose[gi, 1], "yaw": k_yaw, "v": k_v, "a": k_a, "h": k_h,
+        "kinematics_source": pa.array(_kernels.SOURCES).take(pa.array(k_src)),
+        "fut_xy": _nested_xy(fut, FUTURE_STEPS),
+        "past_xy": _nested_xy(past, PAST_STEPS),
+        "extra": _extra_json(con, rows.column("extra").take(src_rows)),
+    })
+    timings["keyframes_s"] = time.perf_counter() - t0
+    progress(3, total_steps, "states")
+    return states, n_bad, dirty
+
+
+def _state_ids(log_ids: pa.ChunkedArray, rows: np.ndarray, gt: np.ndarray) -> pa.Array:
+    """``log_id || '@' || CAST(gt AS VARCHAR)`` for the log ids at ``rows`` (as trajectory_states.sql)."""
+    arr = log_ids.chunk(0) if log_ids.num_chunks == 1 else log_ids.combine_chunks()
+    if pa.types.is_string(arr.type) and not (gt < 0).any():  # the rows are good rows: no NULL log id
+        _, off_buf, data_buf = arr.buffers()
+        offsets = np.frombuffer(off_buf, dtype=np.int32)[arr.offset: arr.offset + len(arr) + 1]
+        data = np.frombuffer(data_buf, dtype=np.uint8) if data_buf is not None else np.zeros(0, np.uint8)
+        out_off, out = _kernels.state_ids(offsets, data, rows, gt)
+        if out.size < 2**31:
+            return pa.StringArray.from_buffers(len(rows), pa.py_buffer(out_off.astype(np.int32)), pa.py_buffer(out))
+    ids = pc.binary_join_element_wise(arr.take(pa.array(rows)), pc.cast(pa.array(gt), pa.string()), "@")
+    return ids.cast(pa.string())
+
+
+def _nested_xy(flat: np.ndarray, steps: int) -> pa.ListArray:
+    """(n, 2·steps) → a list<list<double>> column of n (steps, 2) lists sharing the buffer."""
+    n = flat.shape[0]
+    values = pa.array(np.ascontiguousarray(flat).reshape(-1))
+    inner = pa.ListArray.from_arrays(pa.array(np.arange(0, 2 * steps * n + 1, 2, dtype=np.int32)), values)
+    return pa.ListArray.from_arrays(pa.array(np.arange(0, steps * n + 1, steps, dtype=np.int32)), inner)
+
+
+def _extra_json(con: duckdb.DuckDBPyConnection, extra: pa.ChunkedArray) -> pa.Array | pa.ChunkedArray:
+    """The extra columns of each state's source row as JSON text (``state_extra.sql``), written once
+    per distinct value when the fields allow an exact key (few distinct values: a maneuver label)."""
+    if pa.types.is_null(extra.type):
+        return pa.nulls(len(extra), pa.string())
+    arr = extra.combine_chunks() if isinstance(extra, pa.ChunkedArray) else extra
+    key = _exact_key(arr)
+    inverse = None
+    if key is not None:
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+        if first.size < len(arr):
+            arr = arr.take(pa.array(first))
+        else:
+            inverse = None
+    con.register("state_extra_rows", pa.table({"gextra": arr}))
+    out = con.sql(sqlfiles.load("states/state_extra")).to_arrow_table().column("extra").combine_chunks()
+    return out if inverse is None else out.take(pa.array(inverse.reshape(-1)))
+
+
+def _exact_key(arr: pa.Array) -> np.ndarray | None:
+    """(n,) int64: equal exactly when two struct values are equal (floats by their bits), or None
+    when a field's type has no such key here or the key would not fit 63 bits."""
+    if not pa.types.is_struct(arr.type) or arr.offset:
+        return None
+    key = np.asarray(arr.is_valid(), dtype=np.int64)
+    size = 2
+    for i in range(arr.type.num_fields):
+        f = arr.field(i)
+        t = f.type
+        if pa.types.is_floating(t) and t.bit_width == 64:
+            f = pa.array(f.fill_null(0.0).to_numpy().view(np.int64), mask=np.asarray(f.is_null()))
+        elif not (pa.types.is_string(t) or pa.types.is_large_string(t) or pa.types.is_integer(t)
+                  or pa.types.is_boolean(t) or pa.types.is_date(t) or pa.types.is_timestamp(t)):
+            return None
+        enc = pc.dictionary_encode(f, null_encoding="encode")
+        n_codes = len(enc.dictionary)
+        if size * n_codes >= 2**62:
+            return None
+        key = key * n_codes + np.asarray(enc.indices.to_numpy(zero_copy_only=False), dtype=np.int64)
+        size *= n_codes
+    return key
 
 
 def pack_xy(flat: pa.Table) -> pa.Table:

@@ -10,12 +10,15 @@ import datetime as dt
 import hashlib
 import os
 import re
-from collections.abc import Iterable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import pyarrow as pa
 import pyarrow.parquet as pq
+
+from curation.lake import Lake, filesystem_for, is_url, location
 
 REQUIRED = ("log_id", "timestamp_us", "x", "y", "yaw")
 OPTIONAL = ("vehicle_id", "speed", "accel", "yaw_rate")
@@ -26,7 +29,7 @@ _DATE_RE = re.compile(r"^(\d{4})-(\d{1,2})-(\d{1,2})$")
 class DriveFile:
     """One Parquet file of ``drive_logs/``."""
 
-    path: str  # absolute
+    path: str  # absolute (a URL such as s3://bucket/lake/drive_logs/... on an object store)
     rel: str  # relative to the lake root, '/'-separated
     date: dt.date
     partition_keys: tuple[tuple[str, str], ...]
@@ -37,6 +40,8 @@ class DriveFile:
     # range of log_id values in the file (footer statistics); None when the writer kept none
     log_min: str | None = None
     log_max: str | None = None
+    # the object store's version of the content (ETag, generation); None on a local disk
+    version: str | None = None
 
 
 @dataclass(frozen=True)
@@ -68,49 +73,114 @@ def parse_date(value: str) -> dt.date | None:
         return None
 
 
-def discover(lake_root: Path, dates: Iterable[dt.date] | None = None) -> Discovery:
-    """Walk ``<lake>/drive_logs``; group usable files by partition date (sorted by path)."""
-    root = lake_root / "drive_logs"
+def discover(lake: Lake | str | os.PathLike[str], dates: Iterable[dt.date] | None = None) -> Discovery:
+    """Walk ``<lake>/drive_logs`` (a folder, or an object-store prefix); group usable files by
+    partition date (sorted by path)."""
+    if isinstance(lake, Lake) and not lake.local:
+        return _discover_remote(lake, dates)
+    if not isinstance(lake, Lake) and isinstance(lake, str) and is_url(lake):
+        return _discover_remote(Lake(lake), dates)
+    lake_root = lake.root if isinstance(lake, Lake) else Path(location(lake))
+    root = lake_root / "drive_logs"  # type: ignore[operator]
     wanted = set(dates) if dates is not None else None
     out = Discovery()
     for dirpath, dirnames, filenames in os.walk(root):
         dirnames[:] = sorted(d for d in dirnames if not d.startswith((".", "_")))
         for name in sorted(filenames):
             full = Path(dirpath) / name
-            rel = full.relative_to(lake_root).as_posix()
-            if name.startswith((".", "_")) or name.endswith(".crc"):
-                out.ignored += 1
-                continue
-            keys = tuple(
-                tuple(part.split("=", 1)) for part in Path(rel).parts[1:-1] if "=" in part
-            )
-            key_map = dict(keys)
-            if "date" not in key_map:
-                out.problems.append(FileProblem(rel, None, "no_date_partition", "file is not under date=YYYY-MM-DD/",
-                                                _row_count(full)))
-                continue
-            day = parse_date(key_map["date"])
-            if day is None:
-                out.problems.append(
-                    FileProblem(rel, None, "bad_partition", f"date={key_map['date']!r} is not YYYY-MM-DD",
-                                _row_count(full))
-                )
-                continue
-            if wanted is not None and day not in wanted:
-                continue
-            st = full.stat()
-            out.files.setdefault(day, []).append(
-                DriveFile(str(full), rel, day, keys, st.st_size, st.st_mtime_ns)  # type: ignore[arg-type]
-            )
+            rel = full.relative_to(lake_root).as_posix()  # type: ignore[arg-type]
+
+            def stat(full: Path = full) -> tuple[int, int, str | None]:
+                st = full.stat()
+                return st.st_size, st.st_mtime_ns, None
+
+            _add(out, str(full), rel, wanted, stat)
+    return _sorted(out)
+
+
+def _discover_remote(lake: Lake, dates: Iterable[dt.date] | None) -> Discovery:
+    """``discover`` on an object store: one recursive listing, with sizes and versions."""
+    wanted = set(dates) if dates is not None else None
+    out = Discovery()
+    prefix = str(lake.drive_logs).rstrip("/") + "/"
+    for url, info in lake.find(lake.drive_logs).items():
+        if not url.startswith(prefix):
+            continue
+        parts = url[len(prefix):].split("/")
+        if any(p.startswith((".", "_")) for p in parts[:-1]):  # hidden folders, as os.walk skips them
+            continue
+        _add(out, url, "drive_logs/" + "/".join(parts), wanted, lambda info=info: _remote_stat(info))
+    return _sorted(out)
+
+
+def _add(out: Discovery, path: str, rel: str, wanted: set[dt.date] | None,
+         stat: Callable[[], tuple[int, int, str | None]]) -> None:
+    name = rel.rsplit("/", 1)[-1]
+    if name.startswith((".", "_")) or name.endswith(".crc"):
+        out.ignored += 1
+        return
+    keys = tuple(
+        tuple(part.split("=", 1)) for part in rel.split("/")[1:-1] if "=" in part
+    )
+    key_map = dict(keys)
+    if "date" not in key_map:
+        out.problems.append(FileProblem(rel, None, "no_date_partition", "file is not under date=YYYY-MM-DD/",
+                                        _row_count(path)))
+        return
+    day = parse_date(key_map["date"])
+    if day is None:
+        out.problems.append(
+            FileProblem(rel, None, "bad_partition", f"date={key_map['date']!r} is not YYYY-MM-DD",
+                        _row_count(path))
+        )
+        return
+    if wanted is not None and day not in wanted:
+        return
+    size, mtime_ns, version = stat()
+    out.files.setdefault(day, []).append(
+        DriveFile(path, rel, day, keys, size, mtime_ns, version=version)  # type: ignore[arg-type]
+    )
+
+
+def _sorted(out: Discovery) -> Discovery:
     for day in out.files:
         out.files[day].sort(key=lambda f: f.rel)
     return out
 
 
-def _row_count(path: Path) -> int:
+def _remote_stat(info: dict[str, Any]) -> tuple[int, int, str | None]:
+    """(size, modification time in ns, content version) from an fsspec listing entry."""
+    size = int(info.get("size") or info.get("Size") or 0)
+    when = next((info[k] for k in ("LastModified", "mtime", "updated", "last_modified", "created") if info.get(k)),
+                None)
+    if isinstance(when, str):
+        try:
+            when = dt.datetime.fromisoformat(when.replace("Z", "+00:00"))
+        except ValueError:
+            when = None
+    if isinstance(when, dt.datetime):
+        mtime_ns = int(when.timestamp() * 1e9)
+    elif isinstance(when, (int, float)):
+        mtime_ns = int(when * 1e9)
+    else:
+        mtime_ns = 0
+    version = next((str(info[k]).strip('"') for k in ("ETag", "etag", "generation", "md5Hash", "VersionId",
+                                                      "version_id") if info.get(k)), None)
+    return size, mtime_ns, version
+
+
+def _read_metadata(path: str) -> pq.FileMetaData:
+    """The Parquet footer of a local file or of a URL (through its fsspec filesystem)."""
+    if is_url(path):
+        with filesystem_for(path).open(path, "rb") as f:
+            return pq.read_metadata(f)
+    return pq.read_metadata(path)
+
+
+def _row_count(path: str) -> int:
     """Rows of a Parquet file from its footer; 0 when it is not readable Parquet."""
     try:
-        return int(pq.read_metadata(path).num_rows)
+        return int(_read_metadata(path).num_rows)
     except Exception:  # noqa: BLE001 - any unreadable file counts as 0 rows
         return 0
 
@@ -124,7 +194,7 @@ def inspect_file(f: DriveFile) -> DriveFile | FileProblem:
     if not f.rel.endswith(".parquet"):
         return FileProblem(f.rel, f.date, "not_parquet", "only *.parquet files are read")
     try:
-        meta = pq.read_metadata(f.path)
+        meta = _read_metadata(f.path)
         schema = meta.schema.to_arrow_schema()
     except Exception as exc:  # pyarrow raises several types for broken files
         return FileProblem(f.rel, f.date, "corrupt_file", f"{type(exc).__name__}: {exc}"[:500])
@@ -143,8 +213,7 @@ def inspect_file(f: DriveFile) -> DriveFile | FileProblem:
     if bad:
         return FileProblem(f.rel, f.date, "mistyped_columns", "; ".join(bad), rows=meta.num_rows)
     lo, hi = _log_range(meta)
-    return DriveFile(f.path, f.rel, f.date, f.partition_keys, f.size, f.mtime_ns, tuple(schema.names), meta.num_rows,
-                     lo, hi)
+    return replace(f, columns=tuple(schema.names), num_rows=meta.num_rows, log_min=lo, log_max=hi)
 
 
 def _log_range(meta: pq.FileMetaData) -> tuple[str | None, str | None]:
@@ -194,8 +263,10 @@ def shard_files(files: list[DriveFile], shards: int) -> list[list[DriveFile]]:
 
 
 def fingerprint(files: Iterable[DriveFile]) -> str:
-    """A fingerprint of a partition's files (path, size, mtime): changes when a file is rewritten."""
+    """A fingerprint of a partition's files (path, size, mtime; on an object store also the content
+    version): changes when a file is rewritten."""
     h = hashlib.sha256()
     for f in sorted(files, key=lambda f: f.rel):
-        h.update(f"{f.rel}\0{f.size}\0{f.mtime_ns}\n".encode())
+        version = "" if f.version is None else f"\0{f.version}"
+        h.update(f"{f.rel}\0{f.size}\0{f.mtime_ns}{version}\n".encode())
     return h.hexdigest()[:24]

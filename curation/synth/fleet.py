@@ -8,6 +8,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -17,6 +18,9 @@ from .maneuvers import MANEUVERS
 from .network import RoadNetwork, build_network
 from .sensor import LogArrays, record
 from .writer import write_vehicle_day
+
+if TYPE_CHECKING:
+    from curation.lake import Lake
 
 __all__ = ["SynthSummary", "synthesize", "vehicle_id", "make_network", "vehicle_traits"]
 
@@ -124,9 +128,10 @@ def simulate_vehicle_day(net: RoadNetwork, cfg: SynthConfig, v: int, date: datet
     return logs
 
 
-def synthesize(lake_dir: str | os.PathLike, cfg: SynthConfig,
+def synthesize(lake_dir: str | os.PathLike | Lake, cfg: SynthConfig,
                progress: Callable[[int, int, str], None] | None = None) -> SynthSummary:
-    """Simulate the fleet of ``cfg`` and write its drive logs under ``lake_dir``.
+    """Simulate the fleet of ``cfg`` and write its drive logs under ``lake_dir`` (a folder, an
+    object-store URL such as ``s3://bucket/lake``, or a :class:`~curation.lake.Lake`).
 
     Files: ``<lake>/drive_logs/date=YYYY-MM-DD/vehicle_id=<id>/part-00000.parquet``
     (one per vehicle per day; existing files of the same name are replaced).

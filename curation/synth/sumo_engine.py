@@ -30,6 +30,7 @@ from pathlib import Path
 
 from curation.errors import InputError
 from curation.importers import ImportSummary, import_sumo
+from curation.lake import Lake
 from curation.progress import ProgressFn, null_progress
 
 __all__ = ["simulate_sumo", "example_network", "find_sumo", "SumoInstall", "INSTALL_HINT"]
@@ -160,7 +161,7 @@ def simulate_sumo(
     end_s = int(round(hours_per_day * 3600))
     t0 = time.perf_counter()
     period, trip_s, min_dist = _period(net, vehicles)
-    total = ImportSummary(source="sumo-sim", lake=str(Path(lake).resolve()))
+    total = ImportSummary(source="sumo-sim", lake=Lake(lake).url)
     per_day: list[dict[str, object]] = []
     progress(0, days, "sumo days")
     with tempfile.TemporaryDirectory(prefix="curation-sumo-") as tmp:

@@ -11,6 +11,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from curation.lake import Lake, is_url, join
+
 from .maneuvers import MANEUVERS
 from .sensor import LogArrays
 
@@ -32,15 +34,30 @@ def partition_dir(lake_dir: str | os.PathLike, date: datetime.date, vehicle: str
     return Path(lake_dir) / "drive_logs" / f"date={date.isoformat()}" / f"vehicle_id={vehicle}"
 
 
-def write_vehicle_day(lake_dir: str | os.PathLike, date: datetime.date, vehicle: str,
+def write_vehicle_day(lake_dir: str | os.PathLike | Lake, date: datetime.date, vehicle: str,
                       logs: list[LogArrays]) -> str:
-    """Write one vehicle-day (logs in order) as ``part-00000.parquet``; returns its path.
+    """Write one vehicle-day (logs in order) as ``part-00000.parquet``; returns its path (a URL on an
+    object store).
 
     Log ids are ``f"{vehicle}-{date}-{k:03d}"``; rows are sorted by
     (log_id, timestamp_us) because logs are written in order of ``k``.
     """
-    d = partition_dir(lake_dir, date, vehicle)
+    table = _vehicle_day_table(date, vehicle, logs)
+    if is_url(lake_dir) or (isinstance(lake_dir, Lake) and not lake_dir.local):
+        lake = lake_dir if isinstance(lake_dir, Lake) else Lake(lake_dir)
+        url = join(lake.drive_logs, f"date={date.isoformat()}", f"vehicle_id={vehicle}", "part-00000.parquet")
+        lake.write_parquet(url, table, compression="snappy")  # an object appears whole, never in part
+        return str(url)
+    d = partition_dir(lake_dir.root if isinstance(lake_dir, Lake) else lake_dir, date, vehicle)
     d.mkdir(parents=True, exist_ok=True)
+    path = d / "part-00000.parquet"
+    tmp = d / ".part-00000.parquet.tmp"
+    pq.write_table(table, tmp, compression="snappy")
+    os.replace(tmp, path)
+    return str(path)
+
+
+def _vehicle_day_table(date: datetime.date, vehicle: str, logs: list[LogArrays]) -> pa.Table:
     with_can = bool(logs) and logs[0].speed is not None
     ids = pa.array([f"{vehicle}-{date.isoformat()}-{k:03d}" for k in range(len(logs))], type=pa.string())
     lens = np.array([len(lg.timestamp_us) for lg in logs], dtype=np.int64)
@@ -59,9 +76,4 @@ def write_vehicle_day(lake_dir: str | os.PathLike, date: datetime.date, vehicle:
                     yaw_rate=pa.array(cat("yaw_rate")))
     lab = cat("label").astype(np.int32) if logs else np.zeros(0, dtype=np.int32)
     cols["maneuver"] = pc.take(_LABELS, pa.array(lab))
-    table = pa.Table.from_pydict(cols, schema=schema(with_can))
-    path = d / "part-00000.parquet"
-    tmp = d / ".part-00000.parquet.tmp"
-    pq.write_table(table, tmp, compression="snappy")
-    os.replace(tmp, path)
-    return str(path)
+    return pa.Table.from_pydict(cols, schema=schema(with_can))

@@ -19,13 +19,14 @@ SELECT
     -- first sample of the bucket, with the extra columns
     arg_min(struct_pack(x, y, yaw, speed, accel, yaw_rate, vehicle_id, extra), ts) AS f,
     -- last sample (plain columns: arg_max replaces its value on nearly every row of a
-    -- time-ordered file, which is cheap only for fixed-size values)
+    -- time-ordered file, which is cheap only for fixed-size values; arg_max_null keeps the last
+    -- sample's NULL, where arg_max would take an earlier sample's value)
     arg_max(x, ts)             AS l_x,
     arg_max(y, ts)             AS l_y,
     arg_max(yaw, ts)           AS l_yaw,
-    arg_max(speed, ts)         AS l_speed,
-    arg_max(accel, ts)         AS l_accel,
-    arg_max(yaw_rate, ts)      AS l_yaw_rate,
+    arg_max_null(speed, ts)    AS l_speed,
+    arg_max_null(accel, ts)    AS l_accel,
+    arg_max_null(yaw_rate, ts) AS l_yaw_rate,
     -- sums for a least-squares line of position over time inside the bucket (t in seconds from
     -- the bucket start; plain sums are exact enough: see pose_intervals.sql)
     sum(t_s)                   AS s_t,

@@ -1,6 +1,7 @@
 -- name: typed_rows
 -- grain: one row per raw drive-log row of the consumed files
--- inputs: drive_rows (the consumed Parquet files, one view, registered by curation.states.build)
+-- inputs: drive_rows (the consumed Parquet files, one view, registered by curation.states.build;
+--         file_rank: the rank of the file's path among them)
 -- parameters: getvariable('ts_min_us'), getvariable('ts_max_us')  (plausible timestamp range, µs)
 -- Casts every contract column to its type (a value that does not cast becomes NULL) and names
 -- the first reason a row cannot be used; reason IS NULL marks a good row.
@@ -18,6 +19,7 @@ WITH cast_rows AS (
         TRY_CAST(yaw_rate AS DOUBLE)              AS yaw_rate_raw,
         extra,
         filename,
+        file_rank,
         file_row_number
     FROM drive_rows
 )
@@ -29,7 +31,7 @@ SELECT
     (speed_raw IS NOT NULL AND NOT isfinite(speed_raw))::INT
       + (accel_raw IS NOT NULL AND NOT isfinite(accel_raw))::INT
       + (yaw_rate_raw IS NOT NULL AND NOT isfinite(yaw_rate_raw))::INT AS n_bad_optional,
-    extra, filename, file_row_number,
+    extra, filename, file_rank, file_row_number,
     -- the row is usable (exactly: reason IS NULL), cheap to evaluate for the order check
     coalesce(log_id <> '' AND ts >= getvariable('ts_min_us') AND ts < getvariable('ts_max_us')
              AND isfinite(x) AND isfinite(y) AND isfinite(yaw) AND abs(x) <= 1e8 AND abs(y) <= 1e8, false)

@@ -62,15 +62,46 @@ def test_incremental_leaves_untouched_alone():
     assert same_partition(st2.labels[:1500], st.labels)
 
 
-def test_incremental_giant_component_agrees():
-    from sklearn.metrics import adjusted_rand_score
+def test_incremental_exact_lake_equals_full():
+    # a giant component above exact_max_states, but a lake small enough for exact mode: the
+    # touched components are re-clustered whole, so day by day == from scratch, state for state
     z0, z1 = _split(4000, 5, 0.1)
     cfg = ClusterConfig(exact_max_states=100, snap_fraction=0.0, noise_sigma=0.0)
     st = ClusterState.from_scratch(z0, 10.0, cfg)
+    assert st.report["largest_component"] > cfg.exact_max_states
     st2, rep = cluster_incremental(st, z1)
     full = cluster(np.vstack([z0, z1]), 10.0, cfg)
-    assert rep["reclustered_prev_states"] < len(z0)
-    assert adjusted_rand_score(full.labels, st2.labels) > 0.97
+    assert same_partition(st2.labels, full.labels)
+    assert st2.exact.all() and full.exact.all()
     # persisting clusters keep their ids
+    assert (st2.ids[: len(z0)] == st.ids).mean() > 0.9
+
+
+def test_incremental_rebuilds_when_the_giant_component_is_touched():
+    # scale mode (lake above scale_above), one giant component touched by the new states: the
+    # whole lake is re-clustered, so the result equals a from-scratch run on the same states
+    z0, z1 = _split(4000, 5, 0.1)
+    cfg = ClusterConfig(exact_max_states=100, scale_above=3000, scale_snap_fraction=0.03)
+    st = ClusterState.from_scratch(z0, 10.0, cfg)
+    st2, rep = cluster_incremental(st, z1)
+    assert rep["rebuilt"] and rep["touched_share"] >= cfg.full_recluster_share
+    full = cluster(np.vstack([z0, z1]), 10.0, cfg)
+    assert same_partition(st2.labels, full.labels)
+    np.testing.assert_array_equal(st2.exact, full.exact)
+    assert (st2.ids[: len(z0)] == st.ids).mean() > 0.9
+
+
+def test_incremental_whole_components_scale_mode():
+    from sklearn.metrics import adjusted_rand_score
+    z0, z1 = _split(4000, 5, 0.1)
+    # never rebuild: the touched components are re-clustered whole, with their own micro-clusters
+    cfg = ClusterConfig(exact_max_states=100, scale_above=3000, scale_snap_fraction=0.03,
+                        full_recluster_share=2.0)
+    st = ClusterState.from_scratch(z0, 10.0, cfg)
+    st2, rep = cluster_incremental(st, z1)
+    assert not rep["rebuilt"]
+    full = cluster(np.vstack([z0, z1]), 10.0, cfg)
+    assert rep["reclustered_prev_states"] <= len(z0)
+    assert adjusted_rand_score(full.labels, st2.labels) > 0.97
     same = st2.ids[: len(z0)] == st.ids
     assert same.mean() > 0.9

@@ -95,6 +95,24 @@ def test_incremental_keeps_ids_and_first_seen(small_logs: Path, tmp_path: Path) 
     assert s3.mode == "nothing_new"
 
 
+def test_day_by_day_equals_full(small_logs: Path, tmp_path: Path) -> None:
+    """SPEC: clustering day by day gives the same clusters as --full on the same lake (exact mode)."""
+    lake = fresh(small_logs, tmp_path, ["2024-01-01"])
+    run_states(lake)
+    run_cluster(lake)
+    shutil.copytree(small_logs / "drive_logs" / "date=2024-01-02", lake / "drive_logs" / "date=2024-01-02")
+    run_states(lake)
+    s2 = run_cluster(lake)
+    assert s2.mode == "incremental" and s2.counts["exact_states"] == s2.counts["states"]
+    day = Lake(lake).read("trajectory_states", columns=["state_id", "cluster_id"]).sort_by("state_id")
+    s3 = run_cluster(lake, full=True)
+    assert s3.mode == "full"
+    full = Lake(lake).read("trajectory_states", columns=["state_id", "cluster_id"]).sort_by("state_id")
+    a, b = day.column("cluster_id").to_numpy(), full.column("cluster_id").to_numpy()
+    assert same_partition(a, b)
+    assert (a == b).all()  # --full keeps the ids of clusters that persist: here all of them
+
+
 def test_rebuilt_date_forces_full_and_tau_change_forces_full(small_logs: Path, tmp_path: Path) -> None:
     lake = fresh(small_logs, tmp_path, ["2024-01-01", "2024-01-02"])
     run_states(lake)

@@ -13,13 +13,6 @@ from curation.states import run_states
 ray = pytest.importorskip("ray")
 
 
-@pytest.fixture(scope="module")
-def ray_runtime():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, ignore_reinit_error=True)
-    yield
-    ray.shutdown()
-
-
 def test_ray_backend_equals_local(sim_lake: Path, tmp_path: Path, ray_runtime: None) -> None:
     local, remote = tmp_path / "local", tmp_path / "ray"
     for d in (local, remote):

@@ -1,0 +1,29 @@
+-- name: pose_rows
+-- grain: one row per raw drive-log row of the consumed files (typed_rows), in scan order
+-- inputs: typed_rows
+-- The one pass over the raw rows of the default state builder: curation.states.build fetches these
+-- fixed-width columns into numpy for the order check and the bucket / grid / keyframe passes of
+-- curation/states/_kernels.py (which compute what pose_buckets.sql … trajectory_states.sql
+-- compute; see docs/decisions/0002-state-building.md). NULL is spelled NaN (or 0 for the
+-- timestamp): no good row holds a NaN, since typed_rows turns non-finite optional values into NULL
+-- and marks rows without a finite pose not ok. h identifies the log (as in clean_rows_dedup.sql);
+-- file_rank (the rank of the file's path) and file_row_number order duplicates as
+-- clean_rows_dedup.sql does. log_id, vehicle_id and extra are fetched too, and only read back at
+-- the rows that become states.
+SELECT
+    hash(log_id)                        AS h,
+    file_rank,
+    file_row_number,
+    coalesce(ts, 0)                     AS ts,
+    coalesce(x, 'NaN'::DOUBLE)          AS x,
+    coalesce(y, 'NaN'::DOUBLE)          AS y,
+    coalesce(yaw, 'NaN'::DOUBLE)        AS yaw,
+    coalesce(speed, 'NaN'::DOUBLE)      AS speed,
+    coalesce(accel, 'NaN'::DOUBLE)      AS accel,
+    coalesce(yaw_rate, 'NaN'::DOUBLE)   AS yaw_rate,
+    n_bad_optional,
+    ok,
+    log_id,
+    vehicle_id,
+    extra
+FROM typed_rows

@@ -1,0 +1,62 @@
+"""Clustering shards as Ray tasks gives the same clusters as the local backend (local Ray runtime)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from curation.cluster.engine import ClusterConfig, cluster
+from curation.cluster.testing import generate_states
+from curation.cluster.stage import run_cluster
+from curation.lake import Lake
+from curation.states import run_states
+
+pytest.importorskip("ray")
+
+
+@pytest.mark.parametrize("config", [
+    # small components through the exact reference, the giant one through sparse UPGMA
+    ClusterConfig(exact_max_states=300),
+    # several large components, each its own sparse task
+    ClusterConfig(exact_max_states=40),
+    # scale mode: micro-clusters and noise groups before the shards
+    ClusterConfig(exact_max_states=300, scale_above=0, scale_snap_fraction=0.1),
+], ids=["mixed", "many-sparse", "scale"])
+def test_engine_ray_equals_local(config: ClusterConfig, ray_runtime: None) -> None:
+    z = generate_states(2500, seed=3)
+    a = cluster(z, 10.0, config)
+    b = cluster(z, 10.0, config, backend="ray")
+    assert a.report["sparse_components"] >= 1 and a.report["exact_reference_components"] >= 1
+    np.testing.assert_array_equal(a.labels, b.labels)
+    np.testing.assert_array_equal(a.exact, b.exact)
+    np.testing.assert_array_equal(a.component, b.component)
+    assert a.report["edges"] == b.report["edges"]
+    assert a.report["sparse_merges"] == b.report["sparse_merges"]
+
+
+def test_cluster_stage_ray_equals_local(sim_lake: Path, tmp_path: Path, ray_runtime: None) -> None:
+    """Full run on day 1, then the incremental run of day 2: same tables on both backends."""
+    days = sorted(p.name for p in (sim_lake / "drive_logs").iterdir())
+    lakes = {}
+    for backend in ("local", "ray"):
+        root = tmp_path / backend
+        shutil.copytree(sim_lake / "drive_logs" / days[0], root / "drive_logs" / days[0])
+        run_states(root)
+        run_cluster(root, backend=backend, config=ClusterConfig(exact_max_states=500))
+        shutil.copytree(sim_lake / "drive_logs" / days[1], root / "drive_logs" / days[1])
+        run_states(root)
+        s = run_cluster(root, backend=backend, config=ClusterConfig(exact_max_states=500))
+        assert s.mode == "incremental"
+        lakes[backend] = Lake(root)
+    cols = ["state_id", "cluster_id", "cluster_size", "cluster_exact", "cluster_component", "is_novel"]
+    ta, tb = (lk.read("trajectory_states", columns=cols).sort_by("state_id") for lk in lakes.values())
+    assert ta.num_rows > 1000
+    assert ta.equals(tb)
+    drop = ["first_seen_run", "first_seen_at", "last_seen_run", "last_seen_at", "run_id"]
+    ca, cb = (lk.read("clusters").sort_by("cluster_id") for lk in lakes.values())
+    ca = ca.drop_columns([c for c in drop if c in ca.column_names])
+    cb = cb.drop_columns([c for c in drop if c in cb.column_names])
+    assert ca.equals(cb)
