@@ -114,14 +114,16 @@ def _pm(m: float, s: float, sign: bool = False) -> str:
 def paper_table(rows: list[dict[str, Any]], metrics: Sequence[str] = ("minADE_5", "minADE_10")) -> str:
     """The paper's Table: per pool size and metric, random, best active (Δ) and its (α, β)."""
     summ = {m: summarise(rows, m) for m in metrics}
-    head = "| pool | states | " + " | ".join(f"{m} random | {m} best active (Δ ± SE) | α, β" for m in metrics) + " |"
+    head = ("| pool | states | " + " | ".join(f"{m} random | {m} best active (Δ ± SE) | α, β" for m in metrics)
+            + " |")
     lines = [head, "|---|---|" + "---|---|---|" * len(metrics)]
     for i, s0 in enumerate(summ[metrics[0]]):
         cells = []
         for m in metrics:
             s = summ[m][i]
-            cells += [_pm(s["random"], s["random_se"]),
-                      f"{s.get('best', float('nan')):.3f} ({_pm(s.get('best_diff', float('nan')), s.get('best_diff_se', float('nan')), True)})",
+            nan = float("nan")
+            delta = _pm(s.get("best_diff", nan), s.get("best_diff_se", nan), True)
+            cells += [_pm(s["random"], s["random_se"]), f"{s.get('best', nan):.3f} ({delta})",
                       f"({s.get('best_alpha', float('nan')):.1f}, {s.get('best_beta', float('nan')):.1f})"]
         lines.append(f"| {s0['pool_share']:.0%} | {s0['pool_size']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
@@ -333,7 +335,7 @@ def figure(rows: list[dict[str, Any]], path: Path, metric: str = "minADE_5") -> 
         if low > min(finite):
             ylabel += f"\n(clipped at {low:+.2f})"
     axes[0][0].set_ylabel(ylabel)
-    axes[0][-1].legend(fontsize=7, loc="best")
+    axes[0][-1].legend(fontsize=7, loc="center left", bbox_to_anchor=(1.02, 0.5))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -363,8 +365,9 @@ def curve_figure(rows: list[dict[str, Any]], path: Path, metric: str = "minADE_5
     colors = {SCHEDULE_SHARE: "grey", SCHEDULE_VAL: "crimson"}
     for name in SCHEDULES:
         if all(name in s["schedules"] for s in summ):
-            ax.errorbar(x, [s["schedules"][name]["mean"] for s in summ], yerr=[s["schedules"][name]["se"] for s in summ],
-                        color=colors[name], marker="^", capsize=2, ls="--", label=name)
+            sc = [s["schedules"][name] for s in summ]
+            ax.errorbar(x, [c["mean"] for c in sc], yerr=[c["se"] for c in sc], color=colors[name], marker="^",
+                        capsize=2, ls="--", label=name)
     ax.set_xlabel("pool (share of the training split)")
     ax.set_ylabel(f"{metric} (m)")
     ax.legend(fontsize=7)
