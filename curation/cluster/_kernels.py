@@ -122,57 +122,6 @@ def pairs_c_nb(z, V, ii, jj, out):
 
 
 # ----------------------------------------------------------------------------------------
-# binary heap on parallel arrays (used by _sparse2)
-@nb.njit(**_opts)
-def _hpush(hk, ha, hb, hva, hvb, size, key, a, b, va, vb):
-    if size >= hk.shape[0]:
-        m = hk.shape[0] * 2
-        nk = np.empty(m); nk[:size] = hk[:size]; hk = nk
-        na_ = np.empty(m, np.int64); na_[:size] = ha[:size]; ha = na_
-        nb_ = np.empty(m, np.int64); nb_[:size] = hb[:size]; hb = nb_
-        nva = np.empty(m, np.int64); nva[:size] = hva[:size]; hva = nva
-        nvb = np.empty(m, np.int64); nvb[:size] = hvb[:size]; hvb = nvb
-    i = size
-    hk[i] = key; ha[i] = a; hb[i] = b; hva[i] = va; hvb[i] = vb
-    while i > 0:
-        p = (i - 1) >> 1
-        if hk[p] <= hk[i]:
-            break
-        hk[p], hk[i] = hk[i], hk[p]
-        ha[p], ha[i] = ha[i], ha[p]
-        hb[p], hb[i] = hb[i], hb[p]
-        hva[p], hva[i] = hva[i], hva[p]
-        hvb[p], hvb[i] = hvb[i], hvb[p]
-        i = p
-    return hk, ha, hb, hva, hvb, size + 1
-
-
-@nb.njit(**_opts)
-def _hpop(hk, ha, hb, hva, hvb, size):
-    k, a, b, va, vb = hk[0], ha[0], hb[0], hva[0], hvb[0]
-    size -= 1
-    hk[0] = hk[size]; ha[0] = ha[size]; hb[0] = hb[size]; hva[0] = hva[size]; hvb[0] = hvb[size]
-    i = 0
-    while True:
-        l = 2 * i + 1
-        if l >= size:
-            break
-        r = l + 1
-        m = l
-        if r < size and hk[r] < hk[l]:
-            m = r
-        if hk[i] <= hk[m]:
-            break
-        hk[m], hk[i] = hk[i], hk[m]
-        ha[m], ha[i] = ha[i], ha[m]
-        hb[m], hb[i] = hb[i], hb[m]
-        hva[m], hva[i] = hva[i], hva[m]
-        hvb[m], hvb[i] = hvb[i], hvb[m]
-        i = m
-    return k, a, b, va, vb, size
-
-
-# ----------------------------------------------------------------------------------------
 # one bisection tree, cut at any radius (density control without rebuilding)
 @nb.njit(**_opts)
 def snap_tree_full(P, w, eps_min, noise_var, scal_eps, noise_rad):

@@ -8,6 +8,8 @@ before d itself is computed with an early exit. For smooth paths a principal dir
 over the 12 points, so the scaled bound is ~sqrt(12) times tighter than the L2 norm's."""
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numba as nb
 import numpy as np
 
@@ -38,66 +40,87 @@ def _lower(ys, lo, hi, v):
     return lo
 
 
-@nb.njit(parallel=True, **_opts)
-def _grid_pass(P, Y, ys, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, fill, c_lo, c_hi, cnt_off,
-               oi, oj, od):
-    """Pairs of the cells c_lo..c_hi-1 with their neighbour cells of equal or higher key.
+@nb.njit(**_opts)
+def _grid_block(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, p_lo, p_hi, cap):
+    """Pairs (i < j, d) of the points at sorted positions p_lo..p_hi-1 with the points after them
+    in their own cell and in the neighbour cells of higher key, in one pass on one thread (the
+    output grows by doubling from ``cap``). Ordered by position, then neighbour cell: any split
+    of the positions into ranges gives the same pairs in the same order once concatenated.
 
-    Within a cell the points are sorted by their first principal coordinate ``Y[:, 0]``, so the
-    candidates of a point form one window found by binary search (a sweep); the 3-coordinate
-    projection distance (<= the L2 norm <= d) rejects most of the rest before d is computed."""
-    nc = c_hi - c_lo
-    counts = np.zeros(nc, np.int64)
-    for cc in nb.prange(nc):
-        c = c_lo + cc
-        cx = cells[order[ustart[c]], 0]
-        cy = cells[order[ustart[c]], 1]
-        cz = cells[order[ustart[c]], 2]
-        myk = ukeys[c]
-        pos = cnt_off[cc] if fill else 0
-        cntc = 0
-        for ddx in range(-1, 2):
-            for ddy in range(-1, 2):
-                for ddz in range(-1, 2):
-                    x = cx + ddx; y = cy + ddy; zc = cz + ddz
-                    if x < 0 or y < 0 or zc < 0 or x >= dims[0] or y >= dims[1] or zc >= dims[2]:
-                        continue
-                    k2 = (x * dims[1] + y) * dims[2] + zc
-                    if k2 < myk:
-                        continue
-                    lo = _lower(ukeys, 0, len(ukeys), k2)
-                    if lo >= len(ukeys) or ukeys[lo] != k2:
-                        continue
-                    e0 = ustart[lo]
-                    e1 = ustart[lo + 1]
-                    for a in range(ustart[c], ustart[c + 1]):
-                        i = order[a]
-                        hi_thr = thr_base + rad[i] + radmax
-                        ya = Y[i, 0]
-                        b0 = a + 1 if k2 == myk else _lower(ys, e0, e1, ya - hi_thr)
-                        for b in range(b0, e1):
-                            d0 = ys[b] - ya
-                            if d0 > hi_thr:
-                                break
-                            j = order[b]
-                            thr = thr_base + rad[i] + rad[j]
-                            if abs(d0) > thr:
-                                continue
-                            far = False
-                            for t in range(1, Y.shape[1]):
-                                if abs(Y[j, t] - Y[i, t]) > thr:
-                                    far = True
-                                    break
-                            if far:
-                                continue
-                            dd = _d_cut(P, i, j, thr)
-                            if dd <= thr:
-                                if fill:
-                                    oi[pos] = min(i, j); oj[pos] = max(i, j); od[pos] = dd
-                                    pos += 1
-                                cntc += 1
-        counts[cc] = cntc
-    return counts
+    ``P``, ``Y``, ``cells`` and ``rad`` are in sorted order (row a = point ``order[a]``), so the
+    inner loop reads memory in sequence. Within a cell the points are sorted by their first
+    bounding coordinate ``Y[:, 0]``, so the candidates of a point form one window found by binary
+    search (a sweep); the other bounding coordinates (each <= d) reject most of the rest before d
+    is computed with an early exit."""
+    ys = Y[:, 0]
+    cap = max(cap, 16)
+    oi = np.empty(cap, np.int64)
+    oj = np.empty(cap, np.int64)
+    od = np.empty(cap)
+    pos = 0
+    if p_hi <= p_lo:
+        return oi[:0].copy(), oj[:0].copy(), od[:0].copy()
+    st0 = np.empty(27, np.int64)      # stencil of the current cell: candidate ranges
+    st1 = np.empty(27, np.int64)
+    same = np.zeros(27, np.bool_)
+    ns = 0
+    c = _lower(ustart, 0, len(ustart), p_lo + 1) - 1      # cell of position p_lo
+    cur = -1
+    for a in range(p_lo, p_hi):
+        while ustart[c + 1] <= a:
+            c += 1
+        if c != cur:
+            cur = c
+            ns = 0
+            cx = cells[ustart[c], 0]
+            cy = cells[ustart[c], 1]
+            cz = cells[ustart[c], 2]
+            myk = ukeys[c]
+            for ddx in range(-1, 2):
+                for ddy in range(-1, 2):
+                    for ddz in range(-1, 2):
+                        x = cx + ddx; y = cy + ddy; zc = cz + ddz
+                        if x < 0 or y < 0 or zc < 0 or x >= dims[0] or y >= dims[1] or zc >= dims[2]:
+                            continue
+                        k2 = (x * dims[1] + y) * dims[2] + zc
+                        if k2 < myk:
+                            continue
+                        lo = _lower(ukeys, 0, len(ukeys), k2)
+                        if lo >= len(ukeys) or ukeys[lo] != k2:
+                            continue
+                        st0[ns] = ustart[lo]; st1[ns] = ustart[lo + 1]; same[ns] = k2 == myk
+                        ns += 1
+        hi_thr = thr_base + rad[a] + radmax
+        ya = ys[a]
+        for q in range(ns):
+            e1 = st1[q]
+            b0 = a + 1 if same[q] else _lower(ys, st0[q], e1, ya - hi_thr)
+            for b in range(b0, e1):
+                d0 = ys[b] - ya
+                if d0 > hi_thr:
+                    break
+                thr = thr_base + rad[a] + rad[b]
+                if abs(d0) > thr:
+                    continue
+                far = False
+                for t in range(1, Y.shape[1]):
+                    if abs(Y[b, t] - Y[a, t]) > thr:
+                        far = True
+                        break
+                if far:
+                    continue
+                dd = _d_cut(P, a, b, thr)
+                if dd <= thr:
+                    i = order[a]
+                    j = order[b]
+                    if pos == oi.shape[0]:
+                        n2 = 2 * pos
+                        t1 = np.empty(n2, np.int64); t1[:pos] = oi; oi = t1
+                        t2 = np.empty(n2, np.int64); t2[:pos] = oj; oj = t2
+                        t3 = np.empty(n2); t3[:pos] = od; od = t3
+                    oi[pos] = min(i, j); oj[pos] = max(i, j); od[pos] = dd
+                    pos += 1
+    return oi[:pos].copy(), oj[:pos].copy(), od[:pos].copy()
 
 
 def bounding_directions(V: np.ndarray) -> np.ndarray:
@@ -109,15 +132,17 @@ def bounding_directions(V: np.ndarray) -> np.ndarray:
 
 class Grid:
     """The grid of a point set on its first three bounding principal coordinates (cells of side
-    thr + 2 max(rad)), points sorted by cell and,
-    within a cell, by the first principal coordinate (``ys``, in that order)."""
+    thr + 2 max(rad)), points sorted by cell and, within a cell, by the first principal
+    coordinate. The points, their coordinates, cells and radii are kept in that sorted order
+    (``order[a]`` is the point at position a)."""
 
     def __init__(self, P: np.ndarray, thr: float, rad: np.ndarray | None = None) -> None:
-        self.P = P = np.ascontiguousarray(P, dtype=np.float64)
+        P = np.ascontiguousarray(P, dtype=np.float64)
         m = len(P)
-        self.rad = np.zeros(m) if rad is None else np.ascontiguousarray(rad, dtype=np.float64)
+        rad = np.zeros(m) if rad is None else np.ascontiguousarray(rad, dtype=np.float64)
         self.thr = float(thr)
-        r = float(thr + 2 * self.rad.max()) if m else float(thr)
+        self.radmax = float(rad.max()) if m else 0.0
+        r = float(thr + 2 * self.radmax)
         mu = P.mean(0)
         rng = np.random.default_rng(0)
         sub = P[rng.choice(m, size=min(m, 20000), replace=False)] - mu
@@ -131,9 +156,12 @@ class Grid:
         keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
         order = np.lexsort((Y[:, 0], keys)).astype(np.int64)
         ukeys, ustart = np.unique(keys[order], return_index=True)
-        self.Y, self.cells, self.dims = Y, cells, dims.astype(np.int64)
+        self.P = P[order]
+        self.Y = Y[order]
+        self.cells = cells[order]
+        self.rad = rad[order]
+        self.dims = dims.astype(np.int64)
         self.order = order
-        self.ys = np.ascontiguousarray(Y[order, 0])
         self.ukeys = ukeys.astype(np.int64)
         self.ustart = np.append(ustart, m).astype(np.int64)
 
@@ -141,26 +169,31 @@ class Grid:
     def ncells(self) -> int:
         return len(self.ukeys)
 
-    def pairs(self, c_lo: int = 0, c_hi: int | None = None):
-        """(i, j, d) of the pairs found from cells c_lo..c_hi-1, in a fixed order."""
-        c_hi = self.ncells if c_hi is None else c_hi
-        args = (self.P, self.Y, self.ys, self.order, self.ukeys, self.ustart, self.cells, self.dims, self.thr,
-                self.rad, float(self.rad.max()))
-        e1 = np.zeros(1, np.int64); e2 = np.zeros(1)
-        cnt = _grid_pass(*args, False, c_lo, c_hi, np.zeros(c_hi - c_lo, np.int64), e1, e1, e2)
-        off = np.zeros(c_hi - c_lo, np.int64)
-        off[1:] = np.cumsum(cnt)[:-1]
-        tot = int(cnt.sum())
-        oi = np.empty(tot, np.int64); oj = np.empty(tot, np.int64); od = np.empty(tot)
-        _grid_pass(*args, True, c_lo, c_hi, off, oi, oj, od)
-        return oi, oj, od
+    def pairs(self, p_lo: int = 0, p_hi: int | None = None):
+        """(i, j, d) of the pairs found from the sorted positions p_lo..p_hi-1, on one thread."""
+        p_hi = len(self.order) if p_hi is None else p_hi
+        return _grid_block(self.P, self.Y, self.order, self.ukeys, self.ustart, self.cells, self.dims,
+                           self.thr, self.rad, self.radmax, int(p_lo), int(p_hi), 8 * max(p_hi - p_lo, 1))
+
+    def pairs_threaded(self, threads: int | None = None):
+        """All pairs, the position ranges of :meth:`split` run in threads (the kernel releases the
+        GIL), concatenated in order: the same arrays as :meth:`pairs`."""
+        threads = threads or nb.get_num_threads()
+        pieces = self.split(8 * threads) if threads > 1 else [(0, len(self.order))]
+        if len(pieces) == 1:
+            return self.pairs()
+        with ThreadPoolExecutor(max_workers=threads) as pool:
+            parts = list(pool.map(lambda pr: self.pairs(*pr), pieces))
+        return tuple(np.concatenate([p[k] for p in parts]) for k in range(3))
 
     def split(self, pieces: int) -> list[tuple[int, int]]:
-        """Contiguous cell ranges of about equal work (points x points of the cell's stencil)."""
-        sizes = np.diff(self.ustart).astype(np.float64)
-        work = np.cumsum(sizes * sizes + sizes)
+        """Contiguous ranges of sorted positions of about equal work (a point's work: the points
+        after it in its cell, which it is compared with), so one dense cell can be split."""
+        m = len(self.order)
+        cell_end = np.repeat(self.ustart[1:], np.diff(self.ustart))
+        work = np.cumsum((cell_end - np.arange(m)).astype(np.float64))
         cuts = np.searchsorted(work, work[-1] * np.arange(1, pieces) / pieces)
-        bounds = np.unique(np.concatenate([[0], cuts, [self.ncells]]))
+        bounds = np.unique(np.concatenate([[0], cuts, [m]]))
         return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
 
@@ -169,7 +202,7 @@ def radius_pairs_d(P: np.ndarray, thr: float, rad: np.ndarray | None = None):
     if len(P) < 2:
         e = np.zeros(0, np.int64)
         return e, e, np.zeros(0)
-    return Grid(P, thr, rad).pairs()
+    return Grid(P, thr, rad).pairs_threaded()
 
 
 @nb.njit(parallel=True, **_opts)

@@ -1,16 +1,24 @@
-"""Sparse weighted UPGMA cut at tau (numba), slot-based adjacency.
+"""Sparse weighted UPGMA cut at tau (numba), slot-based adjacency, nearest-neighbour chain.
 
 Each tau-adjacent cluster pair owns one *slot* holding its sum of point-pair distances (exact,
 or a lower bound stored as -S-1; NaN = dead). Each cluster has a row of (neighbour, slot)
 entries; neighbours are resolved through union-find forwarding, so a merge never edits the
 rows of its neighbours: the merged cluster reuses the slots of one side and kills the other's.
-The heap holds each cluster's best candidate only."""
+
+Merge order: the nearest-neighbour chain. Average linkage is reducible (the distance of a merged
+cluster to a third is the size-weighted mean of its parts' distances, never below the smaller),
+so merging reciprocal nearest neighbours as the chain meets them builds the same dendrogram as
+always merging the globally closest pair, and the same merges at height <= tau. Pairs above tau
+are not tracked (capping them keeps the linkage reducible). A chain step scans one row. The
+global-order version rescanned every neighbour whose best partner had merged, which is cubic in a
+dense clique such as the stopped-vehicle states. Lower bounds are resolved by brute force before a
+pair is acted on, so every decision is taken on exact averages."""
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
 
-from ._kernels import dist_c, dist, _hpush, _hpop  # noqa: F401
+from ._kernels import dist_c, dist
 
 _opts = dict(nogil=True, cache=True)
 
@@ -37,7 +45,9 @@ def _brute_sum(P, V, w, head, nxt, a, b):
 
 
 @nb.njit(**_opts)
-def _best(x, pn, ps, pstart, plen, fwd, sval, size):
+def _nearest(x, prev, pn, ps, pstart, plen, fwd, sval, size):
+    """x's closest neighbour by (lower-bound) average: (neighbour, key, slot). Ties go to
+    ``prev``, the chain element below x, then to the smaller id. Compacts x's row."""
     bk = np.inf
     bn = -1
     bs = -1
@@ -53,56 +63,86 @@ def _best(x, pn, ps, pstart, plen, fwd, sval, size):
         q += 1
         S = v if v >= 0.0 else -v - 1.0
         L = S / (size[x] * size[Y])
-        if L < bk or (L == bk and Y < bn):
+        if L < bk or (L == bk and bn != prev and (Y == prev or Y < bn)):
             bk = L; bn = Y; bs = s
     plen[x] = q - pstart[x]
     return bn, bk, bs
 
 
+@nb.njit(parallel=True, cache=True)
+def _rows(ei, ej, m, T):
+    """The adjacency rows of the edges, built on all threads: each thread counts its range of
+    edges per point, then writes them at its own offsets (the order of a serial pass).
+    Returns (pstart, pcap, plen, pn, ps): row x is pn/ps[pstart[x]:pstart[x] + plen[x]]
+    (neighbour, slot = edge index), with capacity pcap[x]; the pool has 25 % room to grow."""
+    E = len(ei)
+    cnt = np.zeros((T, m), np.int64)
+    for t in nb.prange(T):
+        for e in range(E * t // T, E * (t + 1) // T):
+            i = ei[e]; j = ej[e]
+            if i != j:
+                cnt[t, i] += 1
+                cnt[t, j] += 1
+    pstart = np.zeros(m, np.int64)
+    pcap = np.ones(m, np.int64)
+    plen = np.zeros(m, np.int64)
+    top = 0
+    for x in range(m):
+        pstart[x] = top
+        d = 0
+        for t in range(T):
+            c = cnt[t, x]
+            cnt[t, x] = top + d     # this thread's first position in row x
+            d += c
+        plen[x] = d
+        pcap[x] = max(d, 1)
+        top += pcap[x]
+    psz = max(16, int(top * 1.25) + 16)
+    # neighbour and slot ids in 32 bits: the rows are most of the memory traffic (memory bounds
+    # the edges far below 2**31: that many would need > 100 GB)
+    pn = np.empty(psz, np.int32)
+    ps = np.empty(psz, np.int32)
+    for t in nb.prange(T):
+        for e in range(E * t // T, E * (t + 1) // T):
+            i = ei[e]; j = ej[e]
+            if i != j:
+                q = cnt[t, i]; pn[q] = j; ps[q] = e; cnt[t, i] = q + 1
+                q = cnt[t, j]; pn[q] = i; ps[q] = e; cnt[t, j] = q + 1
+    return pstart, pcap, plen, pn, ps
+
+
+def build_rows(ei: np.ndarray, ej: np.ndarray, m: int):
+    """The rows :func:`sparse_upgma` starts from (parallel; call it outside other threads)."""
+    if len(ei) >= 2**31 - 1 or m >= 2**31 - 1:
+        raise ValueError("sparse_upgma: more than 2**31 - 1 points or edges")
+    threads = max(1, min(nb.get_num_threads(), len(ei) // 100_000 + 1))
+    return _rows(np.asarray(ei, np.int64), np.asarray(ej, np.int64), int(m), threads)
+
+
+def sparse_upgma(P, V, w, ei, ej, ed, tau, rows=None):
+    """Exact average linkage of the weighted points ``P`` (weights ``w``, spreads ``V``) cut at
+    ``tau``, given every point pair with dist_c <= tau (``ei``, ``ej``, ``ed``); ``rows``: from
+    :func:`build_rows` (built here if not given).
+
+    Returns (root point of each point's cluster, merges, lower bounds resolved, point pairs
+    summed to resolve them)."""
+    if rows is None:
+        rows = build_rows(ei, ej, len(P))
+    return _upgma(P, V, w, ei, ej, ed, float(tau), *rows)
+
+
 @nb.njit(**_opts)
-def sparse_upgma(P, V, w, ei, ej, ed, tau):
-    """Same contract as _sparse.sparse_upgma (exact average linkage of the weighted points
-    cut at tau, given all point pairs with dist_c <= tau)."""
+def _upgma(P, V, w, ei, ej, ed, tau, pstart, pcap, plen, pn, ps):
     m = P.shape[0]
     D = P.shape[1]
     E = len(ei)
     sval = np.empty(max(E, 1))
-    deg = np.zeros(m, np.int64)
     for t in range(E):
-        deg[ei[t]] += 1
-        deg[ej[t]] += 1
-    pstart = np.zeros(m, np.int64)
-    pcap = np.maximum(deg, 1)
-    for i in range(1, m):
-        pstart[i] = pstart[i - 1] + pcap[i - 1]
+        sval[t] = np.nan if ei[t] == ej[t] else w[ei[t]] * w[ej[t]] * ed[t]
     ptop = pstart[m - 1] + pcap[m - 1] if m > 0 else 0
-    psz = max(16, int(ptop * 1.25) + 16)
-    pn = np.empty(psz, np.int64)
-    ps = np.empty(psz, np.int64)
-    plen = np.zeros(m, np.int64)
-    for t in range(E):
-        i = ei[t]; j = ej[t]
-        sval[t] = w[i] * w[j] * ed[t]
-        if i == j:
-            sval[t] = np.nan
-            continue
-        pn[pstart[i] + plen[i]] = j; ps[pstart[i] + plen[i]] = t; plen[i] += 1
-        pn[pstart[j] + plen[j]] = i; ps[pstart[j] + plen[j]] = t; plen[j] += 1
     size = w.copy()
     fwd = np.arange(m)
-    ver = np.zeros(m, np.int64)
-    bver = np.zeros(m, np.int64)
-    best_nb = -np.ones(m, np.int64)
-    best_sl = -np.ones(m, np.int64)
-    hcap = max(16, 2 * m)
-    hkk = np.empty(hcap); ha = np.empty(hcap, np.int64); hb = np.empty(hcap, np.int64)
-    hva = np.empty(hcap, np.int64); hvb = np.empty(hcap, np.int64)
-    hs = 0
-    for x in range(m):
-        bn, bk, bs = _best(x, pn, ps, pstart, plen, fwd, sval, size)
-        best_nb[x] = bn; best_sl[x] = bs
-        if bn >= 0 and bk <= tau:
-            hkk, ha, hb, hva, hvb, hs = _hpush(hkk, ha, hb, hva, hvb, hs, bk, x, bn, 0, 0)
+    done = np.zeros(m, np.bool_)          # no neighbour within tau, now or after any later merge
     head = np.arange(m)
     tail = np.arange(m)
     nxt = -np.ones(m, np.int64)
@@ -112,34 +152,48 @@ def sparse_upgma(P, V, w, ei, ej, ed, tau):
     mflag = np.zeros(m, np.int64)
     tmpX = np.empty(16, np.int64)
     tmpS = np.empty(16, np.int64)
-    tmpL = np.empty(16)
-    tmpD = np.empty(16, np.int64)
+    chain = np.empty(max(m, 1), np.int64)
+    todo = np.empty(max(m, 1), np.int64)  # merged clusters, to start a chain from
+    ntodo = 0
     n_merge = 0
-    n_compact = 0
     n_res = 0
     res_pairs = 0.0
-    while hs > 0:
-        key0, a, b, va, vb, hs = _hpop(hkk, ha, hb, hva, hvb, hs)
-        if key0 > tau:
-            break
-        if fwd[a] != a or fwd[b] != b or bver[a] != va or ver[b] != vb:
+    start = 0
+    cl = 0
+    while True:
+        if cl == 0:
+            # a new chain: from a merged cluster not yet done, else from the next untouched point
+            while ntodo > 0 and (fwd[todo[ntodo - 1]] != todo[ntodo - 1] or done[todo[ntodo - 1]]):
+                ntodo -= 1
+            if ntodo > 0:
+                ntodo -= 1
+                chain[0] = todo[ntodo]
+            else:
+                while start < m and (fwd[start] != start or done[start]):
+                    start += 1
+                if start == m:
+                    break
+                chain[0] = start
+            cl = 1
+        a = chain[cl - 1]
+        prev = chain[cl - 2] if cl >= 2 else -1
+        b, key, slot = _nearest(a, prev, pn, ps, pstart, plen, fwd, sval, size)
+        if b < 0 or key > tau:
+            done[a] = True    # reducibility: no later merge brings a within tau
+            cl -= 1
             continue
-        slot = best_sl[a]
-        val = sval[slot]
-        if np.isnan(val):
-            continue
-        if val < 0.0:
-            S = _brute_sum(P, V, w, head, nxt, a, b)
+        if sval[slot] < 0.0:
+            # a lower bound in front: sum the pair exactly, then look again
+            sval[slot] = _brute_sum(P, V, w, head, nxt, a, b)
             n_res += 1
             res_pairs += size[a] * size[b]
-            sval[slot] = S
-            for x in (a, b):
-                bn, bk, bs = _best(x, pn, ps, pstart, plen, fwd, sval, size)
-                best_nb[x] = bn; best_sl[x] = bs
-                bver[x] += 1
-                if bn >= 0 and bk <= tau:
-                    hkk, ha, hb, hva, hvb, hs = _hpush(hkk, ha, hb, hva, hvb, hs, bk, x, bn, bver[x], ver[bn])
             continue
+        if b != prev:
+            chain[cl] = b
+            cl += 1
+            continue
+        # a and b are reciprocal nearest neighbours at an exact height <= tau: merge them
+        cl -= 2
         if plen[a] >= plen[b]:
             c = a; o = b
         else:
@@ -152,8 +206,6 @@ def sparse_upgma(P, V, w, ei, ej, ed, tau):
         if tmpX.shape[0] < need:
             tmpX = np.empty(2 * need, np.int64)
             tmpS = np.empty(2 * need, np.int64)
-            tmpL = np.empty(2 * need)
-            tmpD = np.empty(2 * need, np.int64)
         q = 0
         for r in range(2):
             x_ = c if r == 0 else o
@@ -182,7 +234,6 @@ def sparse_upgma(P, V, w, ei, ej, ed, tau):
                     sval[s] = np.nan
                     mflag[X] = 3
         nq = 0
-        nd = 0
         for t in range(q):
             X = tmpX[t]
             s = mslot[X]
@@ -197,14 +248,11 @@ def sparse_upgma(P, V, w, ei, ej, ed, tau):
             elif f == 2:    # only o
                 S += max(tau, dist(C, c, C, X)) * sc * nX
                 exact = False
-            L = S / (nc * nX)
-            if (not exact) and L >= tau:
-                sval[s] = np.nan
-                tmpD[nd] = X
-                nd += 1
+            if (not exact) and S / (nc * nX) >= tau:
+                sval[s] = np.nan    # the average is above tau: never merged
                 continue
             sval[s] = S if exact else -S - 1.0
-            tmpX[nq] = X; tmpS[nq] = s; tmpL[nq] = L
+            tmpX[nq] = X; tmpS[nq] = s
             nq += 1
         # new row of c
         if pcap[c] < nq:
@@ -218,8 +266,8 @@ def sparse_upgma(P, V, w, ei, ej, ed, tau):
                     if fwd[x] == x and x != c:
                         live += plen[x]
                 nsz = max(pn.shape[0], (3 * live) // 2 + 16)
-                a1 = np.empty(nsz, np.int64)
-                a2 = np.empty(nsz, np.int64)
+                a1 = np.empty(nsz, np.int32)
+                a2 = np.empty(nsz, np.int32)
                 top = 0
                 for x in range(m):
                     if fwd[x] == x and x != c:
@@ -232,7 +280,6 @@ def sparse_upgma(P, V, w, ei, ej, ed, tau):
                 pn = a1
                 ps = a2
                 ptop = top
-                n_compact += 1
             pstart[c] = ptop; pcap[c] = ncap; ptop += ncap
         for t in range(nq):
             pn[pstart[c] + t] = tmpX[t]
@@ -243,26 +290,10 @@ def sparse_upgma(P, V, w, ei, ej, ed, tau):
             C[c, k] = (sc * C[c, k] + so * C[o, k]) / nc
         fwd[o] = c
         size[c] = nc
-        ver[c] += 1
-        bver[c] += 1
         nxt[tail[c]] = head[o]
         tail[c] = tail[o]
-        bk = np.inf; bn = -1; bs = -1
-        for t in range(nq):
-            if tmpL[t] < bk or (tmpL[t] == bk and tmpX[t] < bn):
-                bk = tmpL[t]; bn = tmpX[t]; bs = tmpS[t]
-        best_nb[c] = bn; best_sl[c] = bs
-        if bn >= 0 and bk <= tau:
-            hkk, ha, hb, hva, hvb, hs = _hpush(hkk, ha, hb, hva, hvb, hs, bk, c, bn, bver[c], ver[bn])
-        # clusters whose best was c or o need a rescan (others cannot improve: averages)
-        for t in range(nq + nd):
-            X = tmpX[t] if t < nq else tmpD[t - nq]
-            if best_nb[X] == c or best_nb[X] == o:
-                bn, bk, bs = _best(X, pn, ps, pstart, plen, fwd, sval, size)
-                best_nb[X] = bn; best_sl[X] = bs
-                bver[X] += 1
-                if bn >= 0 and bk <= tau:
-                    hkk, ha, hb, hva, hvb, hs = _hpush(hkk, ha, hb, hva, hvb, hs, bk, X, bn, bver[X], ver[bn])
+        todo[ntodo] = c
+        ntodo += 1
     root = np.empty(m, np.int64)
     for c in range(m):
         if fwd[c] == c:

@@ -24,11 +24,10 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Callable, Optional
 
-import numba as nb
 import numpy as np
 
 from . import _kernels as K
-from ._sparse2 import sparse_upgma
+from ._sparse2 import build_rows, sparse_upgma
 from ._neighbours import Grid, radius_pairs_d, estimate_edges
 from .exact import exact_labels, DEFAULT_MEMORY_LIMIT
 
@@ -143,8 +142,7 @@ def micro_clusters(U: np.ndarray, w: np.ndarray, eps: float, noise_sigma: float 
 
 
 def _pairs_piece(cells: tuple[int, int], grid: Grid):
-    """Ray task: the neighbour pairs found from one contiguous range of grid cells."""
-    nb.set_num_threads(1)
+    """Ray task: the neighbour pairs found from one contiguous range of grid cells (one thread)."""
     return grid.pairs(*cells)
 
 
@@ -281,31 +279,45 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
     if len(large):
         t0 = time.perf_counter()
         pl = np.flatnonzero(~small[comp_p])           # points in large components
-        loc = -np.ones(m, np.int64)
-        loc[pl] = np.arange(len(pl))
-        e_keep = ~small[comp_p[ii]]
-        li, lj = loc[ii[e_keep]], loc[jj[e_keep]]
-        Pl = np.ascontiguousarray(P[pl]); Vl = np.ascontiguousarray(V[pl])
-        if cfg.spread_correction:
-            ld = np.empty(len(li)); K.pairs_c_nb(Pl, Vl, li, lj, ld)
+        if len(pl) == m:                              # all of them: no re-indexing
+            li, lj, Pl, Vl = ii, jj, P, V
+            e_keep = slice(None)
         else:
-            ld = dd[e_keep]; Vl = np.zeros_like(Vl)
-        k2 = ld <= tau
-        li, lj, ld = li[k2], lj[k2], ld[k2]
-        del e_keep, k2
+            loc = -np.ones(m, np.int64)
+            loc[pl] = np.arange(len(pl))
+            e_keep = ~small[comp_p[ii]]
+            li, lj = loc[ii[e_keep]], loc[jj[e_keep]]
+            Pl = np.ascontiguousarray(P[pl]); Vl = np.ascontiguousarray(V[pl])
+        if not (rmax[pl] > 0).any():
+            # every point is one unique state: the edges are exactly the pairs within tau;
+            # d again in the summation order of the reference's matrix (the search sums with
+            # an early exit, in another order)
+            ld = np.empty(len(li)); K.pairs_nb(Pl, li, lj, ld)
+        else:
+            if cfg.spread_correction:
+                ld = np.empty(len(li)); K.pairs_c_nb(Pl, Vl, li, lj, ld)
+            else:
+                ld = dd[e_keep]; Vl = np.zeros_like(Vl)
+            k2 = ld <= tau
+            li, lj, ld = li[k2], lj[k2], ld[k2]
+            del k2
+        del e_keep
         rep["sparse_points"] = int(len(pl))
         rep["sparse_edges"] = int(len(li))
         prog(5, 6, "sparse upgma")
 
-        def run_sparse(Pl=Pl, Vl=Vl, Wl=W[pl], li=li, lj=lj, ld=ld, comp=comp_p[pl], t0=t0):
+        # the rows are built here, on all threads, before the merge loop goes to its thread
+        rows = build_rows(li, lj, len(Pl)) if backend != "ray" else None
+
+        def run_sparse(Pl=Pl, Vl=Vl, Wl=W[pl], li=li, lj=lj, ld=ld, comp=comp_p[pl], t0=t0, rows=rows):
             if backend == "ray":
                 out = _sparse_on_ray(Pl, Vl, Wl, li, lj, ld, tau, comp, backend)
             else:
-                out = sparse_upgma(Pl, Vl, Wl, li, lj, ld, tau)
+                out = sparse_upgma(Pl, Vl, Wl, li, lj, ld, tau, rows)
             sec["sparse_upgma"] = time.perf_counter() - t0
             return out
 
-        del li, lj, ld, Pl, Vl
+        del li, lj, ld, Pl, Vl, rows
         pool = ThreadPoolExecutor(max_workers=1)
         sparse_job = pool.submit(run_sparse)
         pool.shutdown(wait=False)
