@@ -294,13 +294,18 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
             # an early exit, in another order)
             ld = np.empty(len(li)); K.pairs_nb(Pl, li, lj, ld)
         else:
+            # the spread model's distance is >= the centroids' (Jensen: E|X| >= |E X|), so only
+            # the edges whose centroids are within tau can be within tau
+            ld = dd[e_keep]
+            k1 = ld <= tau
+            li, lj, ld = li[k1], lj[k1], ld[k1]
             if cfg.spread_correction:
-                ld = np.empty(len(li)); K.pairs_c_nb(Pl, Vl, li, lj, ld)
+                K.pairs_c_nb(Pl, Vl, li, lj, ld)
+                k2 = ld <= tau
+                li, lj, ld = li[k2], lj[k2], ld[k2]
             else:
-                ld = dd[e_keep]; Vl = np.zeros_like(Vl)
-            k2 = ld <= tau
-            li, lj, ld = li[k2], lj[k2], ld[k2]
-            del k2
+                Vl = np.zeros_like(Vl)
+            del k1
         del e_keep
         rep["sparse_points"] = int(len(pl))
         rep["sparse_edges"] = int(len(li))

@@ -78,13 +78,17 @@ def _set_variables(con: duckdb.DuckDBPyConnection, values: dict[str, Any]) -> No
         con.execute(f"SET VARIABLE {name} = ?", [value])
 
 
-def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table]:
-    """The view over the consumed files, and the table of their partition values to register.
+def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table, dict[str, list]]:
+    """The view over the consumed files, the table of their partition values, and the DuckDB
+    variables the view reads.
 
     Contract columns, NULL for absent optional ones, and the extra columns (plus partition keys
-    other than date and vehicle_id) packed into one struct. Partition values come from the paths as
-    ``discover`` parsed them, joined on the file name, so files at different partition depths can be
-    read together (identifiers quoted; no value is put into the text).
+    other than date and vehicle_id) packed into one struct. ``vehicle_id_file`` is the files' own
+    vehicle_id column (NULL where there is none), for builders that take the partition value per
+    file. Partition values come from the paths as ``discover`` parsed them, looked up per row by
+    the reader's ``file_index`` in list variables (no join, no file name per row), so files at
+    different partition depths can be read together (identifiers quoted; no value is put into the
+    text).
     """
     file_cols: dict[str, None] = {}
     keys: dict[str, None] = {}
@@ -102,12 +106,21 @@ def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table]:
     partitions = pa.table(meta, schema=pa.schema(
         [("filename", pa.string()), ("date", pa.date32()), ("file_rank", pa.int32())]
         + [(f"part_{k}", pa.string()) for k in keys]))
+    variables: dict[str, list] = {"file_names": paths, "file_dates": meta["date"], "file_ranks": meta["file_rank"]}
+    part_var: dict[str, str] = {}
+    for i, k in enumerate(keys):
+        part_var[k] = f"file_part_{i}"          # variable names never contain path text
+        variables[part_var[k]] = meta[f"part_{k}"]
     q = sqlfiles.quote_ident
-    cols = ["p.date AS date"] + [f"r.{q(c)}" for c in REQUIRED]
+
+    def per_file(var: str, cast: str = "VARCHAR") -> str:
+        return f"CAST(getvariable('{var}')[r.file_index::BIGINT + 1] AS {cast})"
+
+    cols = [f"{per_file('file_dates', 'DATE')} AS date"] + [f"r.{q(c)}" for c in REQUIRED]
     for c in OPTIONAL:
         sources = []
         if c in keys:
-            sources.append(f"p.{q('part_' + c)}")
+            sources.append(f"{per_file(part_var[c])}")
         if c in file_cols:
             sources.append(f"r.{q(c)}")
         if not sources:
@@ -116,18 +129,30 @@ def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table]:
             cols.append(f"{sources[0]} AS {q(c)}")
         else:  # the partition path wins over a column of the same name
             cols.append(f"coalesce(CAST({sources[0]} AS VARCHAR), CAST({sources[1]} AS VARCHAR)) AS {q(c)}")
-    reserved = {"date", "filename", "file_row_number", *REQUIRED, *OPTIONAL}
+    reserved = {"date", "filename", "file_row_number", "file_index", *REQUIRED, *OPTIONAL}
     extras = [f"{q(c)} := r.{q(c)}" for c in file_cols if c not in reserved]
-    extras += [f"{q(k)} := p.{q('part_' + k)}" for k in keys if k not in reserved and k not in file_cols]
+    extras += [f"{q(k)} := {per_file(part_var[k])}" for k in keys if k not in reserved and k not in file_cols]
     cols.append(("struct_pack(" + ", ".join(extras) + ")") if extras else "NULL")
     cols[-1] += " AS extra"
-    cols += ["r.filename AS filename", "p.file_rank AS file_rank", "r.file_row_number AS file_row_number"]
+    cols += [f"{per_file('file_names')} AS filename", f"{per_file('file_ranks', 'INTEGER')} AS file_rank",
+             "r.file_row_number AS file_row_number", "r.file_index::BIGINT AS file_index",
+             ("TRY_CAST(r.vehicle_id AS VARCHAR)" if "vehicle_id" in file_cols else "NULL::VARCHAR")
+             + " AS vehicle_id_file"]
     sql = (
         "SELECT " + ", ".join(cols) + " FROM read_parquet(getvariable('files'), hive_partitioning = false,"
-        " union_by_name = true, filename = true, file_row_number = true) AS r"
-        " JOIN file_partitions AS p ON r.filename = p.filename"
+        " union_by_name = true, file_row_number = true) AS r"
     )
-    return sql, partitions
+    return sql, partitions, variables
+
+
+def register_drive_rows(con: duckdb.DuckDBPyConnection, files: Sequence[DriveFile]) -> pa.Table:
+    """Create the ``drive_rows`` and ``typed_rows`` views of ``files`` in ``con`` (with the
+    variables they read, ``files`` included); returns the partitions table."""
+    sql, partitions, variables = _drive_rows_sql(files)
+    _set_variables(con, {"files": [f.path for f in files], **variables})
+    con.execute("CREATE TEMP VIEW drive_rows AS " + sql)
+    con.execute("CREATE TEMP VIEW typed_rows AS " + sqlfiles.load("states/typed_rows"))
+    return partitions
 
 
 def _dirty_logs(h: np.ndarray, ts: np.ndarray) -> np.ndarray:
@@ -324,11 +349,8 @@ def _build(
 
     con = connect(threads)
     register_filesystems(con, [f.path for f in files])  # files on an object store: read through fsspec
-    _set_variables(con, config.sql_variables() | {"files": [f.path for f in files]})
-    drive_sql, partitions = _drive_rows_sql(files)
-    con.register("file_partitions", partitions)
-    con.execute("CREATE TEMP VIEW drive_rows AS " + drive_sql)
-    con.execute("CREATE TEMP VIEW typed_rows AS " + sqlfiles.load("states/typed_rows"))
+    _set_variables(con, config.sql_variables())
+    partitions = register_drive_rows(con, files)
     total_steps = 4
     progress(0, total_steps, "states")
     if engine == "sql":
@@ -461,7 +483,8 @@ def _states_kernels(
     h = _column(rows, "h", np.uint64)
     ts = _column(rows, "ts", np.int64)
     ok = _column(rows, "ok", np.bool_)
-    frank = _column(rows, "file_rank", np.int32)
+    findex = _column(rows, "file_index", np.int64)
+    frank = partitions.column("file_rank").to_numpy().astype(np.int32)[findex]
     x, y, yaw = (_column(rows, c, np.float64) for c in ("x", "y", "yaw"))
     speed, accel, yaw_rate = (_column(rows, c, np.float64) for c in ("speed", "accel", "yaw_rate"))
     nbo = _column(rows, "n_bad_optional", np.int32)
@@ -540,7 +563,7 @@ def _states_kernels(
         "state_id": _state_ids(log_ids, src, gt),
         "date": pa.array(day[frank[src]], pa.int32()).cast(pa.date32()),
         "log_id": log_id,
-        "vehicle_id": rows.column("vehicle_id").take(src_rows),
+        "vehicle_id": _vehicle_ids(rows.column("vehicle_id_file"), partitions, findex, src),
         "timestamp_us": gt,
         "x": pose[gi, 0], "y": pose[gi, 1], "yaw": k_yaw, "v": k_v, "a": k_a, "h": k_h,
         "kinematics_source": pa.array(_kernels.SOURCES).take(pa.array(k_src)),
@@ -551,6 +574,16 @@ def _states_kernels(
     timings["keyframes_s"] = time.perf_counter() - t0
     progress(3, total_steps, "states")
     return states, n_bad, dirty
+
+
+def _vehicle_ids(in_file: pa.ChunkedArray, partitions: pa.Table, findex: np.ndarray, rows: np.ndarray) -> pa.Array:
+    """vehicle_id of the raw rows ``rows``: the partition path's value of their file where it has
+    one, else the file's own column (as ``drive_rows``)."""
+    own = in_file.take(pa.array(rows))
+    if "part_vehicle_id" not in partitions.column_names:
+        return own
+    part = partitions.column("part_vehicle_id").take(pa.array(findex[rows]))
+    return pc.coalesce(part, own)
 
 
 def _state_ids(log_ids: pa.ChunkedArray, rows: np.ndarray, gt: np.ndarray) -> pa.Array:

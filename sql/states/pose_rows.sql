@@ -7,12 +7,14 @@
 -- compute; see docs/decisions/0002-state-building.md). NULL is spelled NaN (or 0 for the
 -- timestamp): no good row holds a NaN, since typed_rows turns non-finite optional values into NULL
 -- and marks rows without a finite pose not ok. h identifies the log (as in clean_rows_dedup.sql);
--- file_rank (the rank of the file's path) and file_row_number order duplicates as
--- clean_rows_dedup.sql does. log_id, vehicle_id and extra are fetched too, and only read back at
--- the rows that become states.
+-- file_index (the file's position in the list read; its rank and date are per-file values the
+-- builder holds) and file_row_number order duplicates as clean_rows_dedup.sql does. log_id,
+-- extra and the files' own vehicle_id column are fetched too, and only read back at the rows
+-- that become states; a vehicle_id from the partition path is taken per file (it wins over the
+-- column, as in drive_rows).
 SELECT
     hash(log_id)                        AS h,
-    file_rank,
+    file_index,
     file_row_number,
     coalesce(ts, 0)                     AS ts,
     coalesce(x, 'NaN'::DOUBLE)          AS x,
@@ -24,6 +26,6 @@ SELECT
     n_bad_optional,
     ok,
     log_id,
-    vehicle_id,
+    vehicle_id_file,
     extra
 FROM typed_rows

@@ -1,7 +1,8 @@
 -- name: typed_rows
 -- grain: one row per raw drive-log row of the consumed files
 -- inputs: drive_rows (the consumed Parquet files, one view, registered by curation.states.build;
---         file_rank: the rank of the file's path among them)
+--         file_rank: the rank of the file's path among them; file_index: its position in the
+--         list read; vehicle_id_file: the files' own vehicle_id column, NULL where absent)
 -- parameters: getvariable('ts_min_us'), getvariable('ts_max_us')  (plausible timestamp range, µs)
 -- Casts every contract column to its type (a value that does not cast becomes NULL) and names
 -- the first reason a row cannot be used; reason IS NULL marks a good row.
@@ -20,7 +21,9 @@ WITH cast_rows AS (
         extra,
         filename,
         file_rank,
-        file_row_number
+        file_row_number,
+        file_index,
+        vehicle_id_file
     FROM drive_rows
 )
 SELECT
@@ -31,7 +34,7 @@ SELECT
     (speed_raw IS NOT NULL AND NOT isfinite(speed_raw))::INT
       + (accel_raw IS NOT NULL AND NOT isfinite(accel_raw))::INT
       + (yaw_rate_raw IS NOT NULL AND NOT isfinite(yaw_rate_raw))::INT AS n_bad_optional,
-    extra, filename, file_rank, file_row_number,
+    extra, filename, file_rank, file_row_number, file_index, vehicle_id_file,
     -- the row is usable (exactly: reason IS NULL), cheap to evaluate for the order check
     coalesce(log_id <> '' AND ts >= getvariable('ts_min_us') AND ts < getvariable('ts_max_us')
              AND isfinite(x) AND isfinite(y) AND isfinite(yaw) AND abs(x) <= 1e8 AND abs(y) <= 1e8, false)

@@ -19,10 +19,9 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pytest
 
-from curation import sqlfiles
 from curation.errors import ConfigError
 from curation.states import StatesConfig
-from curation.states.build import BuildResult, _drive_rows_sql, build_states, connect
+from curation.states.build import BuildResult, build_states, connect, register_drive_rows
 from curation.states.discover import DriveFile, discover, inspect_file
 from tests.states.test_bad_input import CASES, T0, US, put, straight
 
@@ -81,13 +80,9 @@ def test_simulated_fleet(sim_lake: Path) -> None:
 def ok_disagrees_with_reason(files: list[DriveFile]) -> int:
     """Rows of typed_rows whose ``ok`` (read by the order check) is not exactly ``reason IS NULL``."""
     con = connect(1)
-    con.execute("SET VARIABLE files = ?", [[f.path for f in files]])
     for name, value in StatesConfig().sql_variables().items():
         con.execute(f"SET VARIABLE {name} = ?", [value])
-    sql, partitions = _drive_rows_sql(files)
-    con.register("file_partitions", partitions)
-    con.execute("CREATE TEMP VIEW drive_rows AS " + sql)
-    con.execute("CREATE TEMP VIEW typed_rows AS " + sqlfiles.load("states/typed_rows"))
+    register_drive_rows(con, files)
     return con.sql("SELECT count(*) FROM typed_rows WHERE ok IS DISTINCT FROM (reason IS NULL)").fetchall()[0][0]
 
 
@@ -304,3 +299,25 @@ def test_kernel_passes_match_a_direct_loop() -> None:
     assert math.isclose(vx[0], 10.0) and rss[0] < 1e-12 and not inner[0]
     assert inner[2]  # 121 m among 20 and 22: a spike inside the bucket
     assert ok.tolist() == [False, True, False] and not boundary.any()
+
+
+def test_vehicle_id_from_path_column_or_both_and_other_partition_keys(tmp_path: Path) -> None:
+    # vehicle_id only in the path, only as a column, in both (the path wins), and an extra
+    # partition key in some paths: the per-file values are looked up by file, not joined per row
+    n = 500
+
+    def with_vehicle(t: pa.Table, v: str) -> pa.Table:
+        return t.append_column("vehicle_id", pa.array([v] * t.num_rows, pa.string()))
+
+    put(tmp_path, "drive_logs/date=2024-01-01/vehicle_id=p1/part-00000.parquet", wavy("a", n, start=T0, seed=11))
+    put(tmp_path, "drive_logs/date=2024-01-01/part-00001.parquet", with_vehicle(wavy("b", n, start=T0, seed=12), "c2"))
+    put(tmp_path, "drive_logs/date=2024-01-01/vehicle_id=p3/part-00002.parquet",
+        with_vehicle(wavy("c", n, start=T0, seed=13), "c3"))
+    put(tmp_path, "drive_logs/date=2024-01-01/fleet=north/vehicle_id=p4/part-00000.parquet",
+        wavy("d", n, start=T0, seed=14))
+    ref, got = build_both(tmp_path)
+    assert_same(ref, got)
+    vid = dict(zip(got.states.column("log_id").to_pylist(), got.states.column("vehicle_id").to_pylist()))
+    assert vid == {"a": "p1", "b": "c2", "c": "p3", "d": "p4"}
+    extra = dict(zip(got.states.column("log_id").to_pylist(), got.states.column("extra").to_pylist()))
+    assert extra["d"] == '{"fleet":"north"}' and extra["a"] is None
