@@ -189,6 +189,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="local output folder (default: <lake>/experiments/<run>; required for a lake on object storage)")
     s.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     s.add_argument("--workers", type=_positive_int, default=2)
+    s.add_argument("--model", choices=["mlp", "knn"], default="mlp",
+                   help="mlp: the reference predictor (default); knn: the 10-nearest-neighbour predictor")
     s.set_defaults(handler=cmd_experiment)
 
     s = sub.add_parser("report", parents=[common], help="write the HTML report of a run")
@@ -439,7 +441,7 @@ def cmd_experiment(args: argparse.Namespace) -> dict[str, Any]:
                      "is on object storage)" if args.out is None else f"--out must be a local folder, got {args.out}")
     with rich_progress(not args.quiet) as progress:
         r = run_experiment(args.lake, quick=args.quick, seeds=tuple(args.seeds), out_dir=args.out,
-                           workers=args.workers, progress=progress)
+                           workers=args.workers, model=args.model, progress=progress)
     for name, path in r.files.items():
         _say(args, f"{name}: {path}")
     return {"files": {k: str(v) for k, v in r.files.items()}, "info": r.info}

@@ -179,3 +179,21 @@ def test_summary_standard_error_and_paired_difference() -> None:
     assert (s["best_alpha"], s["best_beta"]) == (0.4, 0.2)
     assert s["heldout_diff"] == pytest.approx(d.mean())  # one configuration: held-out = in-sample
     assert "-0.400 ± 0.058" in markdown(rows)
+
+
+def test_experiment_cli_knn(retrain_lake: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:  # noqa: F811
+    import json
+
+    from curation.cli import main
+
+    out = tmp_path / "cli-knn"
+    assert main(["experiment", "--lake", str(retrain_lake), "--quick", "--model", "knn", "--seeds", "0",
+                 "--workers", "1", "--out", str(out), "--json", "-q"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["info"]["model"] == "knn"
+    with open(out / "runs.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == (3 * 2 + 3) * 2 and {r["policy"] for r in rows} >= {"active", "random", "schedule-val"}
+    with pytest.raises(SystemExit) as exc:  # argparse: usage error
+        main(["experiment", "--lake", str(retrain_lake), "--model", "pgp", "--out", str(out)])
+    assert exc.value.code == 2
