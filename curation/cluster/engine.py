@@ -142,7 +142,7 @@ def micro_clusters(U: np.ndarray, w: np.ndarray, eps: float, noise_sigma: float 
 
 
 def _pairs_piece(cells: tuple[int, int], grid: Grid):
-    """Ray task: the neighbour pairs found from one contiguous range of grid cells (one thread)."""
+    """Ray task: the neighbour pairs found from one contiguous range of grid-sorted positions (one thread)."""
     return grid.pairs(*cells)
 
 
@@ -204,7 +204,7 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
     """Flat UPGMA clusters of the rows of ``z`` cut at ``tau``.
 
     ``backend='ray'`` runs the shards as Ray tasks: the neighbour search in contiguous ranges of
-    grid cells, the small components in batches through the exact reference, and each large
+    grid-sorted points, the small components in batches through the exact reference, and each large
     component's sparse UPGMA as its own task. The pieces share nothing and are merged in a fixed
     order, so the result equals the local one (up to exact ties between merge heights, which
     exact UPGMA itself leaves open)."""
