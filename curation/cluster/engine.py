@@ -141,9 +141,9 @@ def micro_clusters(U: np.ndarray, w: np.ndarray, eps: float, noise_sigma: float 
     return leaf.astype(np.int64), R, W, rmax, V, eps
 
 
-def _pairs_piece(cells: tuple[int, int], grid: Grid):
+def _pairs_piece(positions: tuple[int, int], grid: Grid):
     """Ray task: the neighbour pairs found from one contiguous range of grid-sorted positions (one thread)."""
-    return grid.pairs(*cells)
+    return grid.pairs(*positions)
 
 
 def _exact_piece(batch: list[np.ndarray], z: np.ndarray, tau: float, memory_limit: int) -> list[np.ndarray]:
