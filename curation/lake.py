@@ -70,10 +70,23 @@ _FS_LOCK = threading.Lock()
 _WARNED: set[str] = set()
 
 
+_last_run_time: list[dt.datetime] = []
+_run_id_lock = threading.Lock()
+
+
 def new_run_id(now: dt.datetime | None = None) -> str:
-    """A sortable, unique run id: ``YYYYMMDDTHHMMSSZ-<8 hex>``."""
-    now = now or dt.datetime.now(dt.UTC)
-    return now.strftime("%Y%m%dT%H%M%SZ") + "-" + uuid.uuid4().hex[:8]
+    """A unique run id that sorts in creation order: ``YYYYMMDDTHHMMSS.ffffffZ-<8 hex>`` (UTC).
+
+    The stages compare run ids as strings to find the newest run (e.g. whether states were built
+    after the last selection), so the time has microseconds, and within one process a later call
+    always gets a later time. (Ids of whole seconds let two runs in the same second sort by their
+    random suffix: a nightly run could then skip its selection.)"""
+    now = (now or dt.datetime.now(dt.UTC)).astimezone(dt.UTC)
+    with _run_id_lock:
+        if _last_run_time and now <= _last_run_time[0]:
+            now = _last_run_time[0] + dt.timedelta(microseconds=1)
+        _last_run_time[:] = [now]
+    return now.strftime("%Y%m%dT%H%M%S.%fZ") + "-" + uuid.uuid4().hex[:8]
 
 
 # ---- locations -------------------------------------------------------------------------------------

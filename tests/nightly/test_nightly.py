@@ -220,3 +220,22 @@ def test_killed_at_an_arbitrary_moment_is_finished_by_the_rerun(logs: Path, tmp_
     proc.wait()
     run_nightly(lake, config=CFG)
     assert_same_tables(lake, ref)
+
+
+def test_run_ids_sort_in_creation_order(monkeypatch: pytest.MonkeyPatch) -> None:
+    # the stages find the newest run by comparing run ids as strings (e.g. the nightly job selects
+    # only when states were built after the last selection): two runs in the same second must not
+    # sort by their random suffix
+    import datetime as dt
+    import uuid
+    from types import SimpleNamespace
+
+    from curation import lake as lake_mod
+
+    ids = [lake_mod.new_run_id() for _ in range(2000)]
+    assert ids == sorted(ids) and len(set(ids)) == len(ids)
+    suffixes = iter(["ffffffff" + "0" * 24, "00000000" + "0" * 24])
+    monkeypatch.setattr(uuid, "uuid4", lambda: SimpleNamespace(hex=next(suffixes)))
+    now = dt.datetime.now(dt.UTC) + dt.timedelta(seconds=5)
+    first, second = lake_mod.new_run_id(now), lake_mod.new_run_id(now)   # same instant, falling suffix
+    assert first < second and first.endswith("-ffffffff") and second.endswith("-00000000")
