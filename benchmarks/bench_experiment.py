@@ -28,6 +28,17 @@ from curation.states import run_states
 from curation.synth import SynthConfig, synthesize
 
 
+def experiment_lake(folder: Path, rows: int) -> Path:
+    """The experiment's simulated lake under ``folder`` (40 vehicles, 2 days, seed 11), built and
+    clustered once."""
+    lake = folder / f"experiment-lake-{rows}"
+    if not (lake / "tables" / "clusters").is_dir():
+        synthesize(lake, SynthConfig(vehicles=40, days=2, seed=11, rows_target=rows))
+        run_states(lake)
+        run_cluster(lake)
+    return lake
+
+
 def main() -> None:
     d = EXPERIMENT_TRAIN
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -52,11 +63,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--img", default=None, help="copy the figures to docs/img/IMG_*.png")
     args = ap.parse_args()
-    lake = args.dir / f"experiment-lake-{args.rows}"
-    if not (lake / "tables" / "clusters").is_dir():
-        synthesize(lake, SynthConfig(vehicles=40, days=2, seed=11, rows_target=args.rows))
-        run_states(lake)
-        run_cluster(lake)
+    lake = experiment_lake(args.dir, args.rows)
     cfg = TrainConfig(epochs=args.epochs, min_steps=args.min_steps, batch_size=args.batch, lr=args.lr,
                       model=ModelConfig(hidden=args.hidden, layers=args.layers))
     t0 = time.perf_counter()

@@ -29,7 +29,7 @@ import math
 import multiprocessing as mp
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -136,13 +136,18 @@ def _setup(train: StateArrays, test: StateArrays, val: StateArrays | None, cfg: 
     _SINGLE = counts[inv] == 1
 
 
-def _run_job(job: Job) -> list[dict[str, Any]]:
-    """All rounds of one (policy, α, β, seed). ``schedule-val``: at round k, for every candidate α,
-    select the round's budget (same β and selection seed as the fixed-α jobs) given the pool so far,
-    train the round's model on pool ∪ selection and score it on the validation split; keep the
-    candidate with the lowest validation minADE_5 (ties: the lower α) — its selection and its model."""
-    assert _TRAIN is not None and _TEST is not None and _SINGLE is not None
-    train, test, val = _TRAIN, _TEST, _VAL
+def _rounds(job: Job) -> Iterator[dict[str, Any]]:
+    """The rounds of one (policy, α, β, seed), one dict per pool size: the round ``k`` (0-based),
+    its ``size`` and ``share``, the ``labeled`` mask after it, the ``model`` trained on that pool, the
+    selection's ``reasons`` counts, the round's ``alpha``, and for ``schedule-val`` the chosen
+    candidate's ``val_score`` and every candidate's ``scores``; ``seconds`` of selection + training.
+
+    ``schedule-val``: at round k, for every candidate α, select the round's budget (same β and
+    selection seed as the fixed-α jobs) given the pool so far, train the round's model on
+    pool ∪ selection and score it on the validation split; keep the candidate with the lowest
+    validation minADE_5 (ties: the lower α) — its selection and its model."""
+    assert _TRAIN is not None and _SINGLE is not None
+    train, val = _TRAIN, _VAL
     n = len(train)
     sizes: list[int] = _CFG["sizes"]
     shares: list[float] = _CFG["shares"]
@@ -150,7 +155,6 @@ def _run_job(job: Job) -> list[dict[str, Any]]:
     kind: str = _CFG["model"]
     labeled = np.zeros(n, bool)
     order = np.random.default_rng([job.seed, 7]).permutation(n)  # random policy: nested prefixes
-    rows = []
     for k, (size, share) in enumerate(zip(sizes, shares, strict=True)):
         budget = size - int(labeled.sum())
         reasons: dict[str, int] = {}
@@ -187,17 +191,45 @@ def _run_job(job: Job) -> list[dict[str, Any]]:
             labeled[sel.indices] = True
             reasons = sel.counts()
             model = fit_model(train.take(np.flatnonzero(labeled)), kind, tcfg, job.seed)
-        secs = time.perf_counter() - t0
-        m = _score(model, test)
-        rows.append({"policy": job.policy, "alpha": alpha, "beta": job.beta, "seed": job.seed, "round": k + 1,
-                     "pool_share": share, "pool_size": int(labeled.sum()), "test_states": len(test),
+        yield {"k": k, "size": size, "share": share, "labeled": labeled, "model": model, "reasons": reasons,
+               "alpha": alpha, "val_score": val_score, "scores": scores, "seconds": time.perf_counter() - t0}
+
+
+def _run_job(job: Job) -> list[dict[str, Any]]:
+    """All rounds of one (policy, α, β, seed) (:func:`_rounds`), scored on the test split: one row
+    per pool size."""
+    assert _TEST is not None
+    test, val = _TEST, _VAL
+    rows = []
+    for r in _rounds(job):
+        reasons = r["reasons"]
+        m = _score(r["model"], test)
+        val_score = r["val_score"]
+        rows.append({"policy": job.policy, "alpha": r["alpha"], "beta": job.beta, "seed": job.seed,
+                     "round": r["k"] + 1, "pool_share": r["share"], "pool_size": int(r["labeled"].sum()),
+                     "test_states": len(test),
                      "novel_picks": reasons.get("novel_cluster", 0) + reasons.get("novel_singleton", 0),
                      "familiar_picks": reasons.get("familiar", 0), "random_fill_picks": reasons.get("random_fill", 0),
-                     "train_seconds": round(secs, 3), **m,
+                     "train_seconds": round(r["seconds"], 3), **m,
                      "val_minADE_5": (val_score if val_score is not None else
-                                      _score(model, val)["minADE_5"] if val is not None else float("nan")),
-                     "val_candidates": scores})
+                                      _score(r["model"], val)["minADE_5"] if val is not None else float("nan")),
+                     "val_candidates": r["scores"]})
     return rows
+
+
+def experiment_splits(lake: Lake, test_share: float = DEFAULT_TEST_SHARE, val_share: float = DEFAULT_VAL_SHARE
+                      ) -> tuple[StateArrays, StateArrays, StateArrays | None]:
+    """(train, test, val) states of the clustered lake by :func:`split_masks` (val None when empty)."""
+    states = load_states(lake)
+    if (states.cluster_id < 0).any():
+        raise ValueError(f"{int((states.cluster_id < 0).sum())} states have no cluster_id: run `curation cluster`")
+    test_mask, val_mask = split_masks(states.log_id, test_share, val_share)
+    train = states.take(np.flatnonzero(~test_mask & ~val_mask))
+    test = states.take(np.flatnonzero(test_mask))
+    val = states.take(np.flatnonzero(val_mask)) if val_mask.any() else None
+    if len(test) == 0 or len(train) == 0:
+        raise ValueError(f"need both train and test logs, got {len(train)} train / {len(test)} test states")
+    return train, test, val
 
 
 def _sort_key(r: dict[str, Any]) -> tuple[Any, ...]:
@@ -252,15 +284,7 @@ def run_experiment(
     out = Path(out_dir) if out_dir is not None else lake.root / "experiments" / time.strftime("%Y%m%dT%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
 
-    states = load_states(lake)
-    if (states.cluster_id < 0).any():
-        raise ValueError(f"{int((states.cluster_id < 0).sum())} states have no cluster_id: run `curation cluster`")
-    test_mask, val_mask = split_masks(states.log_id, test_share, val_share)
-    train = states.take(np.flatnonzero(~test_mask & ~val_mask))
-    test = states.take(np.flatnonzero(test_mask))
-    val = states.take(np.flatnonzero(val_mask)) if val_mask.any() else None
-    if len(test) == 0 or len(train) == 0:
-        raise ValueError(f"need both train and test logs, got {len(train)} train / {len(test)} test states")
+    train, test, val = experiment_splits(lake, test_share, val_share)
     sizes = [max(1, round(s * len(train))) for s in shares]
     cfg = {"sizes": sizes, "shares": list(shares), "train_config": tcfg, "schedule_slope": schedule_slope,
            "candidates": candidates, "model": model}
