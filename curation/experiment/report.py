@@ -13,7 +13,17 @@ from typing import Any
 
 import numpy as np
 
-from curation.experiment.run import ACTIVE, RANDOM, SCHEDULE_SHARE, SCHEDULE_VAL, SCHEDULES, se, write_csv
+from curation.experiment.run import (
+    ACTIVE,
+    RANDOM,
+    SCHEDULE_SHARE,
+    SCHEDULE_VAL,
+    SCHEDULES,
+    STRATA,
+    STRATUM_METRIC,
+    se,
+    write_csv,
+)
 
 Key = tuple[str, float | None, float | None]
 PerSeed = dict[int, float]
@@ -292,6 +302,51 @@ def target_markdown(t: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+BALANCED = f"{STRATUM_METRIC}_balanced"
+
+
+def has_strata(rows: list[dict[str, Any]]) -> bool:
+    """Whether the rows carry the per-stratum scores (runs written before they existed do not)."""
+    return bool(rows) and all(r.get(BALANCED) is not None for r in rows)
+
+
+def strata_markdown(rows: list[dict[str, Any]], info: dict[str, Any] | None = None) -> str:
+    """Per pool size, per stratum of test states (by the training states in their cluster): random's
+    mean and the paired difference to random of the best fixed (α, β) by the plain metric and of each
+    schedule; then the target checked on the stratum-balanced mean."""
+    summ = summarise(rows, STRATUM_METRIC)
+    names = [n for n in SCHEDULES if any(n in s["schedules"] for s in summ)]
+    counts = (info or {}).get("test_strata") or {}
+    total = sum(counts.values())
+    shares = ", ".join(f"{name} {counts[name] / total:.1%}" for name, _, _ in STRATA if name in counts) if total else ""
+    head = ["pool", "stratum", "random"] + ["best fixed (α, β) − random"] + [f"{n} − random" for n in names]
+    bounds = ", ".join(f"{name} {lo}" + (f"–{int(hi) - 1}" if np.isfinite(hi) and hi - lo > 1 else
+                                         "" if np.isfinite(hi) else "+") for name, lo, hi in STRATA)
+    lines = [f"{STRATUM_METRIC} per stratum of test states, by the training states in their cluster ({bounds})"
+             + (f"; test split: {shares}" if shares else "") + ". Balanced = the equal-weight mean of the "
+             "strata. Δ = paired per-seed difference to random, ± SE.", "",
+             "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for s in summ:
+        if "best" not in s:
+            continue
+        best = (ACTIVE, s["best_alpha"], s["best_beta"])
+        for name in [n for n, _, _ in STRATA] + ["balanced"]:
+            cfg = _by_config(rows, f"{STRATUM_METRIC}_{name}")[s["pool_share"]]
+            rnd = cfg.get((RANDOM, None, None), {})
+            cells = [f"{s['pool_share']:.0%}", name if name != "balanced" else "**balanced**",
+                     f"{_mean(rnd):.3f}", _pm(*_diff(cfg.get(best, {}), rnd), True)
+                     + f" ({s['best_alpha']:.1f}, {s['best_beta']:.1f})"]
+            for n in names:
+                key = next((k for k in cfg if k[0] == n), None)
+                cells.append(_pm(*_diff(cfg[key], rnd), True) if key else "–")
+            lines.append("| " + " | ".join(cells) + " |")
+    t = against_target(rows, BALANCED)
+    lines += ["", f"On the balanced mean ({BALANCED}; not the target's metric): best active ≤ random at "
+              f"{len(t['active_le_random'])} of {t['pool_sizes']}, beyond one SE at {len(t['active_beyond_1se'])}, "
+              f"best α {', '.join(f'{a:.1f}' for a in t['best_alpha'])}."]
+    return "\n".join(lines) + "\n"
+
+
 def figure(rows: list[dict[str, Any]], path: Path, metric: str = "minADE_5") -> None:
     """Improvement over random (random − active, metres; > 0 = better) vs β, one line per α, one panel
     per pool size (the paper's figures); the schedules as dashed horizontal lines."""
@@ -424,9 +479,13 @@ def write_outputs(rows: list[dict[str, Any]], out: Path, info: dict[str, Any]) -
              "figure_curve": out / "experiment_curve.png"}
     write_csv(rows, files["csv"])
     target = against_target(rows, "minADE_5")
-    files["table"].write_text(markdown(rows) + "\n#### Against the target\n\n" + target_markdown(target) + "\n")
+    text = markdown(rows) + "\n#### Against the target\n\n" + target_markdown(target) + "\n"
     summary = {"info": info, "minADE_5": summarise(rows, "minADE_5"), "minADE_10": summarise(rows, "minADE_10"),
                "target": target, "target_minADE_10": against_target(rows, "minADE_10")}
+    if has_strata(rows):
+        text += "\n#### By stratum of test states\n\n" + strata_markdown(rows, info)
+        summary["target_" + BALANCED] = against_target(rows, BALANCED)
+    files["table"].write_text(text)
     files["summary"].write_text(json.dumps(summary, indent=2, default=str) + "\n")
     figure(rows, files["figure"], "minADE_5")
     figure(rows, files["figure_minade10"], "minADE_10")

@@ -40,7 +40,7 @@ from curation.experiment.knn import KnnPredictor
 from curation.lake import Lake
 from curation.retrain.baseline import constant_velocity
 from curation.retrain.data import DEFAULT_TEST_SHARE, StateArrays, load_states, log_hash_unit
-from curation.retrain.metrics import compute_metrics
+from curation.retrain.metrics import compute_metrics, per_agent
 from curation.retrain.model import ModelConfig
 from curation.retrain.training import TrainConfig, train_reference
 from curation.select.algorithm import select
@@ -67,6 +67,43 @@ EXPERIMENT_TRAIN = TrainConfig(epochs=30, min_steps=800, batch_size=512, lr=3e-3
 QUICK_TRAIN = TrainConfig(epochs=1, min_steps=120, batch_size=256, model=ModelConfig(hidden=64, layers=2))
 
 REPORT_METRICS = ("minADE_1", "minADE_5", "minADE_10", "minFDE_1", "minFDE_5", "MissRate_2_5", "MissRate_2_10")
+
+
+#: strata of test states by the number of training-split states in their cluster: (name, lo, hi), lo ≤ n < hi
+STRATA: tuple[tuple[str, int, float], ...] = (
+    ("unseen", 0, 1), ("rare", 1, 10), ("mid", 10, 100), ("common", 100, math.inf))
+#: the per-stratum metric; each row also has ``{STRATUM_METRIC}_{name}`` per stratum and
+#: ``{STRATUM_METRIC}_balanced``, the mean over the non-empty strata with equal weight
+STRATUM_METRIC = "minADE_5"
+
+
+def frequency_strata(test_cluster: np.ndarray, train_cluster: np.ndarray) -> np.ndarray:
+    """(n_test,) int: the index in :data:`STRATA` of each test state, by how many training states
+    share its cluster."""
+    ids, counts = np.unique(np.asarray(train_cluster), return_counts=True)
+    tc = np.asarray(test_cluster)
+    n_train = np.zeros(tc.shape, np.int64)
+    if len(ids):
+        pos = np.minimum(np.searchsorted(ids, tc), len(ids) - 1)
+        hit = ids[pos] == tc
+        n_train[hit] = counts[pos[hit]]
+    out = np.full(tc.shape, -1, np.int64)
+    for i, (_, lo, hi) in enumerate(STRATA):
+        out[(n_train >= lo) & (n_train < hi)] = i
+    assert (out >= 0).all()
+    return out
+
+
+def stratum_scores(err: np.ndarray, strata: np.ndarray) -> dict[str, float]:
+    """Per-stratum means of the per-state errors ``err`` (NaN for an empty stratum) and their
+    equal-weight mean over the non-empty strata (``balanced``)."""
+    out = {}
+    for i, (name, _, _) in enumerate(STRATA):
+        sel = strata == i
+        out[f"{STRATUM_METRIC}_{name}"] = float(err[sel].mean()) if sel.any() else float("nan")
+    vals = [v for v in out.values() if np.isfinite(v)]
+    out[f"{STRATUM_METRIC}_balanced"] = float(np.mean(vals)) if vals else float("nan")
+    return out
 
 
 def scheduled_alpha(pool_share: float, slope: float = 2.0) -> float:
@@ -116,9 +153,14 @@ def fit_model(pool: StateArrays, model: str, train_config: TrainConfig, seed: in
     return train_reference(pool.past, pool.v, pool.a, pool.h, pool.fut, replace(train_config, seed=seed))
 
 
-def _score(model: Any, s: StateArrays) -> dict[str, float]:
+def _score(model: Any, s: StateArrays, strata: np.ndarray | None = None) -> dict[str, float]:
+    """The SPEC §9 metrics of ``model`` on ``s``; with ``strata`` (one code per state) also
+    :func:`stratum_scores`."""
     pred, prob = model.predict(s.past, s.v, s.a, s.h)
-    return compute_metrics(pred, prob, s.fut)
+    if strata is None:
+        return compute_metrics(pred, prob, s.fut)
+    per = per_agent(pred, prob, s.fut)
+    return {k: float(v.mean()) for k, v in per.items()} | stratum_scores(per[STRATUM_METRIC], strata)
 
 
 # ---- worker side (globals set once per worker process by the pool initializer) -----------------
@@ -203,7 +245,7 @@ def _run_job(job: Job) -> list[dict[str, Any]]:
     rows = []
     for r in _rounds(job):
         reasons = r["reasons"]
-        m = _score(r["model"], test)
+        m = _score(r["model"], test, _CFG.get("strata"))
         val_score = r["val_score"]
         rows.append({"policy": job.policy, "alpha": r["alpha"], "beta": job.beta, "seed": job.seed,
                      "round": r["k"] + 1, "pool_share": r["share"], "pool_size": int(r["labeled"].sum()),
@@ -287,7 +329,7 @@ def run_experiment(
     train, test, val = experiment_splits(lake, test_share, val_share)
     sizes = [max(1, round(s * len(train))) for s in shares]
     cfg = {"sizes": sizes, "shares": list(shares), "train_config": tcfg, "schedule_slope": schedule_slope,
-           "candidates": candidates, "model": model}
+           "candidates": candidates, "model": model, "strata": frequency_strata(test.cluster_id, train.cluster_id)}
 
     jobs = []
     if val is not None:  # the longest jobs first, so that they do not finish last
@@ -322,6 +364,7 @@ def run_experiment(
             "val_logs": 0 if val is None else len(set(val.log_id.tolist())),
             "test_share": test_share, "val_share": val_share,
             "clusters_in_train": int(np.unique(train.cluster_id).size), "pool_sizes": sizes,
+            "test_strata": {name: int((cfg["strata"] == i).sum()) for i, (name, _, _) in enumerate(STRATA)},
             "pool_shares": list(shares), "alphas": list(alphas), "betas": list(betas), "seeds": list(seeds),
             "schedule_share": f"alpha = min(1, {schedule_slope} * pool share), beta = {schedule_beta}",
             "schedule_val": (f"alpha per round = argmin of validation {VAL_METRIC} over {list(candidates)}, "

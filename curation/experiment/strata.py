@@ -20,33 +20,21 @@ from typing import Any
 import numpy as np
 
 from curation.experiment import run as run_mod
-from curation.experiment.run import ACTIVE, EXPERIMENT_TRAIN, MODELS, POOL_SHARES, RANDOM, Job, experiment_splits
+from curation.experiment.run import (
+    ACTIVE,
+    EXPERIMENT_TRAIN,
+    MODELS,
+    POOL_SHARES,
+    RANDOM,
+    STRATA,
+    STRATUM_METRIC,
+    Job,
+    experiment_splits,
+    frequency_strata,
+)
 from curation.lake import Lake
 from curation.retrain.metrics import per_agent
 from curation.retrain.training import TrainConfig
-
-#: strata by the number of training-split states in the test state's cluster: [lo, hi)
-STRATA: tuple[tuple[str, int, float], ...] = (
-    ("unseen", 0, 1), ("rare", 1, 10), ("mid", 10, 100), ("common", 100, math.inf))
-METRIC = "minADE_5"
-
-
-def frequency_strata(test_cluster: np.ndarray, train_cluster: np.ndarray) -> np.ndarray:
-    """(n_test,) int: the index in :data:`STRATA` of each test state, by how many training states
-    share its cluster."""
-    ids, counts = np.unique(np.asarray(train_cluster), return_counts=True)
-    tc = np.asarray(test_cluster)
-    n_train = np.zeros(tc.shape, np.int64)
-    if len(ids):
-        pos = np.minimum(np.searchsorted(ids, tc), len(ids) - 1)
-        hit = ids[pos] == tc
-        n_train[hit] = counts[pos[hit]]
-    out = np.full(tc.shape, -1, np.int64)
-    for i, (_, lo, hi) in enumerate(STRATA):
-        out[(n_train >= lo) & (n_train < hi)] = i
-    assert (out >= 0).all()
-    return out
-
 
 def _strata_job(job: Job) -> list[dict[str, Any]]:
     """All rounds of one policy (:func:`curation.experiment.run._rounds`): per stratum of the test
@@ -57,13 +45,13 @@ def _strata_job(job: Job) -> list[dict[str, Any]]:
     rows = []
     for r in run_mod._rounds(job):
         pred, prob = r["model"].predict(test.past, test.v, test.a, test.h)
-        err = per_agent(pred, prob, test.fut)[METRIC]
+        err = per_agent(pred, prob, test.fut)[STRATUM_METRIC]
         covered = np.isin(test.cluster_id, np.unique(train.cluster_id[r["labeled"]]))
         for i, (name, _, _) in enumerate(STRATA):
             sel = strata == i
             rows.append({"policy": job.policy, "alpha": r["alpha"], "beta": job.beta, "seed": job.seed,
                          "round": r["k"] + 1, "pool_share": r["share"], "stratum": name, "n": int(sel.sum()),
-                         METRIC: float(err[sel].mean()) if sel.any() else float("nan"),
+                         STRATUM_METRIC: float(err[sel].mean()) if sel.any() else float("nan"),
                          "covered": float(covered[sel].mean()) if sel.any() else float("nan"),
                          "overall": float(err.mean())})
     return rows
@@ -117,7 +105,7 @@ def summarise_strata(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         n_all = sum(r["n"] for r in rows if r["policy"] == RANDOM and r["pool_share"] == share
                     and r["seed"] == min(x["seed"] for x in rows))
         for name, _, _ in STRATA:
-            rnd = _paired(rows, METRIC, RANDOM, None, share, name)
+            rnd = _paired(rows, STRATUM_METRIC, RANDOM, None, share, name)
             n = next(r["n"] for r in rows if r["pool_share"] == share and r["stratum"] == name)
             rec: dict[str, Any] = {"pool_share": share, "stratum": name, "n": n, "test_share": n / max(n_all, 1),
                                    "random": float(np.mean(list(rnd.values()))) if n else float("nan"),
@@ -125,7 +113,7 @@ def summarise_strata(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                                        _paired(rows, "covered", RANDOM, None, share, name).values()))),
                                    "active": {}}
             for a in alphas:
-                act = _paired(rows, METRIC, ACTIVE, a, share, name)
+                act = _paired(rows, STRATUM_METRIC, ACTIVE, a, share, name)
                 d = [act[s] - rnd[s] for s in sorted(rnd) if s in act]
                 cov = _paired(rows, "covered", ACTIVE, a, share, name)
                 rec["active"][a] = {"diff": float(np.mean(d)) if n and d else float("nan"),

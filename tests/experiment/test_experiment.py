@@ -61,6 +61,15 @@ def test_quick_experiment(retrain_lake: Path, tmp_path: Path) -> None:  # noqa: 
         assert np.isfinite(row["val_minADE_5"]) and row["val_minADE_5"] > 0
         if row["policy"] != "random":
             assert row["novel_picks"] + row["familiar_picks"] + row["random_fill_picks"] > 0
+    # per-stratum scores: the strata partition the test split, so their weighted mean is the plain mean
+    counts = info["test_strata"]
+    assert sum(counts.values()) == info["test_states"]
+    for row in r.rows:
+        parts = {k: row[f"minADE_5_{k}"] for k in counts if counts[k]}
+        weighted = sum(counts[k] * v for k, v in parts.items()) / info["test_states"]
+        assert weighted == pytest.approx(row["minADE_5"], rel=1e-9)
+        assert row["minADE_5_balanced"] == pytest.approx(np.mean(list(parts.values())), rel=1e-12)
+        assert all(np.isnan(row[f"minADE_5_{k}"]) for k in counts if not counts[k])
     a0 = [x for x in r.rows if x["policy"] == "active" and x["alpha"] == 0.0 and x["round"] == 2]
     assert all(x["novel_picks"] == 0 for x in a0)
     sv = [x for x in r.rows if x["policy"] == "schedule-val"]
@@ -79,6 +88,7 @@ def test_quick_experiment(retrain_lake: Path, tmp_path: Path) -> None:  # noqa: 
     assert rerender(r.out_dir)["table"] == r.files["table"]  # runs.csv holds everything the tables need
     assert Path(r.files["table"]).read_text() == table
     assert "| 10% |" in table and "| 20% |" in table and "schedule-val" in table and "Against the target" in table
+    assert "By stratum of test states" in table and "**balanced**" in table
     summ = summarise(r.rows)
     assert [s["pool_share"] for s in summ] == [0.1, 0.2]
     for s in summ:
