@@ -29,6 +29,21 @@ def _d_cut(P, i, j, thr):
 
 
 @nb.njit(inline="always", **_opts)
+def _d_ref_cut(P, i, j, thr):
+    """d with an early exit, summed in the order of ``_kernels.dist`` (the reference's matrix): when
+    it does not exit, the value is bit for bit the reference's."""
+    s = 0.0
+    for k in range(12):
+        dx = P[i, 2 * k] - P[j, 2 * k]
+        dy = P[i, 2 * k + 1] - P[j, 2 * k + 1]
+        s += np.sqrt(dx * dx + dy * dy)
+        if s > thr:
+            return s
+    s += abs(P[i, 24] - P[j, 24]) + abs(P[i, 25] - P[j, 25]) + abs(P[i, 26] - P[j, 26])
+    return s
+
+
+@nb.njit(inline="always", **_opts)
 def _lower(ys, lo, hi, v):
     """First index in [lo, hi) with ys[index] >= v (ys sorted on that range)."""
     while lo < hi:
@@ -41,37 +56,28 @@ def _lower(ys, lo, hi, v):
 
 
 @nb.njit(**_opts)
-def _grid_block(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, p_lo, p_hi, cap):
-    """Pairs (i < j, d) of the points at sorted positions p_lo..p_hi-1 with the points after them
-    in their own cell and in the neighbour cells of higher key, in one pass on one thread (the
-    output grows by doubling from ``cap``). Ordered by position, then neighbour cell: any split
-    of the positions into ranges gives the same pairs in the same order once concatenated.
-
-    ``P``, ``Y``, ``cells`` and ``rad`` are in sorted order (row a = point ``order[a]``), so the
-    inner loop reads memory in sequence. Within a cell the points are sorted by their first
-    bounding coordinate ``Y[:, 0]``, so the candidates of a point form one window found by binary
-    search (a sweep); the other bounding coordinates (each <= d) reject most of the rest before d
-    is computed with an early exit."""
+def _grid_fill(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a_from, p_hi, ref_order,
+               oi, oj, od, pos):
+    """The pass of :func:`_grid_block` from sorted position ``a_from``, writing pairs at ``pos`` of
+    the output arrays. It stops before a position whose candidates might not fit; returns (pairs
+    written so far, the next position to do: ``p_hi`` when done). The arrays are never replaced
+    here: growing them inside the pair loop made the loop about 2-3× slower."""
     ys = Y[:, 0]
-    cap = max(cap, 16)
-    oi = np.empty(cap, np.int64)
-    oj = np.empty(cap, np.int64)
-    od = np.empty(cap)
-    pos = 0
-    if p_hi <= p_lo:
-        return oi[:0].copy(), oj[:0].copy(), od[:0].copy()
+    cap = oi.shape[0]
     st0 = np.empty(27, np.int64)      # stencil of the current cell: candidate ranges
     st1 = np.empty(27, np.int64)
     same = np.zeros(27, np.bool_)
     ns = 0
-    c = _lower(ustart, 0, len(ustart), p_lo + 1) - 1      # cell of position p_lo
+    room = 0                          # candidates of any point of the current cell, at most
+    c = _lower(ustart, 0, len(ustart), a_from + 1) - 1      # cell of position a_from
     cur = -1
-    for a in range(p_lo, p_hi):
+    for a in range(a_from, p_hi):
         while ustart[c + 1] <= a:
             c += 1
         if c != cur:
             cur = c
             ns = 0
+            room = 0
             cx = cells[ustart[c], 0]
             cy = cells[ustart[c], 1]
             cz = cells[ustart[c], 2]
@@ -89,7 +95,10 @@ def _grid_block(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, 
                         if lo >= len(ukeys) or ukeys[lo] != k2:
                             continue
                         st0[ns] = ustart[lo]; st1[ns] = ustart[lo + 1]; same[ns] = k2 == myk
+                        room += ustart[lo + 1] - ustart[lo]
                         ns += 1
+        if pos + room > cap:
+            return pos, a
         hi_thr = thr_base + rad[a] + radmax
         ya = ys[a]
         for q in range(ns):
@@ -109,17 +118,42 @@ def _grid_block(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, 
                         break
                 if far:
                     continue
-                dd = _d_cut(P, a, b, thr)
+                dd = _d_ref_cut(P, a, b, thr) if ref_order else _d_cut(P, a, b, thr)
                 if dd <= thr:
                     i = order[a]
                     j = order[b]
-                    if pos == oi.shape[0]:
-                        n2 = 2 * pos
-                        t1 = np.empty(n2, np.int64); t1[:pos] = oi; oi = t1
-                        t2 = np.empty(n2, np.int64); t2[:pos] = oj; oj = t2
-                        t3 = np.empty(n2); t3[:pos] = od; od = t3
                     oi[pos] = min(i, j); oj[pos] = max(i, j); od[pos] = dd
                     pos += 1
+    return pos, p_hi
+
+
+@nb.njit(**_opts)
+def _grid_block(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, p_lo, p_hi, cap, ref_order):
+    """Pairs (i < j, d) of the points at sorted positions p_lo..p_hi-1 with the points after them
+    in their own cell and in the neighbour cells of higher key, in one pass on one thread (the
+    output grows by doubling from ``cap``). Ordered by position, then neighbour cell: any split
+    of the positions into ranges gives the same pairs in the same order once concatenated.
+
+    ``P``, ``Y``, ``cells`` and ``rad`` are in sorted order (row a = point ``order[a]``), so the
+    inner loop reads memory in sequence. Within a cell the points are sorted by their first
+    bounding coordinate ``Y[:, 0]``, so the candidates of a point form one window found by binary
+    search (a sweep); the other bounding coordinates (each <= d) reject most of the rest before d
+    is computed with an early exit. ``ref_order``: d is summed as the reference sums it (far points
+    first exits sooner, but then the value differs from the reference's in the last bits)."""
+    cap = max(cap, 16)
+    oi = np.empty(cap, np.int64)
+    oj = np.empty(cap, np.int64)
+    od = np.empty(cap)
+    pos = 0
+    a = p_lo
+    while a < p_hi:
+        pos, a = _grid_fill(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a, p_hi, ref_order,
+                            oi, oj, od, pos)
+        if a < p_hi:      # grow: at least doubled, and room for the next point's candidates
+            n2 = max(2 * oi.shape[0], pos + len(order))
+            t1 = np.empty(n2, np.int64); t1[:pos] = oi[:pos]; oi = t1
+            t2 = np.empty(n2, np.int64); t2[:pos] = oj[:pos]; oj = t2
+            t3 = np.empty(n2); t3[:pos] = od[:pos]; od = t3
     return oi[:pos].copy(), oj[:pos].copy(), od[:pos].copy()
 
 
@@ -164,6 +198,9 @@ class Grid:
         self.order = order
         self.ukeys = ukeys.astype(np.int64)
         self.ustart = np.append(ustart, m).astype(np.int64)
+        #: no point has a radius: the pair distances are computed as the reference computes them
+        #: (``reference_distances``), so they need no second pass
+        self.reference_distances = self.radmax == 0.0
 
     @property
     def ncells(self) -> int:
@@ -173,7 +210,8 @@ class Grid:
         """(i, j, d) of the pairs found from the sorted positions p_lo..p_hi-1, on one thread."""
         p_hi = len(self.order) if p_hi is None else p_hi
         return _grid_block(self.P, self.Y, self.order, self.ukeys, self.ustart, self.cells, self.dims,
-                           self.thr, self.rad, self.radmax, int(p_lo), int(p_hi), 8 * max(p_hi - p_lo, 1))
+                           self.thr, self.rad, self.radmax, int(p_lo), int(p_hi), 8 * max(p_hi - p_lo, 1),
+                           self.reference_distances)
 
     def pairs_threaded(self, threads: int | None = None):
         """All pairs, the position ranges of :meth:`split` run in threads (the kernel releases the

@@ -153,6 +153,19 @@ def _upgma(P, V, w, ei, ej, ed, tau, pstart, pcap, plen, pn, ps):
     tmpX = np.empty(16, np.int64)
     tmpS = np.empty(16, np.int64)
     chain = np.empty(max(m, 1), np.int64)
+    # the step into each chain element: its linkage from the element below and that pair's slot
+    chain_key = np.empty(max(m, 1))
+    chain_slot = np.empty(max(m, 1), np.int64)
+    # each cluster's nearest neighbour as last scanned: (neighbour, slot, key, neighbour's version).
+    # It stays the nearest until one of the two merges (reducibility: a merged cluster is never
+    # closer to a third than the nearer of its parts; a deferred part is bounded below by tau) or
+    # the pair's lower bound is resolved (the key then differs); a cluster's version changes when
+    # it merges.
+    c_nn = -np.ones(m, np.int64)
+    c_slot = np.zeros(m, np.int64)
+    c_key = np.zeros(m)
+    c_ver = np.zeros(m, np.int64)
+    ver = np.zeros(m, np.int64)
     todo = np.empty(max(m, 1), np.int64)  # merged clusters, to start a chain from
     ntodo = 0
     n_merge = 0
@@ -177,7 +190,23 @@ def _upgma(P, V, w, ei, ej, ed, tau, pstart, pcap, plen, pn, ps):
             cl = 1
         a = chain[cl - 1]
         prev = chain[cl - 2] if cl >= 2 else -1
-        b, key, slot = _nearest(a, prev, pn, ps, pstart, plen, fwd, sval, size)
+        b = -1
+        key = np.inf
+        slot = -1
+        y = c_nn[a]
+        if y >= 0 and fwd[y] == y and ver[y] == c_ver[a]:
+            v = sval[c_slot[a]]
+            if not np.isnan(v):
+                L = (v if v >= 0.0 else -v - 1.0) / (size[a] * size[y])
+                if L == c_key[a]:
+                    b = y; key = L; slot = c_slot[a]
+        if b < 0:
+            b, key, slot = _nearest(a, prev, pn, ps, pstart, plen, fwd, sval, size)
+            if b >= 0:
+                c_nn[a] = b; c_slot[a] = slot; c_key[a] = key; c_ver[a] = ver[b]
+        if prev >= 0 and b != prev and key >= chain_key[cl - 1]:
+            # a tie with the element below (its key is a's linkage to it): ties go to it
+            b = prev; key = chain_key[cl - 1]; slot = chain_slot[cl - 1]
         if b < 0 or key > tau:
             done[a] = True    # reducibility: no later merge brings a within tau
             cl -= 1
@@ -190,6 +219,8 @@ def _upgma(P, V, w, ei, ej, ed, tau, pstart, pcap, plen, pn, ps):
             continue
         if b != prev:
             chain[cl] = b
+            chain_key[cl] = key
+            chain_slot[cl] = slot
             cl += 1
             continue
         # a and b are reciprocal nearest neighbours at an exact height <= tau: merge them
@@ -290,6 +321,8 @@ def _upgma(P, V, w, ei, ej, ed, tau, pstart, pcap, plen, pn, ps):
             C[c, k] = (sc * C[c, k] + so * C[o, k]) / nc
         fwd[o] = c
         size[c] = nc
+        ver[c] += 1
+        c_nn[c] = -1
         nxt[tail[c]] = head[o]
         tail[c] = tail[o]
         todo[ntodo] = c

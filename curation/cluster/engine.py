@@ -288,10 +288,13 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
             e_keep = ~small[comp_p[ii]]
             li, lj = loc[ii[e_keep]], loc[jj[e_keep]]
             Pl = np.ascontiguousarray(P[pl]); Vl = np.ascontiguousarray(V[pl])
-        if not (rmax[pl] > 0).any():
-            # every point is one unique state: the edges are exactly the pairs within tau;
-            # d again in the summation order of the reference's matrix (the search sums with
-            # an early exit, in another order)
+        if not (rmax > 0).any():
+            # every point is one unique state: the edges are exactly the pairs within tau, and
+            # the search summed d in the reference's order (Grid.reference_distances)
+            ld = dd[e_keep]
+        elif not (rmax[pl] > 0).any():
+            # the large components' points are unique states: d again in the summation order of
+            # the reference's matrix (the search sums with an early exit, in another order)
             ld = np.empty(len(li)); K.pairs_nb(Pl, li, lj, ld)
         else:
             # the spread model's distance is >= the centroids' (Jensen: E|X| >= |E X|), so only
