@@ -5,7 +5,7 @@ median of per-round ratios are reported).
   PYTHONPATH=. python benchmarks/bench_cluster_speed.py --n 20000 --seed 11 --rounds 5
 
 Reference = condensed matrix (numba, both cores) + fastcluster average linkage + fcluster.
-Settings: ``default`` = the job's configuration (exact mode below 50k states: components up to 12k
+Settings: ``default`` = the job's configuration (exact mode below 50k states: components up to 1,000
 states through the reference, larger ones through the exact sparse UPGMA); ``exact`` = every
 component above 500 states through the sparse UPGMA; ``scale-S`` = scale mode forced on.
 """

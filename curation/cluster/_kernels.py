@@ -240,6 +240,28 @@ def cut_tree(perm, ns, ne, nr, term, left, right, eps, assign):
 
 
 @nb.njit(**_opts)
+def edges_within(ii, jj, dd, loc, dmax):
+    """The edges (ii[k], jj[k], dd[k]) whose first point has a local index (loc >= 0) and whose
+    dd <= dmax, re-indexed by loc, in their order: (li, lj, ld). One counting and one filling pass
+    (the numpy masks and gathers this replaces made five passes over the edges)."""
+    n = 0
+    for k in range(len(ii)):
+        if loc[ii[k]] >= 0 and dd[k] <= dmax:
+            n += 1
+    li = np.empty(n, np.int64)
+    lj = np.empty(n, np.int64)
+    ld = np.empty(n)
+    q = 0
+    for k in range(len(ii)):
+        if loc[ii[k]] >= 0 and dd[k] <= dmax:
+            li[q] = loc[ii[k]]
+            lj[q] = loc[jj[k]]
+            ld[q] = dd[k]
+            q += 1
+    return li, lj, ld
+
+
+@nb.njit(**_opts)
 def components_nb(m, ii, jj):
     """Connected components of the graph on m nodes with edges (ii[k], jj[k]): union-find with
     path halving, O(E α(m)). Labels 0..k-1 in order of each component's smallest node."""

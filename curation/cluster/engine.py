@@ -39,8 +39,10 @@ Progress = Optional[Callable[[int, int, str], None]]
 @dataclass(frozen=True)
 class ClusterConfig:
     tau: float = 10.0
-    # components with at most this many states are clustered by the exact reference
-    exact_max_states: int = 12000
+    # components with at most this many states are clustered by the exact reference (dense
+    # fastcluster); larger ones by the sparse UPGMA, faster from about 1,000 states
+    # (docs/benchmarks/clustering.md)
+    exact_max_states: int = 1000
     # micro-cluster max d-radius, as a fraction of tau (0 = only exact duplicates merged:
     # the sparse path is then exact). Used up to `scale_above` states.
     snap_fraction: float = 0.0
@@ -279,37 +281,31 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
     if len(large):
         t0 = time.perf_counter()
         pl = np.flatnonzero(~small[comp_p])           # points in large components
-        if len(pl) == m:                              # all of them: no re-indexing
-            li, lj, Pl, Vl = ii, jj, P, V
-            e_keep = slice(None)
+        pure = not (rmax > 0).any()                   # every point is one unique state
+        # the spread model's distance is >= the centroids' (Jensen: E|X| >= |E X|), so only the
+        # edges whose centroids are within tau can be within tau
+        dmax = np.inf if not (rmax[pl] > 0).any() else tau
+        if len(pl) == m and dmax == np.inf:           # all of them, nothing to drop: no copy
+            li, lj, ld, Pl, Vl = ii, jj, dd, P, V
         else:
             loc = -np.ones(m, np.int64)
             loc[pl] = np.arange(len(pl))
-            e_keep = ~small[comp_p[ii]]
-            li, lj = loc[ii[e_keep]], loc[jj[e_keep]]
+            li, lj, ld = K.edges_within(ii, jj, dd, loc, dmax)
             Pl = np.ascontiguousarray(P[pl]); Vl = np.ascontiguousarray(V[pl])
-        if not (rmax > 0).any():
-            # every point is one unique state: the edges are exactly the pairs within tau, and
-            # the search summed d in the reference's order (Grid.reference_distances)
-            ld = dd[e_keep]
-        elif not (rmax[pl] > 0).any():
+        if pure:
+            # the edges are exactly the pairs within tau, and the search summed d in the
+            # reference's order (Grid.reference_distances)
+            pass
+        elif dmax == np.inf:
             # the large components' points are unique states: d again in the summation order of
             # the reference's matrix (the search sums with an early exit, in another order)
             ld = np.empty(len(li)); K.pairs_nb(Pl, li, lj, ld)
+        elif cfg.spread_correction:
+            K.pairs_c_nb(Pl, Vl, li, lj, ld)
+            k2 = ld <= tau
+            li, lj, ld = li[k2], lj[k2], ld[k2]
         else:
-            # the spread model's distance is >= the centroids' (Jensen: E|X| >= |E X|), so only
-            # the edges whose centroids are within tau can be within tau
-            ld = dd[e_keep]
-            k1 = ld <= tau
-            li, lj, ld = li[k1], lj[k1], ld[k1]
-            if cfg.spread_correction:
-                K.pairs_c_nb(Pl, Vl, li, lj, ld)
-                k2 = ld <= tau
-                li, lj, ld = li[k2], lj[k2], ld[k2]
-            else:
-                Vl = np.zeros_like(Vl)
-            del k1
-        del e_keep
+            Vl = np.zeros_like(Vl)
         rep["sparse_points"] = int(len(pl))
         rep["sparse_edges"] = int(len(li))
         prog(5, 6, "sparse upgma")
