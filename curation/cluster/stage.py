@@ -191,6 +191,7 @@ def run_cluster(
     counts["novel_states"] = tag_counts["novel_states"]
     counts["labeled_states"] = tag_counts["labeled_states"]
     timings["tags_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     lake.write("trajectory_states", tagged, mode="overwrite", description=f"cluster and novelty tags ({run_id})")
     timings["write_states_s"] = time.perf_counter() - t0
     failpoint("cluster.tags_committed")
