@@ -55,6 +55,41 @@ def _lower(ys, lo, hi, v):
     return lo
 
 
+@nb.njit(inline="always", **_opts)
+def _far(Y, a, b, thr):
+    """Whether a bounding coordinate other than the first already puts a and b beyond thr."""
+    for t in range(1, Y.shape[1]):
+        if abs(Y[b, t] - Y[a, t]) > thr:
+            return True
+    return False
+
+
+@nb.njit(inline="always", **_opts)
+def _stencil(cells, dims, ukeys, ustart, a, myk, upper_only, st0, st1, same):
+    """The occupied cells around point ``a``'s cell (of key ``myk``), as ranges of sorted positions
+    st0[q]..st1[q] (``same``: the point's own cell); only the cells of key >= myk when
+    ``upper_only``. Returns their number."""
+    ns = 0
+    cx = cells[a, 0]
+    cy = cells[a, 1]
+    cz = cells[a, 2]
+    for ddx in range(-1, 2):
+        for ddy in range(-1, 2):
+            for ddz in range(-1, 2):
+                x = cx + ddx; y = cy + ddy; zc = cz + ddz
+                if x < 0 or y < 0 or zc < 0 or x >= dims[0] or y >= dims[1] or zc >= dims[2]:
+                    continue
+                k2 = (x * dims[1] + y) * dims[2] + zc
+                if upper_only and k2 < myk:
+                    continue
+                lo = _lower(ukeys, 0, len(ukeys), k2)
+                if lo >= len(ukeys) or ukeys[lo] != k2:
+                    continue
+                st0[ns] = ustart[lo]; st1[ns] = ustart[lo + 1]; same[ns] = k2 == myk
+                ns += 1
+    return ns
+
+
 @nb.njit(**_opts)
 def _grid_fill(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a_from, p_hi, ref_order,
                oi, oj, od, pos):
@@ -76,27 +111,10 @@ def _grid_fill(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a
             c += 1
         if c != cur:
             cur = c
-            ns = 0
+            ns = _stencil(cells, dims, ukeys, ustart, ustart[c], ukeys[c], True, st0, st1, same)
             room = 0
-            cx = cells[ustart[c], 0]
-            cy = cells[ustart[c], 1]
-            cz = cells[ustart[c], 2]
-            myk = ukeys[c]
-            for ddx in range(-1, 2):
-                for ddy in range(-1, 2):
-                    for ddz in range(-1, 2):
-                        x = cx + ddx; y = cy + ddy; zc = cz + ddz
-                        if x < 0 or y < 0 or zc < 0 or x >= dims[0] or y >= dims[1] or zc >= dims[2]:
-                            continue
-                        k2 = (x * dims[1] + y) * dims[2] + zc
-                        if k2 < myk:
-                            continue
-                        lo = _lower(ukeys, 0, len(ukeys), k2)
-                        if lo >= len(ukeys) or ukeys[lo] != k2:
-                            continue
-                        st0[ns] = ustart[lo]; st1[ns] = ustart[lo + 1]; same[ns] = k2 == myk
-                        room += ustart[lo + 1] - ustart[lo]
-                        ns += 1
+            for q in range(ns):
+                room += st1[q] - st0[q]
         if pos + room > cap:
             return pos, a
         hi_thr = thr_base + rad[a] + radmax
@@ -109,14 +127,7 @@ def _grid_fill(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a
                 if d0 > hi_thr:
                     break
                 thr = thr_base + rad[a] + rad[b]
-                if abs(d0) > thr:
-                    continue
-                far = False
-                for t in range(1, Y.shape[1]):
-                    if abs(Y[b, t] - Y[a, t]) > thr:
-                        far = True
-                        break
-                if far:
+                if abs(d0) > thr or _far(Y, a, b, thr):
                     continue
                 dd = _d_ref_cut(P, a, b, thr) if ref_order else _d_cut(P, a, b, thr)
                 if dd <= thr:
@@ -243,6 +254,29 @@ def radius_pairs_d(P: np.ndarray, thr: float, rad: np.ndarray | None = None):
     return Grid(P, thr, rad).pairs_threaded()
 
 
+@nb.njit(**_opts)
+def _grid_count(P, Y, ukeys, ustart, cells, dims, thr, pos, out):
+    """For each sorted position in ``pos``: the number of other points within d <= thr, over the
+    full 27-cell stencil (the same count as a comparison with every point: the bounding
+    coordinates reject no pair within thr, and d is computed as :func:`_count_within` does)."""
+    st0 = np.empty(27, np.int64)
+    st1 = np.empty(27, np.int64)
+    same = np.zeros(27, np.bool_)
+    for q in range(len(pos)):
+        a = pos[q]
+        ns = _stencil(cells, dims, ukeys, ustart, a, -1, False, st0, st1, same)
+        ya = Y[a, 0]
+        cnt = 0
+        for r in range(ns):
+            e1 = st1[r]
+            for b in range(_lower(Y[:, 0], st0[r], e1, ya - thr), e1):
+                if Y[b, 0] - ya > thr:
+                    break
+                if b != a and not _far(Y, a, b, thr) and _d_cut(P, a, b, thr) <= thr:
+                    cnt += 1
+        out[q] = cnt
+
+
 @nb.njit(parallel=True, **_opts)
 def _count_within(P, sample, thr, out):
     m = P.shape[0]
@@ -263,5 +297,11 @@ def estimate_edges(P: np.ndarray, thr: float, sample: int = 1000, seed: int = 0)
     rng = np.random.default_rng(seed)
     idx = rng.choice(m, size=min(sample, m), replace=False).astype(np.int64)
     out = np.empty(len(idx), np.int64)
-    _count_within(np.ascontiguousarray(P), idx, float(thr), out)
+    if m <= 20 * len(idx):   # small sets: compare with every point
+        _count_within(np.ascontiguousarray(P), idx, float(thr), out)
+    else:                    # the same counts from a grid (7x less time at 200k points)
+        g = Grid(P, thr)
+        where = np.empty(m, np.int64)
+        where[g.order] = np.arange(m)
+        _grid_count(g.P, g.Y, g.ukeys, g.ustart, g.cells, g.dims, float(thr), where[idx], out)
     return float(out.mean()) * m / 2.0
