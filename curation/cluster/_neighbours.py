@@ -254,15 +254,15 @@ def radius_pairs_d(P: np.ndarray, thr: float, rad: np.ndarray | None = None):
     return Grid(P, thr, rad).pairs_threaded()
 
 
-@nb.njit(**_opts)
+@nb.njit(parallel=True, **_opts)
 def _grid_count(P, Y, ukeys, ustart, cells, dims, thr, pos, out):
     """For each sorted position in ``pos``: the number of other points within d <= thr, over the
     full 27-cell stencil (the same count as a comparison with every point: the bounding
     coordinates reject no pair within thr, and d is computed as :func:`_count_within` does)."""
-    st0 = np.empty(27, np.int64)
-    st1 = np.empty(27, np.int64)
-    same = np.zeros(27, np.bool_)
-    for q in range(len(pos)):
+    for q in nb.prange(len(pos)):
+        st0 = np.empty(27, np.int64)
+        st1 = np.empty(27, np.int64)
+        same = np.zeros(27, np.bool_)
         a = pos[q]
         ns = _stencil(cells, dims, ukeys, ustart, a, -1, False, st0, st1, same)
         ya = Y[a, 0]
