@@ -137,6 +137,7 @@ def snap_tree_full(P, w, eps_min, noise_var, scal_eps, noise_rad):
     ns[0] = 0; ne[0] = n
     stack = [0]
     c = np.empty(D)
+    vv = np.empty(D)
     tmp = np.empty(n)
     while len(stack) > 0:
         node = stack.pop()
@@ -165,14 +166,17 @@ def snap_tree_full(P, w, eps_min, noise_var, scal_eps, noise_rad):
         noisy = False
         if noise_var > 0.0 and rad > eps_min and rad <= noise_rad:
             noisy = True
-            for k in range(12):
-                v = 0.0
-                for t in range(s, e):
-                    i = perm[t]
+            # per-point variances in one pass over the rows (each sum in the same order as a
+            # pass per coordinate, so the same values)
+            vv[:12] = 0.0
+            for t in range(s, e):
+                i = perm[t]
+                for k in range(12):
                     dx = P[i, 2 * k] - c[2 * k]
                     dy = P[i, 2 * k + 1] - c[2 * k + 1]
-                    v += w[i] * (dx * dx + dy * dy)
-                if 0.5 * v / W > noise_var:
+                    vv[k] += w[i] * (dx * dx + dy * dy)
+            for k in range(12):
+                if 0.5 * vv[k] / W > noise_var:
                     noisy = False
                     break
             if noisy:
@@ -186,14 +190,15 @@ def snap_tree_full(P, w, eps_min, noise_var, scal_eps, noise_rad):
             continue
         best = -1.0
         bk = 0
-        for k in range(D):
-            v = 0.0
-            for t in range(s, e):
-                i = perm[t]
+        vv[:] = 0.0
+        for t in range(s, e):     # one pass over the rows (same sums as one pass per coordinate)
+            i = perm[t]
+            for k in range(D):
                 q = P[i, k] - c[k]
-                v += w[i] * q * q
-            if v > best:
-                best = v
+                vv[k] += w[i] * q * q
+        for k in range(D):
+            if vv[k] > best:
+                best = vv[k]
                 bk = k
         thr = c[bk]
         lo = s
@@ -218,6 +223,45 @@ def snap_tree_full(P, w, eps_min, noise_var, scal_eps, noise_rad):
         left[node] = l; right[node] = r
         stack.append(l); stack.append(r)
     return perm, ns[:nn], ne[:nn], nr[:nn], term[:nn], left[:nn], right[:nn]
+
+
+@nb.njit(**_opts)
+def weighted_centroids(leaf, k, w, U):
+    """(W (k,), R (k, D)): the weight and weighted centroid of each group ``leaf`` of the rows of
+    U. Sums in row order, as ``np.bincount`` makes them (the same values, one pass)."""
+    D = U.shape[1]
+    W = np.zeros(k)
+    R = np.zeros((k, D))
+    for i in range(U.shape[0]):
+        g = leaf[i]
+        W[g] += w[i]
+        for d in range(D):
+            R[g, d] += w[i] * U[i, d]
+    for g in range(k):
+        for d in range(D):
+            R[g, d] /= W[g]
+    return W, R
+
+
+@nb.njit(**_opts)
+def group_spreads(leaf, k, w, U, R, W):
+    """(k, 15): per group, the weighted isotropic variance of each future point about its centroid
+    and the variance of each scalar (sums in row order, as ``np.bincount`` makes them)."""
+    V = np.zeros((k, 15))
+    for i in range(U.shape[0]):
+        g = leaf[i]
+        hw = w[i] * 0.5
+        for j in range(12):
+            dx = U[i, 2 * j] - R[g, 2 * j]
+            dy = U[i, 2 * j + 1] - R[g, 2 * j + 1]
+            V[g, j] += hw * (dx * dx + dy * dy)
+        for j in range(3):
+            q = U[i, 24 + j] - R[g, 24 + j]
+            V[g, 12 + j] += w[i] * (q * q)
+    for g in range(k):
+        for j in range(15):
+            V[g, j] /= W[g]
+    return V
 
 
 @nb.njit(**_opts)

@@ -114,32 +114,20 @@ def micro_clusters(U: np.ndarray, w: np.ndarray, eps: float, noise_sigma: float 
         if max_points is not None and nleaf > max_points:
             eps = min(eps * 1.25 if eps > 0 else 0.01 * eps_max, eps_max)
             continue
-        W0 = np.bincount(leaf, weights=w, minlength=nleaf)
-        R0 = np.empty((nleaf, U.shape[1]))
-        for k in range(U.shape[1]):
-            R0[:, k] = np.bincount(leaf, weights=w * U[:, k], minlength=nleaf) / W0
+        _, R0 = K.weighted_centroids(leaf, nleaf, w, U)
         est = estimate_edges(R0, tau)
         log.debug("micro-clusters eps=%.3f points=%d estimated tau-pairs=%.3g", eps, nleaf, est)
         if est <= max_edges:
             break
         eps = min(eps * 1.25 if eps > 0 else 0.01 * eps_max, eps_max)
     del tree
-    W = np.bincount(leaf, weights=w, minlength=nleaf)
-    R = np.empty((nleaf, U.shape[1]))
-    for k in range(U.shape[1]):
-        R[:, k] = np.bincount(leaf, weights=w * U[:, k], minlength=nleaf) / W
+    W, R = K.weighted_centroids(leaf, nleaf, w, U)
     dd = np.empty(m)
     K.pairs_nb(np.vstack([U, R]), np.arange(m, dtype=np.int64), (leaf + m).astype(np.int64), dd)
     rmax = np.zeros(nleaf)
     np.maximum.at(rmax, leaf, dd)
     # spread per rep: isotropic variance per future point, variance per scalar
-    V = np.zeros((nleaf, 15))
-    diff = U - R[leaf]
-    sq = diff * diff
-    for k in range(12):
-        V[:, k] = np.bincount(leaf, weights=w * 0.5 * (sq[:, 2 * k] + sq[:, 2 * k + 1]), minlength=nleaf) / W
-    for k in range(3):
-        V[:, 12 + k] = np.bincount(leaf, weights=w * sq[:, 24 + k], minlength=nleaf) / W
+    V = K.group_spreads(leaf, nleaf, w, U, R, W)
     return leaf.astype(np.int64), R, W, rmax, V, eps
 
 
