@@ -17,6 +17,11 @@ repeat:
 * ``build, SQL engine``: the same with ``engine='sql'`` (every step in DuckDB, the previous default);
 * ``run``: ``curation.states.run_states`` on a fresh copy of the table folder (build + Delta commits).
 
+The script runs with the allocator tunables the ``curation`` command runs with (``curation.runtime``,
+decision 0012) unless ``--default-allocator``. ``--ab N`` then adds N interleaved pairs of
+``build_states`` in two worker processes that differ only in those tunables (tuned, defaults),
+with the median of the per-pair time ratios.
+
 Medians are reported, with the CPU seconds of this process (all threads) next to the wall time; the
 ratios are computed per repeat, then their median taken. The machine may be shared: the 1-minute
 load average is recorded before every repeat.
@@ -29,6 +34,7 @@ import datetime as dt
 import os
 import shutil
 import statistics
+import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -39,6 +45,7 @@ import duckdb
 
 from _machine import commit, emit, machine
 
+from curation import runtime
 from curation.states import run_states
 from curation.states.build import build_states
 from curation.states.discover import discover, inspect_file
@@ -59,7 +66,16 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=Path(".bench"))
     ap.add_argument("--no-sql", action="store_true", help="skip the SQL engine (the slow reference)")
     ap.add_argument("--out", type=Path, default=None, help="write the markdown result here")
+    ap.add_argument("--default-allocator", action="store_true",
+                    help="keep glibc's malloc defaults (the curation command tunes them)")
+    ap.add_argument("--ab", type=int, default=0, metavar="N",
+                    help="add N interleaved build pairs: tuned allocator vs defaults, in two processes")
+    ap.add_argument("--worker", type=Path, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.worker is not None:
+        return _worker(args.worker)
+    if not args.default_allocator:
+        runtime.reexec_with_tuned_allocator()
 
     lake = args.dir / f"states-lake-{args.rows}"
     if not (lake / "drive_logs").is_dir():
@@ -125,13 +141,19 @@ def main() -> None:
         "build_sql": "build states, SQL engine (`engine='sql'`, the previous default)",
         "run": "states run incl. Delta commits (`run_states`)",
     }
+    ab = _allocator_ab(lake, args.ab) if args.ab else None
+    tunables = runtime.allocator_tunables()
     cmd = f"python benchmarks/bench_states.py --rows {args.rows} --repeats {args.repeats}"
+    cmd += " --default-allocator" if args.default_allocator else ""
+    cmd += f" --ab {args.ab}" if args.ab else ""
     lines = [
         "# Trajectory-state building: throughput",
         "",
         f"- command: `{cmd}{' --no-sql' if args.no_sql else ''}`",
         f"- date: {dt.date.today().isoformat()}, commit {commit()}",
         f"- machine: {machine()}; DuckDB {duckdb.__version__}",
+        "- allocator: " + ("`GLIBC_TUNABLES=" + ":".join(f"{k}={v}" for k, v in tunables.items()) + "`"
+                           if tunables else "glibc defaults"),
         f"- 1-minute load average before each repeat: {', '.join(f'{x:.2f}' for x in loads)}",
         f"- lake: {n_rows:,} raw rows in {len(files)} files (simulated fleet, `curation.synth`), "
         f"{n_states:,} trajectory-states",
@@ -155,7 +177,56 @@ def main() -> None:
         "",
         "All repeats (wall s): " + "; ".join(f"{k} {', '.join(f'{x:.3f}' for x in wall[k])}" for k in steps) + ".",
     ]
+    if ab:
+        lines += ["", f"Allocator A/B ({args.ab} interleaved pairs of `build_states`, one worker process each):", "",
+                  "| allocator | median wall s | median user s | median system s | median minor faults |",
+                  "|---|---:|---:|---:|---:|"]
+        for name, rows in ab.items():
+            lines.append(f"| {name} | {statistics.median(r[0] for r in rows):.3f} | "
+                         f"{statistics.median(r[1] for r in rows):.3f} | {statistics.median(r[2] for r in rows):.3f} | "
+                         f"{int(statistics.median(r[3] for r in rows)):,} |")
+        ratio = statistics.median(t[0] / d[0] for t, d in zip(ab["tuned"], ab["defaults"], strict=True))
+        lines += ["", f"Tuned / defaults, median of per-pair wall-time ratios: **{ratio:.3f}**; "
+                  f"raw rows/s of the tuned worker's median: {n_rows / statistics.median(r[0] for r in ab['tuned']) / 1e6:.1f} M."]
     emit(lines, args.out)
+
+
+def _worker(lake: Path) -> None:
+    """One side of the allocator A/B: a build per line read, its (wall, user, system s, faults)."""
+    import resource
+
+    files = [inspect_file(f) for fs in discover(lake).files.values() for f in fs]
+    build_states(files)
+    print("ready", flush=True)
+    for _ in sys.stdin:
+        r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+        build_states(files)
+        w, r1 = time.perf_counter() - t0, resource.getrusage(resource.RUSAGE_SELF)
+        print(f"{w} {r1.ru_utime - r0.ru_utime} {r1.ru_stime - r0.ru_stime} {r1.ru_minflt - r0.ru_minflt}", flush=True)
+
+
+def _allocator_ab(lake: Path, pairs: int) -> dict[str, list[list[float]]]:
+    base = {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", runtime.OPT_OUT)}
+    tuned = runtime.tuned_environ(base) or base
+    envs = {"tuned": tuned, "defaults": base | {runtime.OPT_OUT: "0"}}
+    procs = {k: subprocess.Popen([sys.executable, __file__, "--worker", str(lake)], stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE, text=True, env=env) for k, env in envs.items()}
+    for p in procs.values():
+        assert p.stdout is not None and p.stdout.readline().strip() == "ready"
+    out: dict[str, list[list[float]]] = {k: [] for k in procs}
+    for i in range(pairs):
+        for k in (list(procs) if i % 2 == 0 else list(procs)[::-1]):
+            p = procs[k]
+            assert p.stdin is not None and p.stdout is not None
+            p.stdin.write("go\n")
+            p.stdin.flush()
+            out[k].append([float(x) for x in p.stdout.readline().split()])
+        print(f"A/B pair {i + 1}: " + ", ".join(f"{k} {v[-1][0]:.3f} s" for k, v in out.items()), file=sys.stderr)
+    for p in procs.values():
+        assert p.stdin is not None
+        p.stdin.close()
+        p.wait()
+    return out
 
 
 if __name__ == "__main__":

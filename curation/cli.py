@@ -25,6 +25,21 @@ log = logging.getLogger("curation")
 Handler = Callable[[argparse.Namespace], dict[str, Any]]
 
 
+def _version_text() -> str:
+    from curation.runtime import allocator_tunables
+
+    tunables = ":".join(f"{k}={v}" for k, v in allocator_tunables().items())
+    return f"curation {__version__} (allocator: {tunables or 'defaults'})"
+
+
+class _Version(argparse.Action):
+    """``--version``, printed unwrapped (argparse's own action wraps long lines)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: Any) -> None:
+        print(_version_text(), flush=True)
+        parser.exit()
+
+
 def _date(value: str) -> dt.date:
     try:
         return dt.date.fromisoformat(value)
@@ -74,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="curation",
         description="Nightly data-lake curation for autonomous-driving fleets.",
     )
-    p.add_argument("--version", action="version", version=f"curation {__version__}")
+    p.add_argument("--version", action=_Version, nargs=0, help="show the version and the allocator tunables in effect")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("synth", parents=[common], help="generate a simulated fleet's drive logs")
@@ -583,5 +598,14 @@ def _json_line(args: argparse.Namespace, obj: dict[str, Any]) -> None:
         print(json.dumps(obj, default=str, sort_keys=True), flush=True)
 
 
+def entry() -> int:
+    """The ``curation`` console script: restarts once with the tuned allocator (``curation.runtime``),
+    then runs :func:`main` on the process's arguments."""
+    from curation.runtime import reexec_with_tuned_allocator
+
+    reexec_with_tuned_allocator()
+    return main()
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    sys.exit(entry())

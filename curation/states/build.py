@@ -135,7 +135,7 @@ def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table, dict[str
     cols.append(("struct_pack(" + ", ".join(extras) + ")") if extras else "NULL")
     cols[-1] += " AS extra"
     cols += [f"{per_file('file_names')} AS filename", f"{per_file('file_ranks', 'INTEGER')} AS file_rank",
-             "r.file_row_number AS file_row_number", "r.file_index::BIGINT AS file_index",
+             "r.file_row_number AS file_row_number", "r.file_index::INTEGER AS file_index",
              ("TRY_CAST(r.vehicle_id AS VARCHAR)" if "vehicle_id" in file_cols else "NULL::VARCHAR")
              + " AS vehicle_id_file"]
     sql = (
@@ -474,20 +474,25 @@ def _states_kernels(
     total_steps = 4
     step = GRID_STEP_US
     t0 = time.perf_counter()
+    absent = _absent_columns(files)
+    sql = sqlfiles.load("states/pose_rows")
+    if absent:  # columns no file has are constants: not fetched per row (the optimizer drops them)
+        sql = f"SELECT * EXCLUDE ({', '.join(absent)}) FROM ({sql})"
     try:
         # one record batch, so that the numeric columns are numpy arrays without a copy
-        rows = con.sql(sqlfiles.load("states/pose_rows")).to_arrow_table(
-            batch_size=max(1, sum(f.num_rows for f in files)))
+        rows = con.sql(sql).to_arrow_table(batch_size=max(1, sum(f.num_rows for f in files)))
     except duckdb.Error as exc:
         raise _CorruptFile(_probe_files(con, files, exc)) from exc
+    n_rows = rows.num_rows
     h = _column(rows, "h", np.uint64)
     ts = _column(rows, "ts", np.int64)
     ok = _column(rows, "ok", np.bool_)
-    findex = _column(rows, "file_index", np.int64)
+    findex = _column(rows, "file_index", np.int32)
     frank = partitions.column("file_rank").to_numpy().astype(np.int32)[findex]
     x, y, yaw = (_column(rows, c, np.float64) for c in ("x", "y", "yaw"))
-    speed, accel, yaw_rate = (_column(rows, c, np.float64) for c in ("speed", "accel", "yaw_rate"))
-    nbo = _column(rows, "n_bad_optional", np.int32)
+    speed, accel, yaw_rate = (np.full(n_rows, np.nan) if c in absent else _column(rows, c, np.float64)
+                              for c in ("speed", "accel", "yaw_rate"))
+    nbo = np.zeros(n_rows, np.int32) if "n_bad_optional" in absent else _column(rows, "n_bad_optional", np.int32)
     # day of each file, by rank (the dates of the partitions table)
     day = np.empty(partitions.num_rows, dtype=np.int32)
     day[partitions.column("file_rank").to_numpy()] = partitions.column("date").cast(pa.int32()).to_numpy()
@@ -563,7 +568,8 @@ def _states_kernels(
         "state_id": _state_ids(log_ids, src, gt),
         "date": pa.array(day[frank[src]], pa.int32()).cast(pa.date32()),
         "log_id": log_id,
-        "vehicle_id": _vehicle_ids(rows.column("vehicle_id_file"), partitions, findex, src),
+        "vehicle_id": _vehicle_ids(None if "vehicle_id_file" in absent else rows.column("vehicle_id_file"),
+                                   partitions, findex, src),
         "timestamp_us": gt,
         "x": pose[gi, 0], "y": pose[gi, 1], "yaw": k_yaw, "v": k_v, "a": k_a, "h": k_h,
         "kinematics_source": pa.array(_kernels.SOURCES).take(pa.array(k_src)),
@@ -576,10 +582,27 @@ def _states_kernels(
     return states, n_bad, dirty
 
 
-def _vehicle_ids(in_file: pa.ChunkedArray, partitions: pa.Table, findex: np.ndarray, rows: np.ndarray) -> pa.Array:
+def _absent_columns(files: Sequence[DriveFile]) -> list[str]:
+    """The columns of ``pose_rows.sql`` that are the same constant on every row because no file
+    has their source: an optional value (NULL, fetched as NaN) that no file or partition path
+    provides, its count of non-finite values (0), the files' own vehicle_id (NULL)."""
+    have: set[str] = set()
+    for f in files:
+        have.update(f.columns)
+        have.update(k for k, _ in f.partition_keys)
+    absent = [c for c in ("speed", "accel", "yaw_rate") if c not in have]
+    if len(absent) == 3:
+        absent.append("n_bad_optional")
+    if "vehicle_id" not in {c for f in files for c in f.columns}:
+        absent.append("vehicle_id_file")
+    return absent
+
+
+def _vehicle_ids(in_file: pa.ChunkedArray | None, partitions: pa.Table, findex: np.ndarray,
+                 rows: np.ndarray) -> pa.Array:
     """vehicle_id of the raw rows ``rows``: the partition path's value of their file where it has
-    one, else the file's own column (as ``drive_rows``)."""
-    own = in_file.take(pa.array(rows))
+    one, else the file's own column (as ``drive_rows``; None: no file has one)."""
+    own = pa.nulls(len(rows), pa.string()) if in_file is None else in_file.take(pa.array(rows))
     if "part_vehicle_id" not in partitions.column_names:
         return own
     part = partitions.column("part_vehicle_id").take(pa.array(findex[rows]))

@@ -11,7 +11,9 @@
 -- builder holds) and file_row_number order duplicates as clean_rows_dedup.sql does. log_id,
 -- extra and the files' own vehicle_id column are fetched too, and only read back at the rows
 -- that become states; a vehicle_id from the partition path is taken per file (it wins over the
--- column, as in drive_rows).
+-- column, as in drive_rows). Columns that are one constant because no file has their source (an
+-- absent optional value, its n_bad_optional, vehicle_id_file) are excluded by the builder
+-- (SELECT * EXCLUDE over this query) and filled in numpy.
 SELECT
     hash(log_id)                        AS h,
     file_index,
