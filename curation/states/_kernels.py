@@ -304,6 +304,10 @@ def keyframes(gstart, gm, brk, pose, step_us, n_fut, n_past):  # pragma: no cove
     return idx, o_yaw, o_v, o_a, o_h, o_src, fut, past
 
 
+#: "00" "01" … "99": two decimal digits per division in ``state_ids``
+_DIGITS2 = np.frombuffer("".join(f"{i:02d}" for i in range(100)).encode(), dtype=np.uint8).copy()
+
+
 @nb.njit(error_model="numpy", **_opts)
 def state_ids(offsets, data, rows, gt):  # pragma: no cover - compiled
     """UTF-8 buffers of ``log_id || '@' || gt`` (trajectory_states.sql): the log ids of ``rows`` in a
@@ -316,27 +320,38 @@ def state_ids(offsets, data, rows, gt):  # pragma: no cover - compiled
     total = 0
     for i in range(n):
         r = rows[i]
-        v = gt[i]
+        v = np.uint64(gt[i])
         nd = 1
-        while v >= 10:
-            v //= 10
+        p10 = np.uint64(10)
+        while nd < 20 and v >= p10:  # 20 digits: the largest uint64
             nd += 1
+            p10 = p10 * np.uint64(10)
         n_digits[i] = nd
         total += offsets[r + 1] - offsets[r] + 1 + nd
     out = np.empty(total, dtype=np.uint8)
     p = 0
     for i in range(n):
         out_off[i] = p
-        r = rows[i]
-        for q in range(offsets[r], offsets[r + 1]):
-            out[p] = data[q]
-            p += 1
+        a = offsets[rows[i]]
+        m = offsets[rows[i] + 1] - a
+        out[p:p + m] = data[a:a + m]
+        p += m
         out[p] = 64  # '@'
-        v = gt[i]
-        p += n_digits[i]
-        for k in range(n_digits[i]):
-            out[p - k] = 48 + v % 10
-            v //= 10
-        p += 1
+        v = np.uint64(gt[i])
+        e = p + n_digits[i]  # the last digit
+        while v >= np.uint64(100):
+            q = v // np.uint64(100)
+            d = np.int64(v - q * np.uint64(100))
+            out[e] = _DIGITS2[2 * d + 1]
+            out[e - 1] = _DIGITS2[2 * d]
+            e -= 2
+            v = q
+        if v >= np.uint64(10):
+            d = np.int64(v)
+            out[e] = _DIGITS2[2 * d + 1]
+            out[e - 1] = _DIGITS2[2 * d]
+        else:
+            out[e] = 48 + np.int64(v)
+        p += n_digits[i] + 1
     out_off[n] = p
     return out_off, out

@@ -476,8 +476,13 @@ def _states_kernels(
     t0 = time.perf_counter()
     absent = _absent_columns(files)
     sql = sqlfiles.load("states/pose_rows")
-    if absent:  # columns no file has are constants: not fetched per row (the optimizer drops them)
-        sql = f"SELECT * EXCLUDE ({', '.join(absent)}) FROM ({sql})"
+    # columns no file has are constants: not fetched per row (the optimizer drops them); row
+    # numbers in 4 bytes when every file has fewer than 2^32 rows (their footers say)
+    narrow = max((f.num_rows for f in files), default=0) < 2**32
+    if absent or narrow:
+        sql = ("SELECT *" + (f" EXCLUDE ({', '.join(absent)})" if absent else "")
+               + (" REPLACE (CAST(file_row_number AS UINTEGER) AS file_row_number)" if narrow else "")
+               + f" FROM ({sql})")
     try:
         # one record batch, so that the numeric columns are numpy arrays without a copy
         rows = con.sql(sql).to_arrow_table(batch_size=max(1, sum(f.num_rows for f in files)))
@@ -637,22 +642,40 @@ def _extra_json(con: duckdb.DuckDBPyConnection, extra: pa.ChunkedArray) -> pa.Ar
     if pa.types.is_null(extra.type):
         return pa.nulls(len(extra), pa.string())
     arr = extra.combine_chunks() if isinstance(extra, pa.ChunkedArray) else extra
-    key = _exact_key(arr)
+    found = _exact_key(arr)
     inverse = None
-    if key is not None:
-        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
-        if first.size < len(arr):
-            arr = arr.take(pa.array(first))
+    if found is not None:
+        rep, inverse = _distinct(*found)
+        if rep.size < len(arr):
+            arr = arr.take(pa.array(rep))
         else:
             inverse = None
     con.register("state_extra_rows", pa.table({"gextra": arr}))
     out = con.sql(sqlfiles.load("states/state_extra")).to_arrow_table().column("extra").combine_chunks()
-    return out if inverse is None else out.take(pa.array(inverse.reshape(-1)))
+    return out if inverse is None else out.take(pa.array(inverse))
 
 
-def _exact_key(arr: pa.Array) -> np.ndarray | None:
-    """(n,) int64: equal exactly when two struct values are equal (floats by their bits), or None
-    when a field's type has no such key here or the key would not fit 63 bits."""
+def _distinct(key: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(a row of each distinct key, in increasing key order; each row's index among them) for
+    keys in [0, size): by a table over the key space when it is small, else by sorting."""
+    if size <= max(1 << 20, 4 * key.size):
+        present = np.zeros(size, dtype=bool)
+        present[key] = True
+        codes = np.flatnonzero(present)
+        remap = np.empty(size, dtype=np.int64)
+        remap[codes] = np.arange(codes.size)
+        inverse = remap[key]
+        rep = np.empty(codes.size, dtype=np.int64)
+        rep[inverse] = np.arange(key.size)  # any row of the key: they hold the same value
+        return rep, inverse
+    _, rep, inverse = np.unique(key, return_index=True, return_inverse=True)
+    return rep, inverse.reshape(-1)
+
+
+def _exact_key(arr: pa.Array) -> tuple[np.ndarray, int] | None:
+    """((n,) int64, the size of its range): equal exactly when two struct values are equal (floats
+    by their bits), or None when a field's type has no such key here or the key would not fit 63
+    bits."""
     if not pa.types.is_struct(arr.type) or arr.offset:
         return None
     key = np.asarray(arr.is_valid(), dtype=np.int64)
@@ -671,7 +694,7 @@ def _exact_key(arr: pa.Array) -> np.ndarray | None:
             return None
         key = key * n_codes + np.asarray(enc.indices.to_numpy(zero_copy_only=False), dtype=np.int64)
         size *= n_codes
-    return key
+    return key, size
 
 
 def pack_xy(flat: pa.Table) -> pa.Table:
