@@ -5,7 +5,8 @@
 
 The lake is generated under ``.bench/`` (drive logs reused when present; tables rebuilt each time).
 Reports the stage timings of the night (from the ``runs`` table), the peak RSS of the process and
-the counts, with the command, machine and date.
+the counts, with the command, machine and date. Runs with the allocator tunables the ``curation``
+command runs with (``curation.runtime``, decision 0012) unless ``--default-allocator``.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from pathlib import Path
 
 from _machine import commit, emit, machine
 
+from curation import runtime
 from curation.lake import Lake
 from curation.nightly import load_config, run_nightly
 from curation.synth import SynthConfig, synthesize
@@ -31,7 +33,11 @@ def main() -> None:
     ap.add_argument("--config", type=Path, default=Path("jobs/nightly.toml"))
     ap.add_argument("--dir", type=Path, default=Path(".bench"))
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--default-allocator", action="store_true",
+                    help="keep glibc's malloc defaults (the curation command tunes them)")
     args = ap.parse_args()
+    if not args.default_allocator:
+        runtime.reexec_with_tuned_allocator()
 
     lake = args.dir / f"nightly-lake-{args.rows}"
     if not (lake / "drive_logs").is_dir():
@@ -59,8 +65,11 @@ def main() -> None:
     lines = [
         "# One night on a 1M-state lake",
         "",
-        f"- command: `python benchmarks/bench_nightly.py --rows {args.rows} --config {args.config}`",
+        f"- command: `python benchmarks/bench_nightly.py --rows {args.rows} --config {args.config}"
+        + (" --default-allocator`" if args.default_allocator else "`"),
         f"- date: {dt.date.today().isoformat()}, commit {commit()}; machine: {machine()}",
+        "- allocator: " + (f"`GLIBC_TUNABLES={tun}`" if (tun := ":".join(
+            f"{k}={v}" for k, v in runtime.allocator_tunables().items())) else "glibc defaults"),
         f"- lake: {st.get('rows_read', 0):,} raw rows, {st.get('states', 0):,} trajectory-states, "
         f"{st.get('logs', 0):,} logs, {st.get('dates', 0)} date partitions (cold start: nothing labeled yet)",
         f"- config: `{args.config}` (τ = {cfg.cluster.tau}, budget {cfg.select.budget}, α = {cfg.select.alpha}, "
