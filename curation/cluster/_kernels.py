@@ -53,6 +53,33 @@ def pairs_nb(z, ii, jj, out):
 
 
 @nb.njit(parallel=True, **_opts)
+def nearest_by_group_nb(z, order, starts, gcen, fcen, out):
+    """out[i] = min over f of d(z[i], fcen[f]) for every state i, exactly, by the triangle inequality
+    over groups of nearby states: order[starts[g]:starts[g + 1]] are the states of group g, gcen[g]
+    a point near them (their centroid). With a = d(z_i, gcen_g), d(z_i, f) ≥ d(gcen_g, f) − a, so
+    the candidates f are scanned by increasing d(gcen_g, f) until that bound exceeds the best d."""
+    nf = fcen.shape[0]
+    for g in nb.prange(starts.shape[0] - 1):
+        dgf = np.empty(nf)
+        for f in range(nf):
+            dgf[f] = dist(gcen, g, fcen, f)
+        srt = np.argsort(dgf)
+        for t in range(starts[g], starts[g + 1]):
+            i = order[t]
+            a = dist(z, i, gcen, g)
+            best = np.inf
+            for r in range(nf):
+                f = srt[r]
+                # every later candidate is at least dgf[f] - a away (slack for rounding)
+                if dgf[f] - a > best + 1e-9 * (1.0 + best + a):
+                    break
+                d = dist(z, i, fcen, f)
+                if d < best:
+                    best = d
+            out[i] = best
+
+
+@nb.njit(parallel=True, **_opts)
 def to_point_nb(z, c, out):
     for i in nb.prange(z.shape[0]):
         s = 0.0

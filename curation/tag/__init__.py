@@ -5,8 +5,9 @@ For every trajectory-state, given its flat cluster and the ``labels`` table:
 - ``is_novel``: member of a *novel cluster* (a non-singleton cluster with no labeled member) or a
   *novel singleton* (a singleton that is not labeled);
 - ``novelty``: 0 for members of familiar clusters; otherwise the SPEC §3 distance from the state to
-  the centroid of the nearest familiar cluster (exact: an L2 search on the centroids finds every
-  candidate, since d ≥ L2). NULL while nothing is labeled (no familiar cluster exists);
+  the centroid of the nearest familiar cluster (exact: the states of a cluster scan the familiar
+  centroids by their distance from the cluster's own centroid, and the triangle inequality stops
+  the scan). NULL while nothing is labeled (no familiar cluster exists);
 - ``typicality`` (Hacohen et al.): 1 / mean d to the K nearest other states (K = 20). The neighbours
   are found by an L2 search in a PCA projection and ranked by the exact d; the agreement with exact
   K-nearest neighbours is measured in ``docs/benchmarks/tagging.md``.
@@ -30,7 +31,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 from scipy.spatial import cKDTree
 
-from curation.cluster.distance import DistanceWeights, norm_of_diff, pair_distances, state_vectors
+from curation.cluster.distance import DistanceWeights, pair_distances, state_vectors
 from curation.errors import LakeError
 from curation.lake import Lake, new_run_id, record_run
 
@@ -59,34 +60,24 @@ def cluster_centroids(z: np.ndarray, ids: np.ndarray) -> tuple[np.ndarray, np.nd
     return uniq, cen, inv
 
 
-def nearest_centroid_distance(q: np.ndarray, centroids: np.ndarray, chunk: int = 100_000) -> np.ndarray:
-    """Exact min over centroids of the SPEC §3 distance, for each row of q (n, 27).
+def nearest_familiar_distance(z: np.ndarray, inv: np.ndarray, centroids: np.ndarray, familiar: np.ndarray,
+                              rows: np.ndarray) -> np.ndarray:
+    """Exact min over the familiar clusters' centroids of the SPEC §3 distance, for the states
+    ``rows`` (indices into z (n, 27)); inv: (n,) cluster index of each state, centroids: (k, 27),
+    familiar: (k,) bool. The states of one cluster share a candidate scan ordered by the distance
+    from their own centroid (the triangle inequality bounds the rest; d is a norm)."""
+    from curation.cluster._kernels import nearest_by_group_nb
 
-    An L2 nearest centroid gives an upper bound u on the answer; every centroid closer than u in d
-    is closer than u in L2 (d ≥ L2), so a ball query of radius u holds all candidates.
-    """
-    out = np.full(len(q), np.nan)
-    if len(centroids) == 0 or len(q) == 0:
-        return out
-    tree = cKDTree(centroids)
-    k = min(4, len(centroids))
-    for s in range(0, len(q), chunk):
-        qq = q[s : s + chunk]
-        _, idx = tree.query(qq, k=k, workers=-1)
-        idx = idx.reshape(len(qq), k)
-        best = np.full(len(qq), np.inf)
-        for j in range(k):
-            best = np.minimum(best, norm_of_diff(qq - centroids[idx[:, j]]))
-        # rows where a centroid outside the k L2-nearest could still be closer in d
-        l2_k = np.linalg.norm(qq - centroids[idx[:, -1]], axis=1)
-        open_rows = np.flatnonzero(best > l2_k)
-        if open_rows.size:
-            balls = tree.query_ball_point(qq[open_rows], best[open_rows], workers=-1)
-            for r, cand in zip(open_rows, balls, strict=True):
-                if cand:
-                    best[r] = min(best[r], float(norm_of_diff(qq[r] - centroids[cand]).min()))
-        out[s : s + chunk] = best
-    return out
+    out = np.full(len(z), np.nan)
+    if rows.size == 0 or not familiar.any():
+        return out[rows]
+    order = rows[np.argsort(inv[rows], kind="stable")]
+    groups, starts = np.unique(inv[order], return_index=True)
+    starts = np.append(starts, order.size).astype(np.int64)
+    nearest_by_group_nb(np.ascontiguousarray(z, dtype=np.float64), order.astype(np.int64), starts,
+                        np.ascontiguousarray(centroids[groups], dtype=np.float64),
+                        np.ascontiguousarray(centroids[familiar], dtype=np.float64), out)
+    return out[rows]
 
 
 def compute_tags(z: np.ndarray, cluster_ids: np.ndarray, labeled: np.ndarray) -> Tags:
@@ -100,7 +91,7 @@ def compute_tags(z: np.ndarray, cluster_ids: np.ndarray, labeled: np.ndarray) ->
     novelty = np.zeros(len(z))
     todo = ~familiar[inv]
     if familiar.any():
-        novelty[todo] = nearest_centroid_distance(z[todo], cen[familiar])
+        novelty[todo] = nearest_familiar_distance(z, inv, cen, familiar, np.flatnonzero(todo))
     else:
         novelty[:] = np.nan
     return Tags(is_novel, novelty, int(familiar.sum()), int(novel_cluster.sum()),
@@ -126,14 +117,18 @@ def typicality(z: np.ndarray, k: int = TYPICALITY_K, candidates: int = 2, dims: 
     proj = (z - mean) @ vt[: min(dims, vt.shape[0])].T
     tree = cKDTree(proj)
     out = np.empty(n)
+    # queries in the tree's leaf order: consecutive queries walk the same nodes (1.6x faster on
+    # 0.96M states than in table order; the neighbours are the same)
+    order = np.asarray(tree.indices, dtype=np.int64)
     for s in range(0, n, chunk):
-        _, idx = tree.query(proj[s : s + chunk], k=kc, workers=-1)
-        rows = np.repeat(np.arange(s, s + len(idx)), kc)
-        d = pair_distances(z, rows, idx.reshape(-1)).reshape(len(idx), kc)
-        d[idx == np.arange(s, s + len(idx))[:, None]] = np.inf  # not its own neighbour
+        q = order[s : s + chunk]
+        _, idx = tree.query(proj[q], k=kc, workers=-1)
+        idx = idx.reshape(len(q), kc)
+        d = pair_distances(z, np.repeat(q, kc), idx.reshape(-1)).reshape(len(q), kc)
+        d[idx == q[:, None]] = np.inf  # not its own neighbour
         d.sort(axis=1)
         mean_d = d[:, :k].mean(axis=1)
-        out[s : s + chunk] = np.where(mean_d > 0, 1.0 / np.maximum(mean_d, 1e-12), np.inf)
+        out[q] = np.where(mean_d > 0, 1.0 / np.maximum(mean_d, 1e-12), np.inf)
     return out
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from curation.cluster.distance import norm_of_diff, pairwise
-from curation.tag import compute_tags, nearest_centroid_distance, typicality
+from curation.tag import compute_tags, typicality
 
 
 def point(x: float, v: float = 0.0) -> np.ndarray:
@@ -36,16 +36,6 @@ def test_cold_start_has_no_novelty_distance() -> None:
     assert t.is_novel.all() and np.isnan(t.novelty).all()
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_nearest_centroid_distance_is_exact(seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    cen = rng.normal(0, 5, size=(300, 27)) * np.r_[np.ones(24), 0.1, 0.1, 0.1]
-    q = rng.normal(0, 5, size=(2000, 27)) * np.r_[np.ones(24), 0.1, 0.1, 0.1]
-    got = nearest_centroid_distance(q, cen, chunk=700)
-    brute = pairwise(q, cen).min(axis=1)
-    assert np.allclose(got, brute, rtol=0, atol=1e-9)
-
-
 def test_typicality_exact_when_candidates_cover_everything() -> None:
     rng = np.random.default_rng(4)
     z = rng.normal(0, 3, size=(40, 27))
@@ -55,3 +45,49 @@ def test_typicality_exact_when_candidates_cover_everything() -> None:
     expected = 1.0 / np.sort(d, axis=1)[:, :5].mean(axis=1)
     assert np.allclose(got, expected)
     assert np.all(norm_of_diff(z[:1] - z[1:2]) > 0)
+
+
+def test_typicality_in_tree_order_equals_table_order() -> None:
+    # the queries run in the tree's leaf order, in chunks; the result per state must be what a
+    # query of every state in table order gives (PCA candidates, then the exact d)
+    from scipy.spatial import cKDTree
+
+    from curation.cluster.distance import pair_distances
+
+    rng = np.random.default_rng(7)
+    centres = rng.normal(0, 20, size=(30, 27))
+    z = centres[rng.integers(0, 30, 3000)] + rng.normal(0, 0.5, size=(3000, 27))
+    z[:200] = z[0]  # a stopped-vehicle blob of duplicates
+    got = typicality(z, k=6, candidates=2, chunk=700)
+    sample = z[np.random.default_rng(0).choice(len(z), size=len(z), replace=False)]
+    mean = sample.mean(axis=0)
+    _, _, vt = np.linalg.svd(sample - mean, full_matrices=False)
+    proj = (z - mean) @ vt[:6].T
+    _, idx = cKDTree(proj).query(proj, k=13)
+    d = pair_distances(z, np.repeat(np.arange(len(z)), 13), idx.reshape(-1)).reshape(len(z), 13)
+    d[idx == np.arange(len(z))[:, None]] = np.inf
+    mean_d = np.sort(d, axis=1)[:, :6].mean(axis=1)
+    want = np.where(mean_d > 0, 1.0 / np.maximum(mean_d, 1e-12), np.inf)
+    assert np.array_equal(got, want)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_nearest_familiar_distance_is_exact(seed: int) -> None:
+    # clusters of very different spreads (one wide, many tight, singletons), some familiar
+    from curation.tag import cluster_centroids, nearest_familiar_distance
+
+    rng = np.random.default_rng(seed)
+    scale = np.r_[np.ones(24), 0.1, 0.1, 0.1]
+    centres = rng.normal(0, 8, size=(120, 27)) * scale
+    member = rng.integers(0, 120, 4000)
+    spread = np.where(member == 0, 25.0, rng.uniform(0.05, 2.0, 120)[member])[:, None]
+    z = centres[member] + rng.normal(0, 1, size=(4000, 27)) * spread * scale
+    ids = np.where(np.arange(4000) < 150, 1000 + np.arange(4000), member)  # 150 singletons
+    z[3000:3010] = z[2990]  # duplicates across clusters
+    uniq, cen, inv = cluster_centroids(z, ids)
+    familiar = rng.random(len(uniq)) < 0.3
+    rows = np.flatnonzero(~familiar[inv])
+    got = nearest_familiar_distance(z, inv, cen, familiar, rows)
+    brute = pairwise(z[rows], cen[familiar]).min(axis=1)
+    assert np.allclose(got, brute, rtol=0, atol=1e-9)
+    assert np.isnan(nearest_familiar_distance(z, inv, cen, np.zeros(len(uniq), bool), rows)).all()
