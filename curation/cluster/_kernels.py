@@ -56,22 +56,34 @@ def pairs_nb(z, ii, jj, out):
 def nearest_by_group_nb(z, order, starts, gcen, fcen, out):
     """out[i] = min over f of d(z[i], fcen[f]) for every state i, exactly, by the triangle inequality
     over groups of nearby states: order[starts[g]:starts[g + 1]] are the states of group g, gcen[g]
-    a point near them (their centroid). With a = d(z_i, gcen_g), d(z_i, f) ≥ d(gcen_g, f) − a, so
-    the candidates f are scanned by increasing d(gcen_g, f) until that bound exceeds the best d."""
+    a point near them (their centroid). With a = d(z_i, gcen_g) ≤ r (the group's radius) and
+    D = min_f d(gcen_g, f): the answer is at most a + D, and d(z_i, f) ≥ d(gcen_g, f) − a, so only
+    the f with d(gcen_g, f) ≤ D + 2r can be nearest; they are scanned by increasing d(gcen_g, f)
+    until that bound exceeds the best d found."""
     nf = fcen.shape[0]
     for g in nb.prange(starts.shape[0] - 1):
+        lo, hi = starts[g], starts[g + 1]
         dgf = np.empty(nf)
+        dmin = np.inf
         for f in range(nf):
             dgf[f] = dist(gcen, g, fcen, f)
-        srt = np.argsort(dgf)
-        for t in range(starts[g], starts[g + 1]):
+            dmin = min(dmin, dgf[f])
+        a = np.empty(hi - lo)
+        r = 0.0
+        for t in range(lo, hi):
+            a[t - lo] = dist(z, order[t], gcen, g)
+            r = max(r, a[t - lo])
+        limit = dmin + 2.0 * r
+        limit += 1e-9 * (1.0 + limit)  # slack for rounding
+        cand = np.flatnonzero(dgf <= limit)
+        cand = cand[np.argsort(dgf[cand])]
+        for t in range(lo, hi):
             i = order[t]
-            a = dist(z, i, gcen, g)
+            at = a[t - lo]
             best = np.inf
-            for r in range(nf):
-                f = srt[r]
-                # every later candidate is at least dgf[f] - a away (slack for rounding)
-                if dgf[f] - a > best + 1e-9 * (1.0 + best + a):
+            for f in cand:
+                # every later candidate is at least dgf[f] - at away (slack for rounding)
+                if dgf[f] - at > best + 1e-9 * (1.0 + best + at):
                     break
                 d = dist(z, i, fcen, f)
                 if d < best:
