@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import os
 import statistics
 import time
 from pathlib import Path
@@ -84,6 +85,7 @@ def main() -> None:
                     help="also time `run_tag` on a Delta lake of these states (read, tag, rewrite)")
     args = ap.parse_args()
 
+    load0 = os.getloadavg()[0]
     z = generate_states(args.n, seed=3)
     z = z[0] if isinstance(z, tuple) else z
     ids = fake_clusters(z)
@@ -115,7 +117,8 @@ def main() -> None:
         "# Tagging: speed and typicality accuracy",
         "",
         f"- command: `python benchmarks/bench_tags.py --n {args.n}`",
-        f"- date: {dt.date.today().isoformat()}; machine: {machine()} (shared; other jobs were running)",
+        f"- date: {dt.date.today().isoformat()}; machine: {machine()}; 1-minute load average at the start: "
+        f"{load0:.2f}",
         f"- states: {args.n:,}; clusters: {len(sizes):,} (singletons {int((sizes == 1).sum()):,}, largest "
         f"{int(sizes.max()):,}); labeled: {int(labeled.sum()):,}; familiar clusters: {tags.familiar_clusters:,}",
         "",
