@@ -54,9 +54,15 @@ class ClusterConfig:
     # memory limit for one exact (reference) component
     memory_limit: int = DEFAULT_MEMORY_LIMIT
     # position noise (m, per coordinate): groups whose spread is within noise_factor x this
-    # at every future point are merged into one weighted Gaussian blob (0 disables)
+    # at every future point are merged into one weighted Gaussian blob (0 disables). In scale
+    # mode they are a fallback, used only when the density control's budget cannot be met
+    # without them: at equal budgets, the partition agrees better with exact UPGMA without them
+    # (docs/benchmarks/cluster_lakes.md)
     noise_sigma: float = 0.03
     noise_factor: float = 1.5
+    # "fallback": noise groups only when the budget needs them (above); "always": in every
+    # scale-mode run (the behaviour before 2026-12-12 evening, kept for comparison)
+    noise_groups: str = "fallback"
     # model each micro-cluster as a Gaussian blob (Rice / folded-normal expected
     # distances) instead of a point at its centroid: removes the Jensen bias of snapping
     spread_correction: bool = True
@@ -91,36 +97,58 @@ def dedup(z: np.ndarray):
     return zc[first], inv.ravel().astype(np.int64), cnt.astype(np.float64)
 
 
+def _ladder(U, w, eps, nv, noise_sigma, max_points, eps_max, max_edges, tau):
+    """Cut one bisection tree (noise groups when nv > 0) at the smallest radius on the eps ladder
+    (x1.25 per step, at most eps_max) that meets the budget. Returns (leaf, nleaf, eps, fits)."""
+    tree = K.snap_tree_full(U, w, float(max(eps, 0.0)), float(nv), float(max(eps, 0.0)), 12 * 2.5 * noise_sigma)
+    while True:
+        leaf, nleaf = K.cut_tree(*tree, float(eps), True)
+        if max_edges is None or eps_max is None:
+            return leaf, nleaf, eps, True
+        fits = max_points is None or nleaf <= max_points
+        if fits:
+            _, R0 = K.weighted_centroids(leaf, nleaf, w, U)
+            est = estimate_edges(R0, tau)
+            log.debug("micro-clusters eps=%.3f noise groups=%s points=%d estimated tau-pairs=%.3g",
+                      eps, nv > 0, nleaf, est)
+            fits = est <= max_edges
+        if fits or eps >= eps_max:
+            return leaf, nleaf, eps, fits
+        eps = min(eps * 1.25 if eps > 0 else 0.01 * eps_max, eps_max)
+
+
 def micro_clusters(U: np.ndarray, w: np.ndarray, eps: float, noise_sigma: float = 0.0,
                    noise_factor: float = 1.5, max_points: int | None = None, eps_max: float | None = None,
-                   max_edges: float | None = None, tau: float = 10.0):
+                   max_edges: float | None = None, tau: float = 10.0, info: dict | None = None,
+                   noise_fallback: bool = True):
     """Micro-clusters of the unique points: leaves of a bisection tree with max d-radius <= eps
     (or pure-noise groups, noise_sigma > 0). Density control (max_edges given): eps grows
     (x1.25 per step, at most eps_max) until there are at most max_points leaves and the
-    estimated number of leaf pairs within tau (row sample) is at most max_edges.
+    estimated number of leaf pairs within tau (row sample) is at most max_edges. Under density
+    control the noise groups are a fallback: the ladder is first tried without them, and they are
+    used only if the budget is not met by eps_max without them (decision 0003, step 2);
+    ``noise_fallback=False`` uses them from the start.
 
     Returns (rep id per unique point, rep centroids, rep weights, rep max d-radius,
-    rep spread V (m,15), eps used)."""
+    rep spread V (m,15), eps used). ``info``, if given, gets ``noise_groups``: whether they were used."""
     m = len(U)
     if (eps <= 0 and noise_sigma <= 0 and max_edges is None) or m <= 1:
         return np.arange(m), U.copy(), w.copy(), np.zeros(m), np.zeros((m, 15)), eps
     nv = (noise_factor * noise_sigma) ** 2 if noise_sigma > 0 else 0.0
     # pure noise of sigma per coordinate: d to the centroid ~ 12 * 1.25 sigma; cap outliers
-    tree = K.snap_tree_full(U, w, float(max(eps, 0.0)), float(nv), float(max(eps, 0.0)), 12 * 2.5 * noise_sigma)
-    while True:
-        leaf, nleaf = K.cut_tree(*tree, float(eps), True)
-        if max_edges is None or eps_max is None or eps >= eps_max:
-            break
-        if max_points is not None and nleaf > max_points:
-            eps = min(eps * 1.25 if eps > 0 else 0.01 * eps_max, eps_max)
-            continue
-        _, R0 = K.weighted_centroids(leaf, nleaf, w, U)
-        est = estimate_edges(R0, tau)
-        log.debug("micro-clusters eps=%.3f points=%d estimated tau-pairs=%.3g", eps, nleaf, est)
-        if est <= max_edges:
-            break
-        eps = min(eps * 1.25 if eps > 0 else 0.01 * eps_max, eps_max)
-    del tree
+    controlled = max_edges is not None and eps_max is not None
+    if controlled and nv > 0 and noise_fallback:
+        leaf, nleaf, eps1, fits = _ladder(U, w, eps, 0.0, noise_sigma, max_points, eps_max, max_edges, tau)
+        if fits:
+            eps = eps1
+            nv = 0.0
+        else:
+            del leaf
+            leaf, nleaf, eps, _ = _ladder(U, w, eps, nv, noise_sigma, max_points, eps_max, max_edges, tau)
+    else:
+        leaf, nleaf, eps, _ = _ladder(U, w, eps, nv, noise_sigma, max_points, eps_max, max_edges, tau)
+    if info is not None:
+        info["noise_groups"] = nv > 0
     W, R = K.weighted_centroids(leaf, nleaf, w, U)
     dd = np.empty(m)
     K.pairs_nb(np.vstack([U, R]), np.arange(m, dtype=np.int64), (leaf + m).astype(np.int64), dd)
@@ -199,6 +227,8 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
     order, so the result equals the local one (up to exact ties between merge heights, which
     exact UPGMA itself leaves open)."""
     cfg = config or ClusterConfig()
+    if cfg.noise_groups not in ("fallback", "always"):
+        raise ValueError(f"ClusterConfig.noise_groups must be 'fallback' or 'always', got {cfg.noise_groups!r}")
     if tau is None:
         tau = cfg.tau
     tau = float(tau)
@@ -221,10 +251,13 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
     rep["scale_mode"] = scale
     eps = (cfg.scale_snap_fraction if scale else cfg.snap_fraction) * tau
     noise = cfg.noise_sigma if scale else 0.0
+    mc_info: dict = {}
     leaf, P, W, rmax, V, eps = micro_clusters(U, w, eps, noise, cfg.noise_factor,
                                               cfg.max_points if scale else None,
                                               cfg.max_snap_fraction * tau if scale else None,
-                                              cfg.max_edges if scale else None, tau)
+                                              cfg.max_edges if scale else None, tau, mc_info,
+                                              cfg.noise_groups != "always")
+    rep["noise_groups"] = bool(mc_info.get("noise_groups", False))
     sec["micro_clusters"] = time.perf_counter() - t0
     m = len(P)
     rep["points"] = m

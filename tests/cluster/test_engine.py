@@ -130,3 +130,30 @@ def test_tiny_inputs():
     assert r.labels.tolist() == [0] and r.exact.all()
     r = cluster(np.zeros((3, 27)))
     assert r.labels.tolist() == [0, 0, 0]
+
+
+def test_noise_groups_only_when_the_budget_needs_them():
+    # a stopped blob (3 cm noise, radius about 0.45 in d) next to moving states
+    rng = np.random.default_rng(5)
+    blob = np.zeros((600, 27)); blob[:, :24] = rng.normal(0, 0.03, (600, 24))
+    z = np.vstack([blob, generate_states(600, seed=5)])
+    base = dict(exact_max_states=50, scale_above=0, scale_snap_fraction=0.01, noise_sigma=0.03)
+    # a budget the ladder meets without noise groups: they are not used
+    loose = cluster(z, 10.0, ClusterConfig(**base, max_edges=1e9))
+    assert loose.report["scale_mode"] and not loose.report["noise_groups"]
+    assert loose.report["snap_radius"] == pytest.approx(0.1)
+    # a radius cap below the blob's radius and a budget the split blob cannot meet: the
+    # blob's pairs alone exceed it, so the noise groups are the fallback
+    tight_cfg = ClusterConfig(**base, max_edges=5e3, max_snap_fraction=0.02)
+    tight = cluster(z, 10.0, tight_cfg)
+    assert tight.report["noise_groups"]
+    assert tight.report["points"] < loose.report["points"]
+    blob_points = np.unique(tight.labels[:600])
+    assert len(blob_points) == 1                         # the blob is one cluster either way
+    off = cluster(z, 10.0, ClusterConfig(**{**base, "noise_sigma": 0.0}, max_edges=5e3, max_snap_fraction=0.02))
+    assert not off.report["noise_groups"] and off.report["points"] > tight.report["points"]
+    # the previous behaviour on request; a wrong value is an error
+    always = cluster(z, 10.0, ClusterConfig(**base, max_edges=1e9, noise_groups="always"))
+    assert always.report["noise_groups"] and always.report["points"] < loose.report["points"]
+    with pytest.raises(ValueError, match="noise_groups"):
+        cluster(z, 10.0, ClusterConfig(**base, noise_groups="sometimes"))
