@@ -3,7 +3,8 @@ exact UPGMA with itself on the same states moved by 1 mm.
 
   PYTHONPATH=. python benchmarks/bench_cluster_lakes.py --out docs/benchmarks/cluster_lakes.md
 
-Per lake (`generate_states(n, seed)`, every size x seed):
+Per lake (every size x seed; `--source generated`: `generate_states(n, seed)`; `--source synth`: the
+first n states of a simulated lake, `curation.synth` with that seed, built by `curation.states`):
 - the reference: the condensed matrix, fastcluster average linkage, fcluster at tau;
 - the engine's exact mode on the same states (a check: it must equal the reference);
 - the yardstick: the engine's exact mode on the states moved by N(0, (1 mm)^2), --draws draws;
@@ -26,6 +27,7 @@ import numpy as np
 
 from benchmarks._machine import commit, emit, machine
 from benchmarks.bench_cluster_agreement import reference, stats
+from benchmarks.bench_cluster_stability import synth_states
 from curation.cluster.engine import ClusterConfig, cluster
 from curation.cluster.testing import generate_states
 
@@ -34,6 +36,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[10000, 20000, 30000])
     ap.add_argument("--seeds", type=int, nargs="+", default=[11, 12, 13])
+    ap.add_argument("--source", choices=["generated", "synth"], default="generated")
     ap.add_argument("--budgets", type=float, nargs="+", default=[3e5, 1e6, 3e6])
     ap.add_argument("--snap", type=float, default=0.22)
     ap.add_argument("--draws", type=int, default=2)
@@ -59,7 +62,7 @@ def main() -> None:
     rows = []
     for n in a.sizes:
         for seed in a.seeds:
-            z = generate_states(n, seed=seed)
+            z = generate_states(n, seed=seed) if a.source == "generated" else synth_states(n, seed)
             ref = reference(z, tau)[0]
             check = stats(ref, cluster(z, tau, exact_cfg).labels)
             if check["ari"] != 1.0 or check["singleton_agree"] != 1.0:
@@ -85,15 +88,20 @@ def main() -> None:
     lakes = len(a.sizes) * len(a.seeds)
     cmd = (f"PYTHONPATH=. python benchmarks/bench_cluster_lakes.py --sizes {' '.join(map(str, a.sizes))} "
            f"--seeds {' '.join(map(str, a.seeds))} --budgets {' '.join(f'{b:g}' for b in a.budgets)} "
-           f"--snap {a.snap:g} --draws {a.draws}")
+           f"--snap {a.snap:g} --draws {a.draws} --source {a.source}")
+    what = "generated" if a.source == "generated" else "simulated"
     lines = [
-        "# Scale-mode agreement with exact UPGMA over many generated lakes",
+        f"# Scale-mode agreement with exact UPGMA over many {what} lakes",
         "",
         f"- command: `{cmd}`",
         f"- date: {dt.date.today().isoformat()}, commit {commit()}; machine: {machine()}; "
         f"load average at the end {os.getloadavg()[0]:.1f}",
-        f"- lakes: `generate_states(n, seed)` for n in {', '.join(f'{n:,}' for n in a.sizes)} and seed in "
-        f"{', '.join(map(str, a.seeds))} ({lakes} lakes, 3 cm position noise), τ = {tau:g}",
+        (f"- lakes: `generate_states(n, seed)` for n in {', '.join(f'{n:,}' for n in a.sizes)} and seed in "
+         f"{', '.join(map(str, a.seeds))} ({lakes} lakes, 3 cm position noise), τ = {tau:g}" if a.source == "generated"
+         else f"- lakes: the first n states (by state id) of a simulated lake (`curation.synth`, 8 vehicles × 1 day, "
+              f"GPS noise 3 cm correlated over 5 s, rows sized for the states; `curation.states` builds them) for n in "
+              f"{', '.join(f'{n:,}' for n in a.sizes)} and seed in {', '.join(map(str, a.seeds))} ({lakes} lakes), "
+              f"τ = {tau:g}"),
         "- reference: condensed matrix + fastcluster average linkage + fcluster at τ. The engine's exact mode "
         "equalled it state for state on every lake (checked in the run), so the yardstick rows use it.",
         "- scale mode forced on: `ClusterConfig(exact_max_states=500, scale_above=0, ...)`. *budget B*: the "
