@@ -354,7 +354,25 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
                    f"{c['reclustered_states']:,} states re-clustered in {s.timings['total_s']:.1f} s")
         _say(args, f"exact: {c['exact_states']:,} of {c['states']:,} states are in clusters guaranteed equal "
                    f"to exact UPGMA; ids kept: {c['ids_kept']:,}")
+        line = scale_mode_line(c.get("engine") or {})
+        if line:
+            _say(args, line)
     return s.to_dict()
+
+
+def scale_mode_line(engine: dict[str, Any]) -> str | None:
+    """How approximate a clustering run was, from the engine's report (None if nothing was approximated)."""
+    rep = engine.get("recluster_report") or engine
+    if not rep.get("scale_mode"):
+        return None
+    tau = float(rep.get("tau") or 0.0)
+    radius = float(rep.get("snap_radius") or 0.0)
+    share = f"{radius / tau:.3f} τ" if tau > 0 else f"{radius:g}"
+    noise = "pure-noise groups merged too (the edge budget needed them)" if rep.get("noise_groups") \
+        else "no noise groups needed"
+    return (f"approximate: scale mode ({rep.get('n', 0):,} states): micro-clusters of d-radius ≤ {share}, "
+            f"{rep.get('points', 0):,} weighted points, {rep.get('sparse_edges', 0):,} τ-edges; {noise}. "
+            f"Measured agreement with exact UPGMA: docs/benchmarks/clustering.md")
 
 
 def cmd_tag(args: argparse.Namespace) -> dict[str, Any]:

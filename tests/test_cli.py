@@ -149,3 +149,19 @@ def test_demo_runs_the_nightly_job(tmp_path: Path, capsys: pytest.CaptureFixture
     assert out["nightly"]["exit_code"] == 0 and out["nightly"]["steps"]["select"]["selected"] == 1000
     assert Path(out["report"]).is_file() and "<h2>Selection</h2>" in Path(out["report"]).read_text()
     assert main(["demo", "--lake", str(lake), "-q"]) == 0  # a second run finds nothing new and says so
+
+
+def test_scale_mode_line():
+    from curation.cli import scale_mode_line
+
+    assert scale_mode_line({}) is None
+    assert scale_mode_line({"scale_mode": False, "n": 10}) is None
+    rep = {"scale_mode": True, "n": 147344, "tau": 10.0, "snap_radius": 0.375, "points": 89244,
+           "sparse_edges": 14427919, "noise_groups": False}
+    line = scale_mode_line(rep)
+    assert "147,344 states" in line and "0.037 τ" in line and "89,244 weighted points" in line
+    assert "14,427,919 τ-edges" in line and "no noise groups needed" in line
+    # an incremental run that re-clustered the lake reports its inner run
+    line = scale_mode_line({"rebuilt": True, "recluster_report": {**rep, "noise_groups": True}})
+    assert "pure-noise groups merged" in line
+    assert scale_mode_line({"rebuilt": False, "recluster_report": {"scale_mode": False}}) is None
