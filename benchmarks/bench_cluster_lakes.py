@@ -8,7 +8,7 @@ first n states of a simulated lake, `curation.synth` with that seed, built by `c
 - the reference: the condensed matrix, fastcluster average linkage, fcluster at tau;
 - the engine's exact mode on the same states (a check: it must equal the reference);
 - the yardstick: the engine's exact mode on the states moved by N(0, (1 mm)^2), --draws draws;
-- the engine with its scale mode forced on (scale_above=0, exact_max_states=500) under an edge
+- the engine with its scale mode forced on (scale_above=0, exact_max_edges=0, exact_max_states=500) under an edge
   budget (max_edges = each of --budgets): the density control picks the snap radius, with the
   noise groups as a fallback (the default) and with them always on (the behaviour before);
 - the engine at the fixed snap radius the density control gives a 1M-state lake (--snap, in tau).
@@ -51,13 +51,13 @@ def main() -> None:
     for b in a.budgets:
         for mode in ("fallback", "always"):
             settings[f"budget {b:.0e}, noise groups {mode}"] = ClusterConfig(
-                tau=tau, exact_max_states=500, scale_above=0, max_edges=b, noise_groups=mode)
+                tau=tau, exact_max_states=500, scale_above=0, exact_max_edges=0, max_edges=b, noise_groups=mode)
     for mode in ("fallback", "always"):
         settings[f"snap {a.snap:g} τ, noise groups {mode}"] = ClusterConfig(
-            tau=tau, exact_max_states=500, scale_above=0, scale_snap_fraction=a.snap, max_edges=1e12,
+            tau=tau, exact_max_states=500, scale_above=0, exact_max_edges=0, scale_snap_fraction=a.snap, max_edges=1e12,
             noise_groups=mode)
     yard = f"exact, states moved {a.perturb * 1000:g} mm"
-    results: dict[str, list[tuple[float, float]]] = {yard: []}
+    results: dict[str, list[tuple[float, float]]] = {"job default": [], yard: []}
     results.update({k: [] for k in settings})
     rows = []
     for n in a.sizes:
@@ -68,6 +68,14 @@ def main() -> None:
             if check["ari"] != 1.0 or check["singleton_agree"] != 1.0:
                 raise SystemExit(f"n={n} seed={seed}: exact mode differs from the reference: {check}")
             largest = int(np.bincount(ref).max())
+            job = cluster(z, tau, ClusterConfig(tau=tau))   # what `curation cluster` runs on this lake
+            st = stats(ref, job.labels)
+            rows.append(f"| {n:,} | {seed} | job default (`ClusterConfig()`): "
+                        f"{'scale mode' if job.report['scale_mode'] else 'exact mode'} | – | "
+                        f"{job.report.get('points', 0):,} / {job.report.get('edges', 0):,} | {st['ari']:.4f} | "
+                        f"{100 * st['singleton_agree']:.3f} % | {st['largest']} ({largest}) |")
+            print(rows[-1], flush=True)
+            results["job default"].append((st["ari"], st["singleton_agree"]))
             for k in range(a.draws):
                 zp = z + np.random.default_rng(1000 + k).normal(0.0, a.perturb, z.shape)
                 st = stats(ref, cluster(zp, tau, exact_cfg).labels)
@@ -104,7 +112,7 @@ def main() -> None:
               f"τ = {tau:g}"),
         "- reference: condensed matrix + fastcluster average linkage + fcluster at τ. The engine's exact mode "
         "equalled it state for state on every lake (checked in the run), so the yardstick rows use it.",
-        "- scale mode forced on: `ClusterConfig(exact_max_states=500, scale_above=0, ...)`. *budget B*: the "
+        "- scale mode forced on: `ClusterConfig(exact_max_states=500, scale_above=0, exact_max_edges=0, ...)`. *budget B*: the "
         "density control picks the snap radius for at most B estimated τ-pairs (a 1M-state lake has "
         "B = 20M); *snap S τ*: the radius the density control gives a 1M-state lake, fixed.",
         "",

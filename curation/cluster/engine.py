@@ -50,6 +50,10 @@ class ClusterConfig:
     # scale_snap_fraction * tau, pure-noise groups are merged (noise_sigma) and the density
     # control below applies. Measured cost in accuracy: docs/benchmarks/clustering.md.
     scale_above: int = 50000
+    # above scale_above states the run still stays exact when the estimated number of exact
+    # tau-pairs between the unique states is at most this: about 65 bytes and 0.2 us per pair
+    # (50k generated states: 40.9M pairs, 2.7 GB peak, 8 s). 0 = scale mode above scale_above.
+    exact_max_edges: float = 60e6
     scale_snap_fraction: float = 0.03
     # memory limit for one exact (reference) component
     memory_limit: int = DEFAULT_MEMORY_LIMIT
@@ -248,6 +252,11 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
 
     t0 = time.perf_counter()
     scale = n > cfg.scale_above
+    if scale and cfg.exact_max_edges > 0:
+        # exact whenever its tau-pairs fit the budget (a sampled count, decision 0003)
+        est = estimate_edges(U, tau)
+        rep["exact_pairs_estimate"] = float(est)
+        scale = est > cfg.exact_max_edges
     rep["scale_mode"] = scale
     eps = (cfg.scale_snap_fraction if scale else cfg.snap_fraction) * tau
     noise = cfg.noise_sigma if scale else 0.0
