@@ -44,7 +44,8 @@ class ClusterConfig:
     # (docs/benchmarks/clustering.md)
     exact_max_states: int = 1000
     # micro-cluster max d-radius, as a fraction of tau (0 = only exact duplicates merged:
-    # the sparse path is then exact). Used up to `scale_above` states.
+    # the sparse path is then exact). Used in exact mode (up to `scale_above` states, or
+    # above it while the exact tau-pairs fit `exact_max_edges`).
     snap_fraction: float = 0.0
     # above this many states the scale mode is used: micro-clusters start at
     # scale_snap_fraction * tau, pure-noise groups are merged (noise_sigma) and the density

@@ -6,7 +6,7 @@ Rule for the region that is re-clustered when new states arrive:
   * a touched cluster pulls in its whole (conservative tau-) component: the touched components
     are re-clustered with the new states, the others keep their labels. New states cannot change
     an untouched component (DESIGN fact 4), so in exact mode (lakes up to
-    `ClusterConfig.scale_above` states) day-by-day clustering equals a from-scratch run, state for
+    `ClusterConfig.scale_above` states, or whose exact tau-pairs fit `exact_max_edges`) day-by-day clustering equals a from-scratch run, state for
     state; in scale mode the re-clustered part gets its own micro-clusters (measured agreement
     in docs/benchmarks/clustering.md);
   * when the touched components hold at least `ClusterConfig.full_recluster_share` of the
