@@ -35,6 +35,9 @@ log = logging.getLogger(__name__)
 
 Progress = Optional[Callable[[int, int, str], None]]
 
+# above this many unique states the exact tau-pairs are counted on a random subset of this size
+_EXACT_COUNT_SUBSET = 100_000
+
 
 @dataclass(frozen=True)
 class ClusterConfig:
@@ -254,8 +257,15 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
     t0 = time.perf_counter()
     scale = n > cfg.scale_above
     if scale and cfg.exact_max_edges > 0:
-        # exact whenever its tau-pairs fit the budget (a sampled count, decision 0003)
-        est = estimate_edges(U, tau)
+        # exact whenever its tau-pairs fit the budget (a sampled count, decision 0003); large
+        # sets are counted on a random subset and scaled by the share of pairs it holds
+        mu = len(U)
+        if mu > _EXACT_COUNT_SUBSET:
+            sub = np.sort(np.random.default_rng(0).choice(mu, _EXACT_COUNT_SUBSET, replace=False))
+            k = _EXACT_COUNT_SUBSET
+            est = estimate_edges(U[sub], tau) * (mu * (mu - 1.0)) / (k * (k - 1.0))
+        else:
+            est = estimate_edges(U, tau)
         rep["exact_pairs_estimate"] = float(est)
         scale = est > cfg.exact_max_edges
     rep["scale_mode"] = scale

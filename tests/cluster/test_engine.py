@@ -174,3 +174,15 @@ def test_exact_above_scale_above_when_the_pairs_fit():
     # 0 keeps the old rule: scale mode above scale_above, no estimate
     o = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=1000, exact_max_edges=0))
     assert o.report["scale_mode"] and "exact_pairs_estimate" not in o.report
+
+
+def test_exact_pairs_counted_on_a_subset(monkeypatch):
+    import curation.cluster.engine as E
+
+    z = generate_states(4000, seed=10)
+    full = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=1000)).report["exact_pairs_estimate"]
+    monkeypatch.setattr(E, "_EXACT_COUNT_SUBSET", 1500)
+    r = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=1000))
+    sub = r.report["exact_pairs_estimate"]
+    assert sub != full and abs(sub / full - 1) < 0.3          # the subset, scaled to all pairs
+    assert not r.report["scale_mode"] and r.exact.all()
