@@ -11,6 +11,7 @@ import argparse
 import datetime as dt
 import json
 import logging
+import math
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -142,6 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--k-a", type=float, default=None, help="weight of |Δ acceleration| (default 1/20)")
     s.add_argument("--k-v", type=float, default=None, help="weight of |Δ speed| (default 1/40)")
     s.add_argument("--k-h", type=float, default=None, help="weight of |Δ heading rate| (default 1)")
+    s.add_argument("--exact-max-pairs", type=float, default=None, metavar="N",
+                   help="stay exact while the lake has at most N tau-pairs (about 65 bytes each; default 6e7, "
+                        "0 = exact only up to 50,000 states)")
+    s.add_argument("--scale-max-pairs", type=float, default=None, metavar="N",
+                   help="scale mode: coarsen the micro-clusters until about N tau-pairs remain (default 2e7)")
     s.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="run the shards in this process (local) or as Ray tasks (ray; RAY_ADDRESS selects the cluster)")
     s.set_defaults(handler=cmd_cluster)
@@ -340,10 +346,19 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
         if getattr(weights, name) < 0:
             raise _usage(f"--{name.replace('_', '-')} must be >= 0, got {getattr(weights, name)}")
     from curation.backends import check_backend
+    from curation.cluster import ClusterConfig
 
+    d = ClusterConfig()
+    exact_pairs = d.exact_max_edges if args.exact_max_pairs is None else args.exact_max_pairs
+    scale_pairs = d.max_edges if args.scale_max_pairs is None else args.scale_max_pairs
+    if not math.isfinite(exact_pairs) or exact_pairs < 0:
+        raise _usage(f"--exact-max-pairs must be a number >= 0, got {exact_pairs}")
+    if not math.isfinite(scale_pairs) or scale_pairs <= 0:
+        raise _usage(f"--scale-max-pairs must be a positive number, got {scale_pairs}")
+    cfg = ClusterConfig(exact_max_edges=exact_pairs, max_edges=scale_pairs)
     backend = check_backend(args.backend)
     with rich_progress(not args.quiet) as progress:
-        s = run_cluster(args.lake, tau=args.tau, weights=weights, full=args.full, progress=progress,
+        s = run_cluster(args.lake, tau=args.tau, weights=weights, full=args.full, config=cfg, progress=progress,
                         backend=backend)
     c = s.counts
     if s.mode == "nothing_new":

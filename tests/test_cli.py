@@ -90,7 +90,13 @@ def test_the_curation_loop_from_the_cli(tmp_path: Path, capsys: pytest.CaptureFi
     lake = tmp_path / "lake"
     assert main(["synth", "--lake", str(lake), "--vehicles", "2", "--rows", "60000", "-q"]) == 0
     assert main(["states", "--lake", str(lake), "-q"]) == 0
-    assert main(["cluster", "--lake", str(lake), "-q"]) == 0
+    assert main(["cluster", "--lake", str(lake), "--exact-max-pairs", "-1", "-q"]) == 2
+    assert main(["cluster", "--lake", str(lake), "--exact-max-pairs", "1e8", "--scale-max-pairs", "3e7", "-q"]) == 0
+    import json
+
+    runs = [r for r in Lake(lake).read("runs").to_pylist() if r["command"] == "cluster"]
+    config = json.loads(runs[-1]["params"])["config"]
+    assert config["exact_max_edges"] == 1e8 and config["max_edges"] == 3e7
     capsys.readouterr()
     assert main(["select", "--lake", str(lake), "--budget", "50", "--alpha", "1", "--beta", "0.2", "--json"]) == 0
     sel = last_json(capsys.readouterr().out)

@@ -22,6 +22,10 @@ class ClusterSection:
     k_a: float = 1.0 / 20.0
     k_v: float = 1.0 / 40.0
     k_h: float = 1.0
+    # memory: stay exact while the lake has at most this many tau-pairs (about 65 bytes each;
+    # 0 = exact only up to 50,000 states); in scale mode, coarsen to about this many
+    exact_max_pairs: float = 60e6
+    scale_max_pairs: float = 20e6
 
 
 @dataclass(frozen=True)
@@ -54,7 +58,11 @@ class NightlyConfig:
                         ("run.stale_lock_hours", self.run.stale_lock_hours)):
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"{name} must be a positive number, got {v!r}")
-        for name, v in (("cluster.k_a", c.k_a), ("cluster.k_v", c.k_v), ("cluster.k_h", c.k_h)):
+        if not isinstance(c.scale_max_pairs, (int, float)) or not math.isfinite(c.scale_max_pairs) \
+                or c.scale_max_pairs <= 0:
+            raise ConfigError(f"cluster.scale_max_pairs must be a positive number, got {c.scale_max_pairs!r}")
+        for name, v in (("cluster.k_a", c.k_a), ("cluster.k_v", c.k_v), ("cluster.k_h", c.k_h),
+                        ("cluster.exact_max_pairs", c.exact_max_pairs)):
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"{name} must be a number >= 0, got {v!r}")
         if not isinstance(s.budget, int) or s.budget < 0:

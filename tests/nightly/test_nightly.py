@@ -121,6 +121,19 @@ def test_config_validation(tmp_path: Path) -> None:
         load_config(p)
     p.write_text("[cluster]\ntau = 8.0\n")
     assert load_config(p).cluster.tau == 8.0
+    # the memory knobs of the clustering
+    p.write_text("[cluster]\nexact_max_pairs = 0\nscale_max_pairs = 5e6\n")
+    c = load_config(p).cluster
+    assert c.exact_max_pairs == 0 and c.scale_max_pairs == 5e6
+    for bad in ("exact_max_pairs = -1", "scale_max_pairs = 0", "scale_max_pairs = nan"):
+        p.write_text(f"[cluster]\n{bad}\n")
+        with pytest.raises(ConfigError, match=bad.split()[0]):
+            load_config(p)
+    # the example in the repository loads, with the engine's defaults
+    from curation.cluster import ClusterConfig
+
+    ex = load_config(Path(__file__).resolve().parents[2] / "jobs" / "nightly.toml").cluster
+    assert ex.exact_max_pairs == ClusterConfig().exact_max_edges and ex.scale_max_pairs == ClusterConfig().max_edges
 
 
 @pytest.mark.parametrize("point", ["states.committed", "cluster.tags_committed", "nightly.before_select",
