@@ -144,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--k-v", type=float, default=None, help="weight of |Δ speed| (default 1/40)")
     s.add_argument("--k-h", type=float, default=None, help="weight of |Δ heading rate| (default 1)")
     s.add_argument("--exact-max-pairs", type=float, default=None, metavar="N",
-                   help="stay exact while the lake has at most N tau-pairs (about 65 bytes each; default 6e7, "
+                   help="stay exact while the lake has at most N tau-pairs (about 45 bytes each; default 8e7, "
                         "0 = exact only up to 50,000 states)")
     s.add_argument("--scale-max-pairs", type=float, default=None, metavar="N",
                    help="scale mode: coarsen the micro-clusters until about N tau-pairs remain (default 2e7)")

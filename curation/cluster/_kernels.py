@@ -323,25 +323,20 @@ def cut_tree(perm, ns, ne, nr, term, left, right, eps, assign):
 
 
 @nb.njit(**_opts)
-def edges_within(ii, jj, dd, loc, dmax):
+def edges_within_inplace(ii, jj, dd, loc, dmax):
     """The edges (ii[k], jj[k], dd[k]) whose first point has a local index (loc >= 0) and whose
-    dd <= dmax, re-indexed by loc, in their order: (li, lj, ld). One counting and one filling pass
-    (the numpy masks and gathers this replaces made five passes over the edges)."""
-    n = 0
-    for k in range(len(ii)):
-        if loc[ii[k]] >= 0 and dd[k] <= dmax:
-            n += 1
-    li = np.empty(n, np.int64)
-    lj = np.empty(n, np.int64)
-    ld = np.empty(n)
+    dd <= dmax, re-indexed by loc, in their order, written over the front of (ii, jj, dd): returns
+    their count q; they are ii[:q], jj[:q], dd[:q]. One pass, and no second copy of the edge list
+    (at 40M exact pairs that copy was a third of the peak memory)."""
     q = 0
     for k in range(len(ii)):
-        if loc[ii[k]] >= 0 and dd[k] <= dmax:
-            li[q] = loc[ii[k]]
-            lj[q] = loc[jj[k]]
-            ld[q] = dd[k]
+        a = loc[ii[k]]
+        if a >= 0 and dd[k] <= dmax:
+            ii[q] = a
+            jj[q] = loc[jj[k]]
+            dd[q] = dd[k]
             q += 1
-    return li, lj, ld
+    return q
 
 
 @nb.njit(**_opts)

@@ -55,9 +55,10 @@ class ClusterConfig:
     # control below applies. Measured cost in accuracy: docs/benchmarks/clustering.md.
     scale_above: int = 50000
     # above scale_above states the run still stays exact when the estimated number of exact
-    # tau-pairs between the unique states is at most this: about 65 bytes and 0.2 us per pair
-    # (50k generated states: 40.9M pairs, 2.7 GB peak, 8 s). 0 = scale mode above scale_above.
-    exact_max_edges: float = 60e6
+    # tau-pairs between the unique states is at most this: about 45 bytes and 0.2 us per pair
+    # (a 90k-state simulated lake: 75.4M pairs, 4.2 GB peak, 18.6 s). 0 = scale mode above
+    # scale_above.
+    exact_max_edges: float = 80e6
     scale_snap_fraction: float = 0.03
     # memory limit for one exact (reference) component
     memory_limit: int = DEFAULT_MEMORY_LIMIT
@@ -331,7 +332,10 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
         else:
             loc = -np.ones(m, np.int64)
             loc[pl] = np.arange(len(pl))
-            li, lj, ld = K.edges_within(ii, jj, dd, loc, dmax)
+            # in place: ii / jj / dd are not needed after this (components are done)
+            ii = np.asarray(ii, np.int64); jj = np.asarray(jj, np.int64); dd = np.asarray(dd, np.float64)
+            q = K.edges_within_inplace(ii, jj, dd, loc, dmax)
+            li, lj, ld = ii[:q], jj[:q], dd[:q]
             Pl = np.ascontiguousarray(P[pl]); Vl = np.ascontiguousarray(V[pl])
         if pure:
             # the edges are exactly the pairs within tau, and the search summed d in the

@@ -22,9 +22,9 @@ class ClusterSection:
     k_a: float = 1.0 / 20.0
     k_v: float = 1.0 / 40.0
     k_h: float = 1.0
-    # memory: stay exact while the lake has at most this many tau-pairs (about 65 bytes each;
+    # memory: stay exact while the lake has at most this many tau-pairs (about 45 bytes each;
     # 0 = exact only up to 50,000 states); in scale mode, coarsen to about this many
-    exact_max_pairs: float = 60e6
+    exact_max_pairs: float = 80e6
     scale_max_pairs: float = 20e6
 
 

@@ -165,7 +165,7 @@ def test_exact_above_scale_above_when_the_pairs_fit():
     # above scale_above, but the exact tau-pairs fit the budget: the run stays exact
     r = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=1000))
     assert not r.report["scale_mode"] and r.exact.all()
-    assert 0 < r.report["exact_pairs_estimate"] <= 60e6
+    assert 0 < r.report["exact_pairs_estimate"] <= ClusterConfig().exact_max_edges
     assert same_partition(r.labels, ref)
     # a budget below the estimate: scale mode (states snapped, not all exact)
     s = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=1000,
