@@ -69,7 +69,7 @@ def main():
             rs = stats(ref, ref)
             settings = {"default": ClusterConfig(tau=a.tau, exact_max_states=500)}
             for sf in a.scale_snap:
-                settings[f"scale-{sf:g}"] = ClusterConfig(tau=a.tau, exact_max_states=500, scale_above=0, exact_max_edges=0,
+                settings[f"scale-{sf:g}"] = ClusterConfig(tau=a.tau, exact_max_states=500, scale_above=0, exact_max_edges=0, levels_max_pairs=0,
                                                         scale_snap_fraction=sf)
             for name, cfg in settings.items():
                 ts = []

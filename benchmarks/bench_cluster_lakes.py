@@ -1,5 +1,5 @@
-"""Agreement of the scale mode with exact UPGMA over many generated lakes, next to the agreement of
-exact UPGMA with itself on the same states moved by 1 mm.
+"""Agreement with exact UPGMA under memory budgets over many lakes: the job's exact levels and its scale
+mode, next to the agreement of exact UPGMA with itself on the same states moved by 1 mm.
 
   PYTHONPATH=. python benchmarks/bench_cluster_lakes.py --out docs/benchmarks/cluster_lakes.md
 
@@ -8,7 +8,9 @@ first n states of a simulated lake, `curation.synth` with that seed, built by `c
 - the reference: the condensed matrix, fastcluster average linkage, fcluster at tau;
 - the engine's exact mode on the same states (a check: it must equal the reference);
 - the yardstick: the engine's exact mode on the states moved by N(0, (1 mm)^2), --draws draws;
-- the engine with its scale mode forced on (scale_above=0, exact_max_edges=0, exact_max_states=500) under an edge
+- the job under an edge budget (max_edges = each of --budgets, exact tau-pairs over budget): exact by
+  levels (checked here against the reference like every setting);
+- the engine with its scale mode forced on (scale_above=0, exact_max_edges=0, levels_max_pairs=0, exact_max_states=500) under an edge
   budget (max_edges = each of --budgets): the density control picks the snap radius, with the
   noise groups as a fallback (the default) and with them always on (the behaviour before);
 - the engine at the fixed snap radius the density control gives a 1M-state lake (--snap, in tau).
@@ -49,12 +51,16 @@ def main() -> None:
     cluster(generate_states(2000, seed=0), tau, ClusterConfig(exact_max_states=100))  # JIT warm-up
     settings: dict[str, ClusterConfig] = {}
     for b in a.budgets:
+        # what the job does when its exact tau-pairs exceed the memory budget: exact by levels
+        settings[f"budget {b:.0e}, job: exact by levels"] = ClusterConfig(
+            tau=tau, exact_max_states=500, scale_above=0, exact_max_edges=0, max_edges=b)
+    for b in a.budgets:
         for mode in ("fallback", "always"):
             settings[f"budget {b:.0e}, noise groups {mode}"] = ClusterConfig(
-                tau=tau, exact_max_states=500, scale_above=0, exact_max_edges=0, max_edges=b, noise_groups=mode)
+                tau=tau, exact_max_states=500, scale_above=0, exact_max_edges=0, levels_max_pairs=0, max_edges=b, noise_groups=mode)
     for mode in ("fallback", "always"):
         settings[f"snap {a.snap:g} τ, noise groups {mode}"] = ClusterConfig(
-            tau=tau, exact_max_states=500, scale_above=0, exact_max_edges=0, scale_snap_fraction=a.snap, max_edges=1e12,
+            tau=tau, exact_max_states=500, scale_above=0, exact_max_edges=0, levels_max_pairs=0, scale_snap_fraction=a.snap, max_edges=1e12,
             noise_groups=mode)
     yard = f"exact, states moved {a.perturb * 1000:g} mm"
     results: dict[str, list[tuple[float, float]]] = {"job default": [], yard: []}
@@ -88,9 +94,14 @@ def main() -> None:
                 st = stats(ref, r.labels)
                 results[name].append((st["ari"], st["singleton_agree"]))
                 rep = r.report
-                rows.append(f"| {n:,} | {seed} | {name} | {rep['snap_radius'] / tau:.3f} τ, "
-                            f"{'noise groups' if rep['noise_groups'] else 'no noise groups'} | "
-                            f"{rep['points']:,} / {rep.get('sparse_edges', 0):,} | {st['ari']:.4f} | "
+                if rep.get("mode") == "levels":
+                    used = f"exact, {len(rep['levels'])} levels"
+                    held = f"{rep['points']:,} / {rep['edges']:,} (largest level)"
+                else:
+                    used = (f"{rep['snap_radius'] / tau:.3f} τ, "
+                            f"{'noise groups' if rep['noise_groups'] else 'no noise groups'}")
+                    held = f"{rep['points']:,} / {rep.get('sparse_edges', 0):,}"
+                rows.append(f"| {n:,} | {seed} | {name} | {used} | {held} | {st['ari']:.4f} | "
                             f"{100 * st['singleton_agree']:.3f} % | {st['largest']} ({largest}) |")
                 print(rows[-1], flush=True)
     lakes = len(a.sizes) * len(a.seeds)
@@ -99,7 +110,7 @@ def main() -> None:
            f"--snap {a.snap:g} --draws {a.draws} --source {a.source}")
     what = "generated" if a.source == "generated" else "simulated"
     lines = [
-        f"# Scale-mode agreement with exact UPGMA over many {what} lakes",
+        f"# Agreement with exact UPGMA under memory budgets, over many {what} lakes",
         "",
         f"- command: `{cmd}`",
         f"- date: {dt.date.today().isoformat()}, commit {commit()}; machine: {machine()}; "
@@ -112,7 +123,11 @@ def main() -> None:
               f"τ = {tau:g}"),
         "- reference: condensed matrix + fastcluster average linkage + fcluster at τ. The engine's exact mode "
         "equalled it state for state on every lake (checked in the run), so the yardstick rows use it.",
-        "- scale mode forced on: `ClusterConfig(exact_max_states=500, scale_above=0, exact_max_edges=0, ...)`. *budget B*: the "
+        "- *budget B, job: exact by levels*: what the job does when the lake's exact τ-pairs exceed its memory "
+        "budget (`ClusterConfig(exact_max_states=500, scale_above=0, exact_max_edges=0, max_edges=B)`): exact UPGMA "
+        "cut level by level, at most about B node pairs held per level (decision 0003, step 2b).",
+        "- scale mode forced on (what the job does above `levels_max_pairs`, 2·10⁹ exact τ-pairs): "
+        "`ClusterConfig(exact_max_states=500, scale_above=0, exact_max_edges=0, levels_max_pairs=0, ...)`. *budget B*: the "
         "density control picks the snap radius for at most B estimated τ-pairs (a 1M-state lake has "
         "B = 20M); *snap S τ*: the radius the density control gives a 1M-state lake, fixed.",
         "",
@@ -132,7 +147,7 @@ def main() -> None:
         "",
         "## Per lake",
         "",
-        "| n | seed | setting | radius used | points / sparse edges | ARI | singletons agree | largest (reference) |",
+        "| n | seed | setting | radius used | points / pairs held | ARI | singletons agree | largest (reference) |",
         "|---|---|---|---|---|---:|---:|---:|",
         *rows,
         "",

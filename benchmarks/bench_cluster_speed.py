@@ -31,7 +31,7 @@ def main():
     z = generate_states(a.n, seed=a.seed)
     cfgs = {"default": ClusterConfig(),   # what `curation cluster` runs on a lake of this size
             "exact": ClusterConfig(exact_max_states=500),
-            f"scale-{a.scale_snap:g}": ClusterConfig(exact_max_states=500, scale_above=0, exact_max_edges=0, scale_snap_fraction=a.scale_snap)}
+            f"scale-{a.scale_snap:g}": ClusterConfig(exact_max_states=500, scale_above=0, exact_max_edges=0, levels_max_pairs=0, scale_snap_fraction=a.scale_snap)}
     for c in cfgs.values():
         cluster(generate_states(3000, seed=1), 10.0, c)      # JIT warm-up
     times = {"reference": [], **{k: [] for k in cfgs}}

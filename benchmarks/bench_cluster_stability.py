@@ -7,7 +7,7 @@ mode (the only approximation) with the exact reference.
 For each set: the reference (matrix + fastcluster + fcluster) on z; the reference on
 z + N(0, s²) for s in --perturb (metres in the state vector: a position offset per future point,
 or the weighted scalars), with --perturb-seeds draws each; and the engine in scale mode forced on
-(exact_max_states=500, scale_above=0, exact_max_edges=0) at the snap radii in --scale-snap, with and without the
+(exact_max_states=500, scale_above=0, exact_max_edges=0, levels_max_pairs=0) at the snap radii in --scale-snap, with and without the
 noise groups. ARI = adjusted Rand index against the unperturbed reference; "singletons" = share of
 states whose singleton flag agrees.
 """
@@ -137,7 +137,7 @@ def main() -> None:
             print(lines[-1], flush=True)
         for sf in a.scale_snap:
             for noise in (0.03, 0.0):
-                cfg = ClusterConfig(tau=a.tau, exact_max_states=500, scale_above=0, exact_max_edges=0, scale_snap_fraction=sf,
+                cfg = ClusterConfig(tau=a.tau, exact_max_states=500, scale_above=0, exact_max_edges=0, levels_max_pairs=0, scale_snap_fraction=sf,
                                     noise_sigma=noise, max_edges=1e12)
                 r = cluster(z, a.tau, cfg)
                 st = stats(ref, r.labels)

@@ -57,7 +57,7 @@ def main():
     ref, tmat, tref = reference(z, 10.0)
     out = dict(n=len(z), stopped_share=stopped, ref_s=tref, **{"ref_" + k: v for k, v in stats(ref, ref).items()})
     for name, cfg in {"default": ClusterConfig(exact_max_states=500),
-                      "scale": ClusterConfig(exact_max_states=500, scale_above=0, exact_max_edges=0, scale_snap_fraction=0.23)}.items():
+                      "scale": ClusterConfig(exact_max_states=500, scale_above=0, exact_max_edges=0, levels_max_pairs=0, scale_snap_fraction=0.23)}.items():
         t0 = time.perf_counter()
         r = cluster(z, 10.0, cfg)
         out[name] = dict(seconds=time.perf_counter() - t0, snap_radius=r.report["snap_radius"], **stats(ref, r.labels))

@@ -146,8 +146,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--exact-max-pairs", type=float, default=None, metavar="N",
                    help="stay exact while the lake has at most N tau-pairs (about 45 bytes each; default 8e7, "
                         "0 = exact only up to 50,000 states)")
+    s.add_argument("--levels-max-pairs", type=float, default=None, metavar="N",
+                   help="above --exact-max-pairs, stay exact by levels (memory bounded by --scale-max-pairs) while "
+                        "the lake has at most N tau-pairs (default 2e9; time grows with N; 0 = never)")
     s.add_argument("--scale-max-pairs", type=float, default=None, metavar="N",
-                   help="scale mode: coarsen the micro-clusters until about N tau-pairs remain (default 2e7)")
+                   help="pairs held at once: per exact level, and in scale mode the micro-clusters are coarsened "
+                        "until about N tau-pairs remain (default 2e7)")
     s.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="run the shards in this process (local) or as Ray tasks (ray; RAY_ADDRESS selects the cluster)")
     s.set_defaults(handler=cmd_cluster)
@@ -351,11 +355,14 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
     d = ClusterConfig()
     exact_pairs = d.exact_max_edges if args.exact_max_pairs is None else args.exact_max_pairs
     scale_pairs = d.max_edges if args.scale_max_pairs is None else args.scale_max_pairs
+    levels_pairs = d.levels_max_pairs if args.levels_max_pairs is None else args.levels_max_pairs
     if not math.isfinite(exact_pairs) or exact_pairs < 0:
         raise _usage(f"--exact-max-pairs must be a number >= 0, got {exact_pairs}")
+    if not math.isfinite(levels_pairs) or levels_pairs < 0:
+        raise _usage(f"--levels-max-pairs must be a number >= 0, got {levels_pairs}")
     if not math.isfinite(scale_pairs) or scale_pairs <= 0:
         raise _usage(f"--scale-max-pairs must be a positive number, got {scale_pairs}")
-    cfg = ClusterConfig(exact_max_edges=exact_pairs, max_edges=scale_pairs)
+    cfg = ClusterConfig(exact_max_edges=exact_pairs, max_edges=scale_pairs, levels_max_pairs=levels_pairs)
     backend = check_backend(args.backend)
     with rich_progress(not args.quiet) as progress:
         s = run_cluster(args.lake, tau=args.tau, weights=weights, full=args.full, config=cfg, progress=progress,
@@ -369,10 +376,21 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
                    f"{c['reclustered_states']:,} states re-clustered in {s.timings['total_s']:.1f} s")
         _say(args, f"exact: {c['exact_states']:,} of {c['states']:,} states are in clusters guaranteed equal "
                    f"to exact UPGMA; ids kept: {c['ids_kept']:,}")
-        line = scale_mode_line(c.get("engine") or {})
-        if line:
-            _say(args, line)
+        for line in (levels_line(c.get("engine") or {}), scale_mode_line(c.get("engine") or {})):
+            if line:
+                _say(args, line)
     return s.to_dict()
+
+
+def levels_line(engine: dict[str, Any]) -> str | None:
+    """How an exact-by-levels run went, from the engine's report (None for the other modes)."""
+    rep = engine.get("recluster_report") or engine
+    if rep.get("mode") != "levels":
+        return None
+    tau = float(rep.get("tau") or 0.0)
+    cuts = ", ".join(f"{lv['cut'] / tau:.3g}" for lv in rep.get("levels", [])) if tau > 0 else ""
+    return (f"exact by levels ({rep.get('n', 0):,} states, about {rep.get('exact_pairs_estimate', 0):.3g} τ-pairs): "
+            f"cuts at {cuts} τ, at most {rep.get('edges', 0):,} node pairs held at once")
 
 
 def scale_mode_line(engine: dict[str, Any]) -> str | None:

@@ -91,12 +91,14 @@ def test_the_curation_loop_from_the_cli(tmp_path: Path, capsys: pytest.CaptureFi
     assert main(["synth", "--lake", str(lake), "--vehicles", "2", "--rows", "60000", "-q"]) == 0
     assert main(["states", "--lake", str(lake), "-q"]) == 0
     assert main(["cluster", "--lake", str(lake), "--exact-max-pairs", "-1", "-q"]) == 2
-    assert main(["cluster", "--lake", str(lake), "--exact-max-pairs", "1e8", "--scale-max-pairs", "3e7", "-q"]) == 0
+    assert main(["cluster", "--lake", str(lake), "--levels-max-pairs", "nan", "-q"]) == 2
+    assert main(["cluster", "--lake", str(lake), "--exact-max-pairs", "1e8", "--scale-max-pairs", "3e7",
+                 "--levels-max-pairs", "5e8", "-q"]) == 0
     import json
 
     runs = [r for r in Lake(lake).read("runs").to_pylist() if r["command"] == "cluster"]
     config = json.loads(runs[-1]["params"])["config"]
-    assert config["exact_max_edges"] == 1e8 and config["max_edges"] == 3e7
+    assert config["exact_max_edges"] == 1e8 and config["max_edges"] == 3e7 and config["levels_max_pairs"] == 5e8
     capsys.readouterr()
     assert main(["select", "--lake", str(lake), "--budget", "50", "--alpha", "1", "--beta", "0.2", "--json"]) == 0
     sel = last_json(capsys.readouterr().out)
@@ -155,6 +157,17 @@ def test_demo_runs_the_nightly_job(tmp_path: Path, capsys: pytest.CaptureFixture
     assert out["nightly"]["exit_code"] == 0 and out["nightly"]["steps"]["select"]["selected"] == 1000
     assert Path(out["report"]).is_file() and "<h2>Selection</h2>" in Path(out["report"]).read_text()
     assert main(["demo", "--lake", str(lake), "-q"]) == 0  # a second run finds nothing new and says so
+
+
+def test_levels_line():
+    from curation.cli import levels_line
+
+    assert levels_line({"mode": "scale"}) is None and levels_line({}) is None
+    rep = {"mode": "levels", "n": 150000, "tau": 10.0, "exact_pairs_estimate": 2.2e8, "edges": 18_654_602,
+           "levels": [{"cut": 0.39}, {"cut": 10.0}]}
+    line = levels_line({"recluster_report": rep})
+    assert line.startswith("exact by levels (150,000 states") and "cuts at 0.039, 1 τ" in line
+    assert "18,654,602 node pairs" in line
 
 
 def test_scale_mode_line():

@@ -20,6 +20,45 @@ def dist(z, i, y, j):
     return s
 
 
+@nb.njit(**_opts)
+def range_sum(U, w, x0, x1, y0, y1, s, acc, T):
+    """s + the sum over x in [x0, x1), y in [y0, y1) (in that order) of w_x w_y d(x, y) for rows of U.
+    Small blocks take the scalar double loop. Larger ones copy the y rows transposed into ``T``
+    (scratch of >= 27 (y1 - y0)) so that the inner loops run over y and vectorise; each d is still
+    summed in :func:`dist`'s order and the pairs are added one by one, so the result equals the
+    scalar loop bit for bit. ``acc``: scratch of >= y1 - y0."""
+    ny = y1 - y0
+    if ny < 8 or (x1 - x0) * ny < 64:
+        for x in range(x0, x1):
+            for y in range(y0, y1):
+                s += w[x] * w[y] * dist(U, x, U, y)
+        return s
+    for c in range(27):
+        for t in range(ny):
+            T[c * ny + t] = U[y0 + t, c]
+    for x in range(x0, x1):
+        for t in range(ny):
+            acc[t] = 0.0
+        for k in range(12):
+            ax = U[x, 2 * k]
+            ay = U[x, 2 * k + 1]
+            bx = 2 * k * ny
+            by = bx + ny
+            for t in range(ny):
+                dx = ax - T[bx + t]
+                dy = ay - T[by + t]
+                acc[t] += np.sqrt(dx * dx + dy * dy)
+        a0 = U[x, 24]
+        a1 = U[x, 25]
+        a2 = U[x, 26]
+        for t in range(ny):
+            acc[t] += abs(a0 - T[24 * ny + t]) + abs(a1 - T[25 * ny + t]) + abs(a2 - T[26 * ny + t])
+        wx = w[x]
+        for t in range(ny):
+            s += wx * w[y0 + t] * acc[t]
+    return s
+
+
 @nb.njit(parallel=True, **_opts)
 def condensed_nb(z, out):
     n = z.shape[0]

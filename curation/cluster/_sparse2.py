@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ._kernels import dist_c, dist
+from ._kernels import dist, dist_c, range_sum
 
 _opts = dict(nogil=True, cache=True)
 
@@ -32,13 +32,22 @@ def _find(fwd, x):
 
 
 @nb.njit(**_opts)
-def _brute_sum(P, V, w, head, nxt, a, b):
+def _brute_sum(U, VU, wU, ss, spread, head, nxt, a, b, acc, T):
+    """Sum of member-pair distances of clusters a and b: over their points (head / nxt), and
+    over each point's member rows ``U[ss[i]:ss[i + 1]]`` (weights ``wU``). With ``spread``: spreads
+    ``VU`` and the blob distance; else the plain distance, summed by :func:`range_sum` (``acc``,
+    ``T``: its scratch)."""
     s = 0.0
     i = head[a]
     while i >= 0:
         j = head[b]
         while j >= 0:
-            s += w[i] * w[j] * dist_c(P, V, i, P, V, j)
+            if spread:
+                for x in range(ss[i], ss[i + 1]):
+                    for y in range(ss[j], ss[j + 1]):
+                        s += wU[x] * wU[y] * dist_c(U, VU, x, U, VU, y)
+            else:
+                s = range_sum(U, wU, ss[i], ss[i + 1], ss[j], ss[j + 1], s, acc, T)
             j = nxt[j]
         i = nxt[i]
     return s
@@ -119,6 +128,14 @@ def build_rows(ei: np.ndarray, ej: np.ndarray, m: int):
     return _rows(np.asarray(ei, np.int64), np.asarray(ej, np.int64), int(m), threads)
 
 
+@nb.njit(**_opts)
+def _point_sums(w, ei, ej, ed):
+    out = np.empty(len(ei))
+    for t in range(len(ei)):
+        out[t] = np.nan if ei[t] == ej[t] else w[ei[t]] * w[ej[t]] * ed[t]
+    return out
+
+
 def sparse_upgma(P, V, w, ei, ej, ed, tau, rows=None):
     """Exact average linkage of the weighted points ``P`` (weights ``w``, spreads ``V``) cut at
     ``tau``, given every point pair with dist_c <= tau (``ei``, ``ej``, ``ed``); ``rows``: from
@@ -128,17 +145,40 @@ def sparse_upgma(P, V, w, ei, ej, ed, tau, rows=None):
     summed to resolve them)."""
     if rows is None:
         rows = build_rows(ei, ej, len(P))
-    return _upgma(P, V, w, ei, ej, ed, float(tau), *rows)
+    ei = np.asarray(ei, np.int64); ej = np.asarray(ej, np.int64)
+    w = np.asarray(w, np.float64)
+    sums = _point_sums(w, ei, ej, np.asarray(ed, np.float64))
+    ss = np.arange(len(P) + 1, dtype=np.int64)
+    return _upgma(P, w, ei, ej, sums, P, V, w, ss, True, float(tau), *rows)
+
+
+def sparse_upgma_members(C, W, ei, ej, sums, U, wU, ss, tau, rows=None):
+    """:func:`sparse_upgma` on nodes that are groups of rows: node x holds ``U[ss[x]:ss[x + 1]]``
+    (weights ``wU``; weight ``W[x]``, weighted centroid ``C[x]``), ``sums`` the exact sums of
+    member-pair distances of the edges (NaN for a self edge; ``sums`` is used as the slot array
+    and overwritten). Every node pair with average member distance <= tau must be an edge (the
+    centroid distance bounds it below, so pairs with centroids within tau are enough). Lower
+    bounds are resolved by brute force over the member rows, so the cut is exact UPGMA of the
+    rows started from this grouping. Returns what :func:`sparse_upgma` does."""
+    if rows is None:
+        rows = build_rows(ei, ej, len(C))
+    VU = np.zeros((1, 15))
+    return _upgma(C, np.asarray(W, np.float64), np.asarray(ei, np.int64), np.asarray(ej, np.int64), sums,
+                  U, VU, np.asarray(wU, np.float64), np.asarray(ss, np.int64), False, float(tau), *rows)
 
 
 @nb.njit(**_opts)
-def _upgma(P, V, w, ei, ej, ed, tau, pstart, pcap, plen, pn, ps):
+def _upgma(P, w, ei, ej, sval, U, VU, wU, ss, spread, tau, pstart, pcap, plen, pn, ps):
     m = P.shape[0]
     D = P.shape[1]
     E = len(ei)
-    sval = np.empty(max(E, 1))
-    for t in range(E):
-        sval[t] = np.nan if ei[t] == ej[t] else w[ei[t]] * w[ej[t]] * ed[t]
+    if E == 0:
+        sval = np.empty(1)
+    big = 1
+    for x in range(len(ss) - 1):
+        big = max(big, ss[x + 1] - ss[x])
+    acc = np.empty(big)
+    T = np.empty(27 * big if not spread else 1)
     ptop = pstart[m - 1] + pcap[m - 1] if m > 0 else 0
     size = w.copy()
     fwd = np.arange(m)
@@ -213,7 +253,7 @@ def _upgma(P, V, w, ei, ej, ed, tau, pstart, pcap, plen, pn, ps):
             continue
         if sval[slot] < 0.0:
             # a lower bound in front: sum the pair exactly, then look again
-            sval[slot] = _brute_sum(P, V, w, head, nxt, a, b)
+            sval[slot] = _brute_sum(U, VU, wU, ss, spread, head, nxt, a, b, acc, T)
             n_res += 1
             res_pairs += size[a] * size[b]
             continue

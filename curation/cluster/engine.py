@@ -27,6 +27,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from . import _kernels as K
+from ._levels import LevelsOverBudget, levels_upgma
 from ._sparse2 import build_rows, sparse_upgma
 from ._neighbours import Grid, radius_pairs_d, estimate_edges
 from .exact import exact_labels, DEFAULT_MEMORY_LIMIT
@@ -60,6 +61,11 @@ class ClusterConfig:
     # scale_above.
     exact_max_edges: float = 80e6
     scale_snap_fraction: float = 0.03
+    # above exact_max_edges the run stays exact, by levels (curation/cluster/_levels.py), while the
+    # estimated exact tau-pairs are at most this: its memory is bounded by max_edges node pairs
+    # per level, its time grows with the pairs (a 200k-state generated lake, about 6.5e8 pairs: 88 s,
+    # 1.7 GB). Above it, or when no level fits the budget, the scale mode. 0 = no levels.
+    levels_max_pairs: float = 2e9
     # memory limit for one exact (reference) component
     memory_limit: int = DEFAULT_MEMORY_LIMIT
     # position noise (m, per coordinate): groups whose spread is within noise_factor x this
@@ -226,6 +232,44 @@ def _sparse_on_ray(P, V, w, li, lj, ld, tau, comp, backend):
     return root, nmerge, nres, rpairs
 
 
+def _canonical(labels: np.ndarray, exact: np.ndarray, rep: dict) -> np.ndarray:
+    """Labels 0..k-1 by first appearance; cluster counts into the report."""
+    _, first, inv_l = np.unique(labels, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    labels = rank[inv_l.ravel()]
+    rep["clusters"] = int(len(first))
+    cnt = np.bincount(labels)
+    rep["singletons"] = int((cnt == 1).sum())
+    rep["largest_cluster"] = int(cnt.max())
+    rep["states_exact"] = int(exact.sum())
+    return labels
+
+
+def _cluster_levels(z, U, inv, w, tau, cfg, rep, prog, t0) -> ClusterResult:
+    """The exact levels path (decision 0003, step 2b): every state exact. The tau-components are not
+    computed (that would hold the tau-pairs), so the whole set counts as one component: an
+    incremental run then re-clusters all of it, which equals a full run by construction."""
+    n = len(z)
+    sec = rep["seconds"]
+    sec["plan"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    lab_u, lrep = levels_upgma(U, w, tau, cfg.max_edges, progress=prog)
+    sec["levels"] = time.perf_counter() - t1
+    rep.update(scale_mode=False, mode="levels", levels=lrep["levels"], points=len(U), snap_radius=0.0,
+               edges=int(lrep["peak_edges"]), components=1, largest_component=n, sparse_components=0,
+               sparse_states=0, exact_reference_components=0, shards=len(lrep["levels"]),
+               noise_groups=False)
+    exact = np.ones(n, bool)
+    labels = _canonical(lab_u[inv], exact, rep)
+    rep["peak_rss_bytes"] = _peak_rss_bytes()
+    rep["edge_bytes_estimate"] = int(rep["edges"] * 64)
+    prog(6, 6, "done")
+    log.info("clustered %d states exactly in %d levels: %s", n, len(lrep["levels"]),
+             {k: v for k, v in rep.items() if k not in ("seconds", "levels")})
+    return ClusterResult(labels, exact, rep, np.zeros(n, np.int64))
+
+
 def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | None = None,
             progress: Progress = None, backend: str = "local") -> ClusterResult:
     """Flat UPGMA clusters of the rows of ``z`` cut at ``tau``.
@@ -257,7 +301,8 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
 
     t0 = time.perf_counter()
     scale = n > cfg.scale_above
-    if scale and cfg.exact_max_edges > 0:
+    est = None
+    if scale and (cfg.exact_max_edges > 0 or cfg.levels_max_pairs > 0):
         # exact whenever its tau-pairs fit the budget (a sampled count, decision 0003); large
         # sets are counted on a random subset and scaled by the share of pairs it holds
         mu = len(U)
@@ -268,8 +313,17 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
         else:
             est = estimate_edges(U, tau)
         rep["exact_pairs_estimate"] = float(est)
-        scale = est > cfg.exact_max_edges
+        if cfg.exact_max_edges > 0:
+            scale = est > cfg.exact_max_edges
+    if scale and cfg.levels_max_pairs > 0 and est is not None and est <= cfg.levels_max_pairs:
+        # too many tau-pairs to hold, few enough to sum: exact by levels, in bounded memory
+        try:
+            return _cluster_levels(z, U, inv, w, tau, cfg, rep, prog, t0)
+        except LevelsOverBudget as e:
+            log.warning("exact levels do not fit the edge budget, scale mode instead: %s", e)
+            rep["levels_fallback"] = str(e)
     rep["scale_mode"] = scale
+    rep["mode"] = "scale" if scale else "exact"
     eps = (cfg.scale_snap_fraction if scale else cfg.snap_fraction) * tau
     noise = cfg.noise_sigma if scale else 0.0
     mc_info: dict = {}
@@ -427,16 +481,7 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
     else:
         sec["sparse_upgma"] = 0.0
 
-    # canonical labels 0..k-1 by first appearance
-    _, first, inv_l = np.unique(labels, return_index=True, return_inverse=True)
-    rank = np.empty(len(first), np.int64)
-    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-    labels = rank[inv_l.ravel()]
-    rep["clusters"] = int(len(first))
-    cnt = np.bincount(labels)
-    rep["singletons"] = int((cnt == 1).sum())
-    rep["largest_cluster"] = int(cnt.max())
-    rep["states_exact"] = int(exact.sum())
+    labels = _canonical(labels, exact, rep)
     rep["shards"] = int(len(large))
     rep["peak_rss_bytes"] = _peak_rss_bytes()
     rep["edge_bytes_estimate"] = int(rep["edges"] * 24 + rep.get("sparse_edges", 0) * 48)

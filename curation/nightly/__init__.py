@@ -122,7 +122,8 @@ def run_nightly(
                 c = cfg.cluster
                 cl = run_cluster(lake, tau=c.tau, weights=DistanceWeights(c.k_a, c.k_v, c.k_h),
                                  config=ClusterConfig(tau=c.tau, exact_max_edges=c.exact_max_pairs,
-                                                      max_edges=c.scale_max_pairs),
+                                                      max_edges=c.scale_max_pairs,
+                                                      levels_max_pairs=c.levels_max_pairs),
                                  progress=progress, run_id=run_id,
                                  backend=cfg.run.backend)
                 summary.timings["cluster_s"] = time.perf_counter() - t0

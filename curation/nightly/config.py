@@ -23,8 +23,11 @@ class ClusterSection:
     k_v: float = 1.0 / 40.0
     k_h: float = 1.0
     # memory: stay exact while the lake has at most this many tau-pairs (about 45 bytes each;
-    # 0 = exact only up to 50,000 states); in scale mode, coarsen to about this many
+    # 0 = exact only up to 50,000 states); above that, exact by levels while it has at most
+    # levels_max_pairs (time grows with them; 0 = never), holding about scale_max_pairs node
+    # pairs per level; beyond, scale mode, coarsened to about scale_max_pairs
     exact_max_pairs: float = 80e6
+    levels_max_pairs: float = 2e9
     scale_max_pairs: float = 20e6
 
 
@@ -62,7 +65,8 @@ class NightlyConfig:
                 or c.scale_max_pairs <= 0:
             raise ConfigError(f"cluster.scale_max_pairs must be a positive number, got {c.scale_max_pairs!r}")
         for name, v in (("cluster.k_a", c.k_a), ("cluster.k_v", c.k_v), ("cluster.k_h", c.k_h),
-                        ("cluster.exact_max_pairs", c.exact_max_pairs)):
+                        ("cluster.exact_max_pairs", c.exact_max_pairs),
+                        ("cluster.levels_max_pairs", c.levels_max_pairs)):
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"{name} must be a number >= 0, got {v!r}")
         if not isinstance(s.budget, int) or s.budget < 0:

@@ -23,7 +23,7 @@ pytest.importorskip("ray")
     # several large components, each its own sparse task
     ClusterConfig(exact_max_states=40),
     # scale mode: micro-clusters and noise groups before the shards
-    ClusterConfig(exact_max_states=300, scale_above=0, exact_max_edges=0, scale_snap_fraction=0.1),
+    ClusterConfig(exact_max_states=300, scale_above=0, exact_max_edges=0, levels_max_pairs=0, scale_snap_fraction=0.1),
 ], ids=["mixed", "many-sparse", "scale"])
 def test_engine_ray_equals_local(config: ClusterConfig, ray_runtime: None) -> None:
     z = generate_states(2500, seed=3)

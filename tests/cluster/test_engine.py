@@ -83,7 +83,7 @@ def test_stopped_vehicles_only():
 def test_exact_flag_is_truthful_scale_mode(seed):
     z = generate_states(2000, seed=seed)
     ref = canonical(exact_labels(z, 10.0))
-    r = cluster(z, 10.0, ClusterConfig(exact_max_states=300, scale_above=0, exact_max_edges=0, scale_snap_fraction=0.05))
+    r = cluster(z, 10.0, ClusterConfig(exact_max_states=300, scale_above=0, exact_max_edges=0, levels_max_pairs=0, scale_snap_fraction=0.05))
     assert r.exact.any() and not r.exact.all()          # both kinds present
     lab = r.labels
     for c in np.unique(lab[r.exact]):
@@ -99,7 +99,7 @@ def test_default_config_exact_and_scale_mode_close():
     ref = exact_labels(z, 10.0)
     r = cluster(z, 10.0, ClusterConfig(exact_max_states=100))
     assert same_partition(r.labels, ref) and r.exact.all()          # default: exact
-    r = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=0, exact_max_edges=0))
+    r = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=0, exact_max_edges=0, levels_max_pairs=0))
     assert adjusted_rand_score(ref, r.labels) > 0.95                # scale mode: close
 
 
@@ -137,7 +137,7 @@ def test_noise_groups_only_when_the_budget_needs_them():
     rng = np.random.default_rng(5)
     blob = np.zeros((600, 27)); blob[:, :24] = rng.normal(0, 0.03, (600, 24))
     z = np.vstack([blob, generate_states(600, seed=5)])
-    base = dict(exact_max_states=50, scale_above=0, exact_max_edges=0, scale_snap_fraction=0.01, noise_sigma=0.03)
+    base = dict(exact_max_states=50, scale_above=0, exact_max_edges=0, levels_max_pairs=0, scale_snap_fraction=0.01, noise_sigma=0.03)
     # a budget the ladder meets without noise groups: they are not used
     loose = cluster(z, 10.0, ClusterConfig(**base, max_edges=1e9))
     assert loose.report["scale_mode"] and not loose.report["noise_groups"]
@@ -167,12 +167,19 @@ def test_exact_above_scale_above_when_the_pairs_fit():
     assert not r.report["scale_mode"] and r.exact.all()
     assert 0 < r.report["exact_pairs_estimate"] <= ClusterConfig().exact_max_edges
     assert same_partition(r.labels, ref)
-    # a budget below the estimate: scale mode (states snapped, not all exact)
-    s = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=1000,
-                                       exact_max_edges=r.report["exact_pairs_estimate"] / 2))
-    assert s.report["scale_mode"] and not s.exact.all()
+    # a budget below the estimate: exact by levels while the pairs fit levels_max_pairs
+    est = r.report["exact_pairs_estimate"]
+    v = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=1000, exact_max_edges=est / 2,
+                                       max_edges=est / 20))
+    assert v.report["mode"] == "levels" and not v.report["scale_mode"] and v.exact.all()
+    assert len(v.report["levels"]) >= 2 and v.report["edges"] < est / 5
+    assert same_partition(v.labels, ref)
+    # above both: scale mode (states snapped, not all exact)
+    s = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=1000, exact_max_edges=est / 2,
+                                       levels_max_pairs=est / 2))
+    assert s.report["scale_mode"] and s.report["mode"] == "scale" and not s.exact.all()
     # 0 keeps the old rule: scale mode above scale_above, no estimate
-    o = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=1000, exact_max_edges=0))
+    o = cluster(z, 10.0, ClusterConfig(exact_max_states=100, scale_above=1000, exact_max_edges=0, levels_max_pairs=0))
     assert o.report["scale_mode"] and "exact_pairs_estimate" not in o.report
 
 

@@ -81,7 +81,7 @@ def test_incremental_rebuilds_when_the_giant_component_is_touched():
     # scale mode (lake above scale_above), one giant component touched by the new states: the
     # whole lake is re-clustered, so the result equals a from-scratch run on the same states
     z0, z1 = _split(4000, 5, 0.1)
-    cfg = ClusterConfig(exact_max_states=100, scale_above=3000, exact_max_edges=0, scale_snap_fraction=0.03)
+    cfg = ClusterConfig(exact_max_states=100, scale_above=3000, exact_max_edges=0, levels_max_pairs=0, scale_snap_fraction=0.03)
     st = ClusterState.from_scratch(z0, 10.0, cfg)
     st2, rep = cluster_incremental(st, z1)
     assert rep["rebuilt"] and rep["touched_share"] >= cfg.full_recluster_share
@@ -95,7 +95,7 @@ def test_incremental_whole_components_scale_mode():
     from sklearn.metrics import adjusted_rand_score
     z0, z1 = _split(4000, 5, 0.1)
     # never rebuild: the touched components are re-clustered whole, with their own micro-clusters
-    cfg = ClusterConfig(exact_max_states=100, scale_above=3000, exact_max_edges=0, scale_snap_fraction=0.03,
+    cfg = ClusterConfig(exact_max_states=100, scale_above=3000, exact_max_edges=0, levels_max_pairs=0, scale_snap_fraction=0.03,
                         full_recluster_share=2.0)
     st = ClusterState.from_scratch(z0, 10.0, cfg)
     st2, rep = cluster_incremental(st, z1)

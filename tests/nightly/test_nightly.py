@@ -122,10 +122,10 @@ def test_config_validation(tmp_path: Path) -> None:
     p.write_text("[cluster]\ntau = 8.0\n")
     assert load_config(p).cluster.tau == 8.0
     # the memory knobs of the clustering
-    p.write_text("[cluster]\nexact_max_pairs = 0\nscale_max_pairs = 5e6\n")
+    p.write_text("[cluster]\nexact_max_pairs = 0\nscale_max_pairs = 5e6\nlevels_max_pairs = 0\n")
     c = load_config(p).cluster
-    assert c.exact_max_pairs == 0 and c.scale_max_pairs == 5e6
-    for bad in ("exact_max_pairs = -1", "scale_max_pairs = 0", "scale_max_pairs = nan"):
+    assert c.exact_max_pairs == 0 and c.scale_max_pairs == 5e6 and c.levels_max_pairs == 0
+    for bad in ("exact_max_pairs = -1", "scale_max_pairs = 0", "scale_max_pairs = nan", "levels_max_pairs = -2"):
         p.write_text(f"[cluster]\n{bad}\n")
         with pytest.raises(ConfigError, match=bad.split()[0]):
             load_config(p)
@@ -134,6 +134,7 @@ def test_config_validation(tmp_path: Path) -> None:
 
     ex = load_config(Path(__file__).resolve().parents[2] / "jobs" / "nightly.toml").cluster
     assert ex.exact_max_pairs == ClusterConfig().exact_max_edges and ex.scale_max_pairs == ClusterConfig().max_edges
+    assert ex.levels_max_pairs == ClusterConfig().levels_max_pairs
 
 
 @pytest.mark.parametrize("point", ["states.committed", "cluster.tags_committed", "nightly.before_select",

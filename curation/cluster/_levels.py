@@ -1,0 +1,161 @@
+"""Exact UPGMA cut at tau in levels, in memory bounded by an edge budget (decision 0003, step 2b).
+
+UPGMA merges in non-decreasing height (average linkage is reducible), so its flat clusters at
+tau are what the merges continue to from its flat clusters at any b < tau, with each cluster's
+linkage to another the exact average of their member-pair distances. This runs that as a
+ladder of cuts b_1 < b_2 < ... < b_L = tau:
+
+- level 1: the unique states are the nodes;
+- every level: the edges are the node pairs whose weighted centroids are within b (d is a
+  norm, so a pair's average member distance is at least its centroid distance: no pair that can
+  merge at height <= b is left out); each edge gets the exact sum of its member-pair distances;
+  the sparse UPGMA (:func:`_sparse2.sparse_upgma_members`) cuts at b, resolving lower bounds by
+  brute force over member states, so the cut is exactly UPGMA's cut at b;
+- the clusters of that cut are the next level's nodes.
+
+Each b is the largest on the way to tau whose estimated edge count (a row sample of the
+centroids, :func:`_neighbours.estimate_edges`) fits ``max_edges``. Memory is O(states + edges of
+one level); the τ-pairs of the states, which exact mode stores (about 45 bytes each), are never
+held. On driving data most τ-pairs sit inside the stopped-vehicle blob, whose states merge with
+each other far below tau: a level cuts the blob into a few hundred nodes before tau is reached.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from typing import Callable, Optional
+
+import numba as nb
+import numpy as np
+
+from . import _kernels as K
+from ._kernels import range_sum
+from ._neighbours import estimate_edges, radius_pairs_d
+from ._sparse2 import build_rows, sparse_upgma_members
+
+log = logging.getLogger(__name__)
+
+_opts = dict(nogil=True, cache=True)
+
+# the smallest level step (×) when no larger one fits the budget, and how far a level may then
+# exceed the budget before the run gives up (the engine falls back to its scale mode)
+_MIN_STEP = 1.05
+_OVER_BUDGET = 3.0
+# the first level's cut is looked for between this share of tau and tau
+_FIRST = 0.01
+
+
+class LevelsOverBudget(RuntimeError):
+    """No level step fits the edge budget (even the smallest step would exceed it by ``_OVER_BUDGET``)."""
+
+
+@nb.njit(parallel=True, **_opts)
+def _edge_sums(U, w, ss, ei, ej, order, big, out):
+    """out[e] = sum over member rows x of node ei[e], y of node ej[e] of w_x w_y d(x, y); node a holds
+    rows ss[a]:ss[a + 1] of U. ``order`` (a permutation) spreads the large pairs over the threads;
+    ``big``: the largest node."""
+    E = len(order)
+    chunks = (E + 1023) // 1024
+    for c in nb.prange(chunks):
+        acc = np.empty(big)
+        T = np.empty(27 * big)
+        for q in range(c * 1024, min(E, (c + 1) * 1024)):
+            e = order[q]
+            a = ei[e]
+            b = ej[e]
+            out[e] = range_sum(U, w, ss[a], ss[a + 1], ss[b], ss[b + 1], 0.0, acc, T)
+
+
+def _next_cut(C: np.ndarray, lo: float, tau: float, max_edges: float) -> tuple[float, float]:
+    """The largest cut in (lo, tau] (log bisection, 6 steps) whose estimated edge count fits; else the
+    smallest step. Returns (b, estimated edges at b)."""
+    est = estimate_edges(C, tau)
+    if est <= max_edges:
+        return tau, est
+    ok, ok_est, hi = lo, None, tau
+    for _ in range(6):
+        mid = float(np.sqrt(ok * hi))
+        e = estimate_edges(C, mid)
+        if e <= max_edges:
+            ok, ok_est = mid, e
+        else:
+            hi = mid
+    if ok_est is not None and ok > lo:
+        return ok, ok_est
+    b = min(tau, lo * _MIN_STEP)
+    e = estimate_edges(C, b)
+    if e > _OVER_BUDGET * max_edges:
+        raise LevelsOverBudget(f"a level step from {lo:.4g} to {b:.4g} needs about {e:.3g} node pairs, "
+                               f"over {_OVER_BUDGET:g}x the budget of {max_edges:.3g}")
+    return b, e
+
+
+def levels_upgma(U: np.ndarray, w: np.ndarray, tau: float, max_edges: float,
+                 progress: Optional[Callable[[int, int, str], None]] = None) -> tuple[np.ndarray, dict]:
+    """Exact flat UPGMA clusters at ``tau`` of the weighted rows ``U`` (weights ``w``), level by level.
+
+    Returns (cluster 0..k-1 of each row, report: ``levels`` (per level: cut, nodes, edges, clusters,
+    seconds), ``peak_edges``)."""
+    U = np.ascontiguousarray(U, dtype=np.float64)
+    w = np.ascontiguousarray(w, dtype=np.float64)
+    m = len(U)
+    tau = float(tau)
+    rep: dict = {"levels": [], "peak_edges": 0}
+    if m <= 1:
+        return np.zeros(m, np.int64), rep
+    lab = np.arange(m, dtype=np.int64)
+    k = m
+    lo = _FIRST * tau
+    level = 0
+    while True:
+        t0 = time.perf_counter()
+        level += 1
+        if k == m:
+            order = lab
+            Us, ws = U, w
+            C, W = U, w
+        else:
+            order = np.argsort(lab, kind="stable")
+            Us = np.ascontiguousarray(U[order])
+            ws = np.ascontiguousarray(w[order])
+            W, C = K.weighted_centroids(lab, k, w, U)
+        ss = np.searchsorted(lab[order], np.arange(k + 1)).astype(np.int64)
+        b, est = _next_cut(C, lo, tau, max_edges)
+        t1 = time.perf_counter()
+        ii, jj, dd = radius_pairs_d(C, b)
+        ei = np.asarray(ii, np.int64)
+        ej = np.asarray(jj, np.int64)
+        del ii, jj
+        if k == m:
+            # nodes are single states: the search's d is the exact one (summed in the reference's order)
+            sums = w[ei] * w[ej] * dd
+        else:
+            sums = np.empty(len(ei))
+            _edge_sums(Us, ws, ss, ei, ej, np.random.default_rng(level).permutation(len(ei)),
+                       int(np.diff(ss).max()), sums)
+        del dd
+        t2 = time.perf_counter()
+        rows = build_rows(ei, ej, k)
+        root, merges, resolved, resolved_pairs = sparse_upgma_members(
+            np.ascontiguousarray(C), W, ei, ej, sums, Us, ws, ss, b, rows)
+        del rows, sums, Us
+        _, new = np.unique(root, return_inverse=True)
+        # root is indexed by node; nodes are in sorted order of `order`, so map through lab
+        lab = new.ravel()[lab].astype(np.int64)
+        knew = int(lab.max()) + 1
+        t3 = time.perf_counter()
+        info = dict(cut=b, nodes=k, edges=int(len(ei)), estimated_edges=float(est), clusters=knew,
+                    merges=int(merges), resolved=int(resolved), resolved_pairs=float(resolved_pairs),
+                    seconds=dict(plan=t1 - t0, edges=t2 - t1, upgma=t3 - t2))
+        rep["levels"].append(info)
+        rep["peak_edges"] = max(rep["peak_edges"], info["edges"])
+        log.debug("exact level %d: cut %.4g, %d nodes, %d edges -> %d clusters (%.1f s)",
+                  level, b, k, len(ei), knew, t3 - t0)
+        if progress is not None:
+            progress(level, level + (0 if b >= tau else 1), f"exact level {level}: cut {b / tau:.3f} τ")
+        del ei, ej
+        k = knew
+        lo = b
+        if b >= tau:
+            break
+    return lab, rep
