@@ -125,7 +125,7 @@ def main() -> None:
         "equalled it state for state on every lake (checked in the run), so the yardstick rows use it.",
         "- *budget B, job: exact by levels*: what the job does when the lake's exact τ-pairs exceed its memory "
         "budget (`ClusterConfig(exact_max_states=500, scale_above=0, exact_max_edges=0, max_edges=B)`): exact UPGMA "
-        "cut level by level, at most about B node pairs held per level (decision 0003, step 2b).",
+        "cut level by level, at most about B node pairs held per level (decision 0003, step 1b).",
         "- scale mode forced on (what the job does above `levels_max_pairs`, 2·10⁹ exact τ-pairs): "
         "`ClusterConfig(exact_max_states=500, scale_above=0, exact_max_edges=0, levels_max_pairs=0, ...)`. *budget B*: the "
         "density control picks the snap radius for at most B estimated τ-pairs (a 1M-state lake has "

@@ -149,7 +149,7 @@ def main() -> None:
         "- every run is its own process after a JIT warm-up; seconds are the `cluster()` call, RSS the process peak; "
         "τ = 10; one run each (the host is shared: compare within a row)",
         "- *job*: `ClusterConfig()`: exact by levels while the estimated exact τ-pairs are between 8·10⁷ and 2·10⁹ "
-        "(decision 0003, step 2b), at most about 2·10⁷ node pairs per level; "
+        "(decision 0003, step 1b), at most about 2·10⁷ node pairs per level; "
         "*exact mode*: `ClusterConfig(exact_max_edges=1e12)`, every τ-pair held; "
         "*scale mode*: `ClusterConfig(levels_max_pairs=0)`, what the job ran on these lakes before levels, "
         "compared with the job's (exact) partition",

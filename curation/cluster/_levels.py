@@ -1,4 +1,4 @@
-"""Exact UPGMA cut at tau in levels, in memory bounded by an edge budget (decision 0003, step 2b).
+"""Exact UPGMA cut at tau in levels, in memory bounded by an edge budget (decision 0003, step 1b).
 
 UPGMA merges in non-decreasing height (average linkage is reducible), so its flat clusters at
 tau are what the merges continue to from its flat clusters at any b < tau, with each cluster's

@@ -247,7 +247,7 @@ def _canonical(labels: np.ndarray, exact: np.ndarray, rep: dict) -> np.ndarray:
 
 
 def _cluster_levels(z, U, inv, w, tau, cfg, rep, prog, t0) -> ClusterResult:
-    """The exact levels path (decision 0003, step 2b): every state exact. The tau-components are not
+    """The exact levels path (decision 0003, step 1b): every state exact. The tau-components are not
     computed (that would hold the tau-pairs), so the whole set counts as one component: an
     incremental run then re-clusters all of it, which equals a full run by construction."""
     n = len(z)
