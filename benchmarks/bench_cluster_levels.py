@@ -10,6 +10,8 @@ simulated lake, its trajectory-states). Each run is its own process (peak RSS is
 - exact mode: `ClusterConfig(exact_max_edges=1e12)`, every tau-pair held (about 45 bytes each),
   only where the estimate says it fits --exact-memory-gb;
 - scale mode: `ClusterConfig(levels_max_pairs=0)`, the job's path above 8e7 pairs before levels.
+With --forced-sizes, lakes above levels_max_pairs, where the job approximates: the job (scale mode)
+against levels forced on (`ClusterConfig(levels_max_pairs=1e12)`), i.e. against exact UPGMA.
 """
 from __future__ import annotations
 
@@ -31,6 +33,7 @@ MODES = {
     "job": {},
     "exact": {"exact_max_edges": 1e12},
     "scale": {"levels_max_pairs": 0},
+    "levels": {"levels_max_pairs": 1e12},
 }
 
 
@@ -87,9 +90,20 @@ def one(name: str, mode: str) -> None:
     (CACHE / f"{name}.{mode}.json").write_text(json.dumps(out))
 
 
+def _level_rows(res: dict, what: str) -> list[str]:
+    out = []
+    for k, lv in enumerate(res["levels"]):
+        s = lv["seconds"]
+        out.append(f"| {res['n']:,} ({what}) | {k + 1} | {lv['cut'] / 10.0:.4f} τ | {lv['nodes']:,} | "
+                   f"{lv['edges']:,} | {lv['clusters']:,} | {s['plan']:.1f} / {s['edges']:.1f} / {s['upgma']:.1f} |")
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[100000, 200000, 300000])
+    ap.add_argument("--sizes", type=int, nargs="*", default=[100000, 200000, 300000])
+    ap.add_argument("--forced-sizes", type=int, nargs="*", default=[],
+                    help="generated lakes above levels_max_pairs: the job's scale mode against forced levels")
     ap.add_argument("--demo", action=argparse.BooleanOptionalAction, default=True)
     ap.add_argument("--exact-memory-gb", type=float, default=14.0,
                     help="run exact mode only where 45 bytes x the estimated tau-pairs fit this")
@@ -102,8 +116,15 @@ def main() -> None:
     from benchmarks.bench_cluster_agreement import stats
 
     names = [f"gen-{n}" for n in a.sizes] + (["demo"] if a.demo else [])
+    forced = [f"gen-{n}" for n in a.forced_sizes]
     env = dict(os.environ, PYTHONPATH=".")
     results = {}
+    for name in forced:
+        _states(name)
+        for mode in ("job", "levels"):
+            subprocess.run([sys.executable, __file__, "--one", name, mode], check=True, env=env)
+            results[(name, mode)] = json.loads((CACHE / f"{name}.{mode}.json").read_text())
+            print(name, mode, {k: v for k, v in results[(name, mode)].items() if k != "levels"}, flush=True)
     for name in names:
         _states(name)
         for mode in MODES:
@@ -114,7 +135,15 @@ def main() -> None:
             subprocess.run([sys.executable, __file__, "--one", name, mode], check=True, env=env)
             results[(name, mode)] = json.loads((CACHE / f"{name}.{mode}.json").read_text())
             print(name, mode, {k: v for k, v in results[(name, mode)].items() if k != "levels"}, flush=True)
-    rows, level_rows = [], []
+    rows, level_rows, forced_rows = [], [], []
+    for name in forced:
+        job, lv = results[(name, "job")], results[(name, "levels")]
+        st = stats(np.load(CACHE / f"{name}.levels.labels.npy"), np.load(CACHE / f"{name}.job.labels.npy"))
+        forced_rows.append(f"| generated, seed 11 | {job['n']:,} | {job['estimate'] or 0:.3g} | {job['mode']}: {job['snap']:.3f} τ, "
+                           f"{job['points']:,} points | {job['seconds']:.1f} s, {job['rss'] / 1e9:.2f} GB | "
+                           f"{len(lv['levels'])} levels: {lv['seconds']:.1f} s, {lv['rss'] / 1e9:.2f} GB | "
+                           f"**{st['ari']:.4f}** | {100 * st['singleton_agree']:.3f} % |")
+        level_rows += _level_rows(lv, "generated, seed 11, levels forced")
     for name in names:
         job = results[(name, "job")]
         lab = np.load(CACHE / f"{name}.job.labels.npy")
@@ -133,13 +162,10 @@ def main() -> None:
                     f"≤ {job['edges']:,} pairs held | {job['seconds']:.1f} s | {job['rss'] / 1e9:.2f} GB | "
                     f"{job['clusters']:,} | {ex_cell} | {sc['seconds']:.1f} s, {sc['rss'] / 1e9:.2f} GB: "
                     f"ARI {sst['ari']:.4f}, singletons {100 * sst['singleton_agree']:.3f} % |")
-        for k, lv in enumerate(job["levels"]):
-            s = lv["seconds"]
-            level_rows.append(f"| {job['n']:,} ({what}) | {k + 1} | {lv['cut'] / 10.0:.4f} τ | {lv['nodes']:,} | "
-                              f"{lv['edges']:,} | {lv['clusters']:,} | {s['plan']:.1f} / {s['edges']:.1f} / "
-                              f"{s['upgma']:.1f} |")
+        level_rows += _level_rows(job, what)
     cmd = (f"PYTHONPATH=. python benchmarks/bench_cluster_levels.py --sizes {' '.join(map(str, a.sizes))}"
-           f"{'' if a.demo else ' --no-demo'}")
+           f"{'' if a.demo else ' --no-demo'}"
+           f"{' --forced-sizes ' + ' '.join(map(str, a.forced_sizes)) if a.forced_sizes else ''}")
     lines = [
         "# Exact UPGMA by levels, where exact mode's memory runs out",
         "",
@@ -154,12 +180,27 @@ def main() -> None:
         "*scale mode*: `ClusterConfig(levels_max_pairs=0)`, what the job ran on these lakes before levels, "
         "compared with the job's (exact) partition",
         "",
-        "| lake | states | exact τ-pairs (estimate) | job | job time | job peak RSS | clusters | exact mode | "
-        "scale mode (before) |",
-        "|---|---:|---:|---|---:|---:|---:|---|---|",
-        *rows,
-        "",
-        "## The job's levels",
+    ]
+    if rows:
+        lines += [
+            "| lake | states | exact τ-pairs (estimate) | job | job time | job peak RSS | clusters | exact mode | "
+            "scale mode (before) |",
+            "|---|---:|---:|---|---:|---:|---:|---|---|",
+            *rows,
+            "",
+        ]
+    if forced_rows:
+        lines += [
+            "## Where the job approximates: its scale mode against exact UPGMA (levels forced on)",
+            "",
+            "| lake | states | exact τ-pairs (estimate) | job | job time, peak RSS | exact (levels) | ARI | "
+            "singletons agree |",
+            "|---|---:|---:|---|---|---|---:|---:|",
+            *forced_rows,
+            "",
+        ]
+    lines += [
+        "## The levels",
         "",
         "| lake | level | cut | nodes | node pairs | clusters after | plan / pairs+sums / UPGMA (s) |",
         "|---|---:|---:|---:|---:|---:|---|",
