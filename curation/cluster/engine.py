@@ -83,7 +83,8 @@ class ClusterConfig:
     spread_correction: bool = True
     # density control (scale mode): the snap radius grows (x1.25 per step, at most
     # max_snap_fraction * tau) until at most max_points weighted points remain and the
-    # estimated number of tau-pairs between them is at most max_edges
+    # estimated number of tau-pairs between them is at most max_edges. Exact levels hold about
+    # max_edges node pairs per level.
     max_points: int = 400_000
     max_edges: float = 20e6
     max_snap_fraction: float = 0.3
