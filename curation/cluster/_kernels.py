@@ -21,8 +21,8 @@ def dist(z, i, y, j):
 
 
 @nb.njit(**_opts)
-def range_sum(U, w, x0, x1, y0, y1, s, acc, T):
-    """s + the sum over x in [x0, x1), y in [y0, y1) (in that order) of w_x w_y d(x, y) for rows of U.
+def range_sum(U, w, x0, x1, Y, v, y0, y1, s, acc, T):
+    """s + the sum over x in [x0, x1), y in [y0, y1) (in that order) of w_x v_y d(U_x, Y_y).
     Small blocks take the scalar double loop. Larger ones copy the y rows transposed into ``T``
     (scratch of >= 27 (y1 - y0)) so that the inner loops run over y and vectorise; each d is still
     summed in :func:`dist`'s order and the pairs are added one by one, so the result equals the
@@ -31,11 +31,11 @@ def range_sum(U, w, x0, x1, y0, y1, s, acc, T):
     if ny < 8 or (x1 - x0) * ny < 64:
         for x in range(x0, x1):
             for y in range(y0, y1):
-                s += w[x] * w[y] * dist(U, x, U, y)
+                s += w[x] * v[y] * dist(U, x, Y, y)
         return s
     for c in range(27):
         for t in range(ny):
-            T[c * ny + t] = U[y0 + t, c]
+            T[c * ny + t] = Y[y0 + t, c]
     for x in range(x0, x1):
         for t in range(ny):
             acc[t] = 0.0
@@ -55,7 +55,7 @@ def range_sum(U, w, x0, x1, y0, y1, s, acc, T):
             acc[t] += abs(a0 - T[24 * ny + t]) + abs(a1 - T[25 * ny + t]) + abs(a2 - T[26 * ny + t])
         wx = w[x]
         for t in range(ny):
-            s += wx * w[y0 + t] * acc[t]
+            s += wx * v[y0 + t] * acc[t]
     return s
 
 

@@ -63,7 +63,7 @@ def _edge_sums(U, w, ss, ei, ej, order, big, out):
             e = order[q]
             a = ei[e]
             b = ej[e]
-            out[e] = range_sum(U, w, ss[a], ss[a + 1], ss[b], ss[b + 1], 0.0, acc, T)
+            out[e] = range_sum(U, w, ss[a], ss[a + 1], U, w, ss[b], ss[b + 1], 0.0, acc, T)
 
 
 def _next_cut(C: np.ndarray, lo: float, tau: float, max_edges: float) -> tuple[float, float]:

@@ -47,10 +47,34 @@ def _brute_sum(U, VU, wU, ss, spread, head, nxt, a, b, acc, T):
                     for y in range(ss[j], ss[j + 1]):
                         s += wU[x] * wU[y] * dist_c(U, VU, x, U, VU, y)
             else:
-                s = range_sum(U, wU, ss[i], ss[i + 1], ss[j], ss[j + 1], s, acc, T)
+                s = range_sum(U, wU, ss[i], ss[i + 1], U, wU, ss[j], ss[j + 1], s, acc, T)
             j = nxt[j]
         i = nxt[i]
     return s
+
+
+@nb.njit(**_opts)
+def _gather(U, wU, ss, head, nxt, a, G, g):
+    """Copy the member rows of cluster a (its points' ranges, in chain order) into G / g, grown if
+    needed. Returns (G, g, rows)."""
+    r = 0
+    i = head[a]
+    while i >= 0:
+        r += ss[i + 1] - ss[i]
+        i = nxt[i]
+    if r > G.shape[0]:
+        G = np.empty((max(r, 2 * G.shape[0]), U.shape[1]))
+        g = np.empty(G.shape[0])
+    q = 0
+    i = head[a]
+    while i >= 0:
+        for x in range(ss[i], ss[i + 1]):
+            for c in range(U.shape[1]):
+                G[q, c] = U[x, c]
+            g[q] = wU[x]
+            q += 1
+        i = nxt[i]
+    return G, g, r
 
 
 @nb.njit(**_opts)
@@ -179,6 +203,11 @@ def _upgma(P, w, ei, ej, sval, U, VU, wU, ss, spread, tau, pstart, pcap, plen, p
         big = max(big, ss[x + 1] - ss[x])
     acc = np.empty(big)
     T = np.empty(27 * big if not spread else 1)
+    # member rows of the two clusters of a resolution, gathered contiguous (plain distance only)
+    GA = np.empty((16, U.shape[1]))
+    gA = np.empty(16)
+    GB = np.empty((16, U.shape[1]))
+    gB = np.empty(16)
     ptop = pstart[m - 1] + pcap[m - 1] if m > 0 else 0
     size = w.copy()
     fwd = np.arange(m)
@@ -253,7 +282,16 @@ def _upgma(P, w, ei, ej, sval, U, VU, wU, ss, spread, tau, pstart, pcap, plen, p
             continue
         if sval[slot] < 0.0:
             # a lower bound in front: sum the pair exactly, then look again
-            sval[slot] = _brute_sum(U, VU, wU, ss, spread, head, nxt, a, b, acc, T)
+            if spread:
+                sval[slot] = _brute_sum(U, VU, wU, ss, spread, head, nxt, a, b, acc, T)
+            else:
+                # both clusters' member rows gathered contiguous: one vectorised block sum
+                GA, gA, ra = _gather(U, wU, ss, head, nxt, a, GA, gA)
+                GB, gB, rb = _gather(U, wU, ss, head, nxt, b, GB, gB)
+                if rb > acc.shape[0]:
+                    acc = np.empty(max(rb, 2 * acc.shape[0]))
+                    T = np.empty(27 * acc.shape[0])
+                sval[slot] = range_sum(GA, gA, 0, ra, GB, gB, 0, rb, 0.0, acc, T)
             n_res += 1
             res_pairs += size[a] * size[b]
             continue
