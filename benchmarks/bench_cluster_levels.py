@@ -127,7 +127,7 @@ def main() -> None:
             print(name, mode, {k: v for k, v in results[(name, mode)].items() if k != "levels"}, flush=True)
     for name in names:
         _states(name)
-        for mode in MODES:
+        for mode in ("job", "exact", "scale"):
             if mode == "exact":
                 est = results[(name, "job")]["estimate"] or 0.0
                 if 45 * est > a.exact_memory_gb * 1e9:
