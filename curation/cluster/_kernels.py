@@ -20,29 +20,18 @@ def dist(z, i, y, j):
     return s
 
 
-@nb.njit(**_opts)
-def range_sum(U, w, x0, x1, Y, v, y0, y1, s, acc, T):
-    """s + the sum over x in [x0, x1), y in [y0, y1) (in that order) of w_x v_y d(U_x, Y_y).
-    Small blocks take the scalar double loop. Larger ones copy the y rows transposed into ``T``
-    (scratch of >= 27 (y1 - y0)) so that the inner loops run over y and vectorise; each d is still
-    summed in :func:`dist`'s order and the pairs are added one by one, so the result equals the
-    scalar loop bit for bit. ``acc``: scratch of >= y1 - y0."""
-    ny = y1 - y0
-    if ny < 8 or (x1 - x0) * ny < 64:
-        for x in range(x0, x1):
-            for y in range(y0, y1):
-                s += w[x] * v[y] * dist(U, x, Y, y)
-        return s
-    for c in range(27):
-        for t in range(ny):
-            T[c * ny + t] = Y[y0 + t, c]
+@nb.njit(inline="always", **_opts)
+def _block_sum(U, w, x0, x1, T, off, v, y0, ny, s, acc):
+    """s + the sum over x in [x0, x1), y in [y0, y0 + ny) of w_x v_y d(U_x, row y), the y rows
+    given transposed at T[off + c ny + t] (row y0 + t, coordinate c), each d summed in
+    :func:`dist`'s order and the pairs added one by one (x, then y). Call it with ``off`` 0."""
     for x in range(x0, x1):
         for t in range(ny):
             acc[t] = 0.0
         for k in range(12):
             ax = U[x, 2 * k]
             ay = U[x, 2 * k + 1]
-            bx = 2 * k * ny
+            bx = off + 2 * k * ny
             by = bx + ny
             for t in range(ny):
                 dx = ax - T[bx + t]
@@ -51,12 +40,76 @@ def range_sum(U, w, x0, x1, Y, v, y0, y1, s, acc, T):
         a0 = U[x, 24]
         a1 = U[x, 25]
         a2 = U[x, 26]
+        c0 = off + 24 * ny
+        c1 = off + 25 * ny
+        c2 = off + 26 * ny
         for t in range(ny):
-            acc[t] += abs(a0 - T[24 * ny + t]) + abs(a1 - T[25 * ny + t]) + abs(a2 - T[26 * ny + t])
+            acc[t] += abs(a0 - T[c0 + t]) + abs(a1 - T[c1 + t]) + abs(a2 - T[c2 + t])
         wx = w[x]
         for t in range(ny):
             s += wx * v[y0 + t] * acc[t]
     return s
+
+
+@nb.njit(inline="always", **_opts)
+def _small(nx, ny):
+    """Blocks summed by the scalar double loop (the vectorised one does not pay off)."""
+    return ny < 8 or nx * ny < 64
+
+
+@nb.njit(inline="always", **_opts)
+def _scalar_sum(U, w, x0, x1, Y, v, y0, y1, s):
+    for x in range(x0, x1):
+        for y in range(y0, y1):
+            s += w[x] * v[y] * dist(U, x, Y, y)
+    return s
+
+
+@nb.njit(**_opts)
+def range_sum(U, w, x0, x1, Y, v, y0, y1, s, acc, T):
+    """s + the sum over x in [x0, x1), y in [y0, y1) (in that order) of w_x v_y d(U_x, Y_y).
+    Small blocks take the scalar double loop. Larger ones copy the y rows transposed into ``T``
+    (scratch of >= 27 (y1 - y0)) so that the inner loops run over y and vectorise; each d is still
+    summed in :func:`dist`'s order and the pairs are added one by one, so the result equals the
+    scalar loop bit for bit. ``acc``: scratch of >= y1 - y0."""
+    ny = y1 - y0
+    if _small(x1 - x0, ny):
+        return _scalar_sum(U, w, x0, x1, Y, v, y0, y1, s)
+    for c in range(27):
+        for t in range(ny):
+            T[c * ny + t] = Y[y0 + t, c]
+    return _block_sum(U, w, x0, x1, T, 0, v, y0, ny, s, acc)
+
+
+def transposed_blocks(Y: np.ndarray, ss: np.ndarray) -> np.ndarray:
+    """Each group's rows ``Y[ss[g]:ss[g + 1]]`` transposed in place of the group: element (row
+    ss[g] + t, coordinate c) at ``27 ss[g] + c n_g + t`` (the layout :func:`range_sum` copies into
+    its scratch on every call; :func:`range_sum_blocks` reads it from here)."""
+    return _transposed_blocks(np.ascontiguousarray(Y, dtype=np.float64), np.asarray(ss, np.int64))
+
+
+@nb.njit(parallel=True, **_opts)
+def _transposed_blocks(Y, ss):
+    out = np.empty(Y.shape[0] * 27)
+    for g in nb.prange(len(ss) - 1):
+        y0 = ss[g]
+        ny = ss[g + 1] - y0
+        for c in range(27):
+            for t in range(ny):
+                out[27 * y0 + c * ny + t] = Y[y0 + t, c]
+    return out
+
+
+@nb.njit(**_opts)
+def range_sum_blocks(U, w, x0, x1, Y, TB, v, y0, y1, s, acc):
+    """:func:`range_sum` where [y0, y1) is one whole group of :func:`transposed_blocks` ``TB``: no
+    copy per call (with few x rows the copy cost as much as the sums). The same value bit for bit.
+    ``acc``: scratch of >= y1 - y0."""
+    ny = y1 - y0
+    if _small(x1 - x0, ny):
+        return _scalar_sum(U, w, x0, x1, Y, v, y0, y1, s)
+    # a slice, not an offset: with an offset in the index the loops did not vectorise (2x slower)
+    return _block_sum(U, w, x0, x1, TB[27 * y0:27 * y1], 0, v, y0, ny, s, acc)
 
 
 @nb.njit(parallel=True, **_opts)

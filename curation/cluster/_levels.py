@@ -29,7 +29,7 @@ import numba as nb
 import numpy as np
 
 from . import _kernels as K
-from ._kernels import range_sum
+from ._kernels import range_sum_blocks, transposed_blocks
 from ._neighbours import estimate_edges, radius_pairs_d
 from ._sparse2 import build_rows, sparse_upgma_members
 
@@ -50,20 +50,23 @@ class LevelsOverBudget(RuntimeError):
 
 
 @nb.njit(parallel=True, **_opts)
-def _edge_sums(U, w, ss, ei, ej, order, big, out):
+def _edge_sums(U, TB, w, ss, ei, ej, order, big, out):
     """out[e] = sum over member rows x of node ei[e], y of node ej[e] of w_x w_y d(x, y); node a holds
-    rows ss[a]:ss[a + 1] of U. ``order`` (a permutation) spreads the large pairs over the threads;
-    ``big``: the largest node."""
+    rows ss[a]:ss[a + 1] of U, and ``TB`` the same rows transposed node by node
+    (:func:`_kernels.transposed_blocks`). The larger node's rows are the inner loop, read from
+    ``TB``. ``order`` (a permutation) spreads the large pairs over the threads; ``big``: the
+    largest node."""
     E = len(order)
     chunks = (E + 1023) // 1024
     for c in nb.prange(chunks):
         acc = np.empty(big)
-        T = np.empty(27 * big)
         for q in range(c * 1024, min(E, (c + 1) * 1024)):
             e = order[q]
             a = ei[e]
             b = ej[e]
-            out[e] = range_sum(U, w, ss[a], ss[a + 1], U, w, ss[b], ss[b + 1], 0.0, acc, T)
+            if ss[a + 1] - ss[a] > ss[b + 1] - ss[b]:
+                a, b = b, a
+            out[e] = range_sum_blocks(U, w, ss[a], ss[a + 1], U, TB, w, ss[b], ss[b + 1], 0.0, acc)
 
 
 def _next_cut(C: np.ndarray, lo: float, tau: float, max_edges: float) -> tuple[float, float]:
@@ -131,8 +134,10 @@ def levels_upgma(U: np.ndarray, w: np.ndarray, tau: float, max_edges: float,
             sums = w[ei] * w[ej] * dd
         else:
             sums = np.empty(len(ei))
-            _edge_sums(Us, ws, ss, ei, ej, np.random.default_rng(level).permutation(len(ei)),
+            TB = transposed_blocks(Us, ss)
+            _edge_sums(Us, TB, ws, ss, ei, ej, np.random.default_rng(level).permutation(len(ei)),
                        int(np.diff(ss).max()), sums)
+            del TB
         del dd
         t2 = time.perf_counter()
         rows = build_rows(ei, ej, k)

@@ -90,18 +90,89 @@ def _stencil(cells, dims, ukeys, ustart, a, myk, upper_only, st0, st1, same):
     return ns
 
 
+# a candidate window at least this long is done in vectorised passes over the transposed rows
+_VEC_MIN = 24
+
+
+@nb.njit(inline="always", **_opts)
+def _window_end(ys, lo, hi, ya, lim):
+    """First b in [lo, hi) with ys[b] - ya > lim (the sweep's stopping test; ys sorted there)."""
+    while lo < hi:
+        mid = (lo + hi) >> 1
+        if ys[mid] - ya > lim:
+            hi = mid
+        else:
+            lo = mid + 1
+    return lo
+
+
+@nb.njit(inline="always", **_opts)
+def _window_point(P, PT, a, k, b0, b1, acc):
+    """acc[t] += the distance of future point k of a and of b0 + t, over the window b0..b1-1."""
+    ax = P[a, 2 * k]
+    ay = P[a, 2 * k + 1]
+    X = PT[2 * k, b0:b1]
+    Yk = PT[2 * k + 1, b0:b1]
+    for t in range(b1 - b0):
+        dx = ax - X[t]
+        dy = ay - Yk[t]
+        acc[t] += np.sqrt(dx * dx + dy * dy)
+
+
 @nb.njit(**_opts)
-def _grid_fill(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a_from, p_hi, ref_order,
+def _window_d(P, PT, ref_order, a, b0, b1, acc):
+    """acc[t] = d(a, b0 + t) for the window b0..b1-1, in vectorised passes over the transposed rows
+    ``PT``, each summed in the scalar loop's order (the same value bit for bit, when that loop does
+    not exit early). The columns are sliced to the window: with b0 as an offset in the index the
+    loops did not vectorise."""
+    L = b1 - b0
+    a0 = P[a, 24]; a1 = P[a, 25]; a2 = P[a, 26]
+    S0 = PT[24, b0:b1]; S1 = PT[25, b0:b1]; S2 = PT[26, b0:b1]
+    if ref_order:
+        for t in range(L):
+            acc[t] = 0.0
+        for k in range(12):
+            _window_point(P, PT, a, k, b0, b1, acc)
+        for t in range(L):
+            acc[t] += abs(a0 - S0[t]) + abs(a1 - S1[t]) + abs(a2 - S2[t])
+    else:
+        for t in range(L):
+            acc[t] = abs(a0 - S0[t]) + abs(a1 - S1[t]) + abs(a2 - S2[t])
+        for k in range(11, -1, -1):
+            _window_point(P, PT, a, k, b0, b1, acc)
+
+
+@nb.njit(inline="always", **_opts)
+def _dense(Y, rad, thr_base, a, b0, b1):
+    """Whether most of the window's first candidates pass the bounding coordinates (then the
+    window is done vectorised: in the stopped-vehicle blob they reject nothing)."""
+    n = 0
+    e = min(b1, b0 + 16)
+    for b in range(b0, e):
+        thr = thr_base + rad[a] + rad[b]
+        if not (abs(Y[b, 0] - Y[a, 0]) > thr or _far(Y, a, b, thr)):
+            n += 1
+    return 2 * n >= e - b0
+
+
+@nb.njit(**_opts)
+def _grid_fill(P, PT, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a_from, p_hi, ref_order,
                oi, oj, od, pos):
     """The pass of :func:`_grid_block` from sorted position ``a_from``, writing pairs at ``pos`` of
     the output arrays. It stops before a position whose candidates might not fit; returns (pairs
     written so far, the next position to do: ``p_hi`` when done). The arrays are never replaced
-    here: growing them inside the pair loop made the loop about 2-3× slower."""
+    here: growing them inside the pair loop made the loop about 2-3× slower. A long candidate
+    window (the stopped-vehicle blob, where the bounding coordinates reject nothing) is done by
+    :func:`_window_d`: the same pairs and the same d."""
     ys = Y[:, 0]
     cap = oi.shape[0]
     st0 = np.empty(27, np.int64)      # stencil of the current cell: candidate ranges
     st1 = np.empty(27, np.int64)
     same = np.zeros(27, np.bool_)
+    big = 1
+    for c in range(len(ustart) - 1):
+        big = max(big, ustart[c + 1] - ustart[c])
+    acc = np.empty(big)
     ns = 0
     room = 0                          # candidates of any point of the current cell, at most
     c = _lower(ustart, 0, len(ustart), a_from + 1) - 1      # cell of position a_from
@@ -122,6 +193,21 @@ def _grid_fill(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a
         for q in range(ns):
             e1 = st1[q]
             b0 = a + 1 if same[q] else _lower(ys, st0[q], e1, ya - hi_thr)
+            if e1 - b0 >= _VEC_MIN:
+                b1 = _window_end(ys, b0, e1, ya, hi_thr)
+                if b1 - b0 >= _VEC_MIN and _dense(Y, rad, thr_base, a, b0, b1):
+                    _window_d(P, PT, ref_order, a, b0, b1, acc)
+                    i = order[a]
+                    for t in range(b1 - b0):
+                        b = b0 + t
+                        dd = acc[t]
+                        thr = thr_base + rad[a] + rad[b]
+                        # the scalar loop's tests; d first, it rejects the most here
+                        if dd <= thr and not (abs(ys[b] - ya) > thr or _far(Y, a, b, thr)):
+                            j = order[b]
+                            oi[pos] = min(i, j); oj[pos] = max(i, j); od[pos] = dd
+                            pos += 1
+                    continue
             for b in range(b0, e1):
                 d0 = ys[b] - ya
                 if d0 > hi_thr:
@@ -139,7 +225,7 @@ def _grid_fill(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a
 
 
 @nb.njit(**_opts)
-def _grid_block(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, p_lo, p_hi, cap, ref_order):
+def _grid_block(P, PT, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, p_lo, p_hi, cap, ref_order):
     """Pairs (i < j, d) of the points at sorted positions p_lo..p_hi-1 with the points after them
     in their own cell and in the neighbour cells of higher key, in one pass on one thread (the
     output grows by doubling from ``cap``). Ordered by position, then neighbour cell: any split
@@ -158,7 +244,7 @@ def _grid_block(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, 
     pos = 0
     a = p_lo
     while a < p_hi:
-        pos, a = _grid_fill(P, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a, p_hi, ref_order,
+        pos, a = _grid_fill(P, PT, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a, p_hi, ref_order,
                             oi, oj, od, pos)
         if a < p_hi:      # grow: at least doubled, and room for the next point's candidates
             n2 = max(2 * oi.shape[0], pos + len(order))
@@ -203,6 +289,8 @@ class Grid:
         ukeys, ustart = np.unique(keys[order], return_index=True)
         self.P = P[order]
         self.Y = Y[order]
+        # the same rows transposed, for the vectorised candidate windows
+        self.PT = np.ascontiguousarray(self.P.T)
         self.cells = cells[order]
         self.rad = rad[order]
         self.dims = dims.astype(np.int64)
@@ -220,7 +308,7 @@ class Grid:
     def pairs(self, p_lo: int = 0, p_hi: int | None = None):
         """(i, j, d) of the pairs found from the sorted positions p_lo..p_hi-1, on one thread."""
         p_hi = len(self.order) if p_hi is None else p_hi
-        return _grid_block(self.P, self.Y, self.order, self.ukeys, self.ustart, self.cells, self.dims,
+        return _grid_block(self.P, self.PT, self.Y, self.order, self.ukeys, self.ustart, self.cells, self.dims,
                            self.thr, self.rad, self.radmax, int(p_lo), int(p_hi), 8 * max(p_hi - p_lo, 1),
                            self.reference_distances)
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ._kernels import dist, dist_c, range_sum
+from ._kernels import _block_sum, _small, dist, dist_c, range_sum
 
 _opts = dict(nogil=True, cache=True)
 
@@ -75,6 +75,38 @@ def _gather(U, wU, ss, head, nxt, a, G, g):
             q += 1
         i = nxt[i]
     return G, g, r
+
+
+@nb.njit(**_opts)
+def _rows_of(ss, head, nxt, a):
+    """The number of member rows of cluster a."""
+    r = 0
+    i = head[a]
+    while i >= 0:
+        r += ss[i + 1] - ss[i]
+        i = nxt[i]
+    return r
+
+
+@nb.njit(**_opts)
+def _gather_t(U, wU, ss, head, nxt, a, r, TB, g):
+    """Cluster a's ``r`` member rows (as :func:`_gather` orders them) transposed into TB: row q,
+    coordinate c at c r + q (the layout of :func:`_kernels._block_sum`); weights into g. Both grown
+    if needed. Returns (TB, g)."""
+    if 27 * r > TB.shape[0]:
+        TB = np.empty(max(27 * r, 2 * TB.shape[0]))
+    if r > g.shape[0]:
+        g = np.empty(max(r, 2 * g.shape[0]))
+    q = 0
+    i = head[a]
+    while i >= 0:
+        for x in range(ss[i], ss[i + 1]):
+            for c in range(U.shape[1]):
+                TB[c * r + q] = U[x, c]
+            g[q] = wU[x]
+            q += 1
+        i = nxt[i]
+    return TB, g
 
 
 @nb.njit(**_opts)
@@ -285,13 +317,24 @@ def _upgma(P, w, ei, ej, sval, U, VU, wU, ss, spread, tau, pstart, pcap, plen, p
             if spread:
                 sval[slot] = _brute_sum(U, VU, wU, ss, spread, head, nxt, a, b, acc, T)
             else:
-                # both clusters' member rows gathered contiguous: one vectorised block sum
-                GA, gA, ra = _gather(U, wU, ss, head, nxt, a, GA, gA)
-                GB, gB, rb = _gather(U, wU, ss, head, nxt, b, GB, gB)
+                # both clusters' member rows gathered contiguous, the larger one transposed: one
+                # vectorised block sum with the larger as the inner loop
+                xa = a; xb = b
+                ra = _rows_of(ss, head, nxt, xa)
+                rb = _rows_of(ss, head, nxt, xb)
+                if ra > rb:
+                    xa, xb = xb, xa
+                    ra, rb = rb, ra
+                GA, gA, ra = _gather(U, wU, ss, head, nxt, xa, GA, gA)
                 if rb > acc.shape[0]:
                     acc = np.empty(max(rb, 2 * acc.shape[0]))
                     T = np.empty(27 * acc.shape[0])
-                sval[slot] = range_sum(GA, gA, 0, ra, GB, gB, 0, rb, 0.0, acc, T)
+                if _small(ra, rb):
+                    GB, gB, rb = _gather(U, wU, ss, head, nxt, xb, GB, gB)
+                    sval[slot] = range_sum(GA, gA, 0, ra, GB, gB, 0, rb, 0.0, acc, T)
+                else:
+                    T, gB = _gather_t(U, wU, ss, head, nxt, xb, rb, T, gB)
+                    sval[slot] = _block_sum(GA, gA, 0, ra, T[:27 * rb], 0, gB, 0, rb, 0.0, acc)
             n_res += 1
             res_pairs += size[a] * size[b]
             continue
