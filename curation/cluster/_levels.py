@@ -49,24 +49,63 @@ class LevelsOverBudget(RuntimeError):
     """No level step fits the edge budget (even the smallest step would exceed it by ``_OVER_BUDGET``)."""
 
 
+@nb.njit(inline="always", **_opts)
+def _owns(ss, b, a):
+    """Whether node b's row does the sum of the edge (a, b): b has more member rows (ties: the
+    larger id). The owner's rows are the inner loop."""
+    na = ss[a + 1] - ss[a]
+    nb_ = ss[b + 1] - ss[b]
+    return na < nb_ or (na == nb_ and a < b)
+
+
 @nb.njit(parallel=True, **_opts)
-def _edge_sums(U, TB, w, ss, ei, ej, order, big, out):
-    """out[e] = sum over member rows x of node ei[e], y of node ej[e] of w_x w_y d(x, y); node a holds
-    rows ss[a]:ss[a + 1] of U, and ``TB`` the same rows transposed node by node
-    (:func:`_kernels.transposed_blocks`). The larger node's rows are the inner loop, read from
-    ``TB``. ``order`` (a permutation) spreads the large pairs over the threads; ``big``: the
-    largest node."""
-    E = len(order)
-    chunks = (E + 1023) // 1024
-    for c in nb.prange(chunks):
+def _row_costs(ss, pstart, plen, pn):
+    k = len(ss) - 1
+    cost = np.empty(k)
+    for b in nb.prange(k):
+        c = 0.0
+        for t in range(pstart[b], pstart[b] + plen[b]):
+            a = pn[t]
+            if _owns(ss, b, a):
+                c += (ss[a + 1] - ss[a]) * (ss[b + 1] - ss[b]) + 16.0
+        cost[b] = c
+    return cost
+
+
+@nb.njit(parallel=True, **_opts)
+def _edge_sums(U, TB, w, ss, pstart, plen, pn, ps, cstart, corder, big, out):
+    """out[e] = sum over member rows x of node a, y of node b of w_x w_y d(x, y), for every edge
+    e = (a, b) in the adjacency rows (pstart, plen, pn, ps: :func:`_sparse2.build_rows`); node a
+    holds rows ss[a]:ss[a + 1] of U, and ``TB`` the same rows transposed node by node
+    (:func:`_kernels.transposed_blocks`). Each edge is summed once, by its owner's row
+    (:func:`_owns`), so a node's transposed block is read for all its edges in a row while it is
+    in cache. Nodes cstart[c]:cstart[c + 1] form chunk c; the threads take the chunks in the order
+    ``corder`` (which spreads the costly ones); ``big``: the largest node."""
+    for q in nb.prange(len(corder)):
+        c = corder[q]
         acc = np.empty(big)
-        for q in range(c * 1024, min(E, (c + 1) * 1024)):
-            e = order[q]
-            a = ei[e]
-            b = ej[e]
-            if ss[a + 1] - ss[a] > ss[b + 1] - ss[b]:
-                a, b = b, a
-            out[e] = range_sum_blocks(U, w, ss[a], ss[a + 1], U, TB, w, ss[b], ss[b + 1], 0.0, acc)
+        for b in range(cstart[c], cstart[c + 1]):
+            for t in range(pstart[b], pstart[b] + plen[b]):
+                a = pn[t]
+                if _owns(ss, b, a):
+                    out[ps[t]] = range_sum_blocks(U, w, ss[a], ss[a + 1], U, TB, w, ss[b], ss[b + 1],
+                                                  0.0, acc)
+
+
+def member_sums(U: np.ndarray, w: np.ndarray, ss: np.ndarray, rows, E: int, seed: int = 0) -> np.ndarray:
+    """The exact member-pair sums of the E edges of the adjacency ``rows`` (nodes: row groups
+    ``ss`` of the weighted rows U, w), on all threads; see :func:`_edge_sums`."""
+    pstart, _, plen, pn, ps = rows
+    cost = _row_costs(ss, pstart, plen, pn)
+    nch = max(1, min(len(cost), 64 * nb.get_num_threads()))
+    cum = np.cumsum(cost)
+    cuts = np.searchsorted(cum, cum[-1] * np.arange(1, nch) / nch, side="right") if len(cum) else []
+    cstart = np.concatenate([[0], cuts, [len(cost)]]).astype(np.int64)
+    corder = np.random.default_rng(seed).permutation(nch).astype(np.int64)
+    TB = transposed_blocks(U, ss)
+    out = np.full(E, np.nan)      # a self edge (none in rows) stays NaN: dead
+    _edge_sums(U, TB, w, ss, pstart, plen, pn, ps, cstart, corder, int(np.diff(ss).max()), out)
+    return out
 
 
 def _next_cut(C: np.ndarray, lo: float, tau: float, max_edges: float) -> tuple[float, float]:
@@ -129,18 +168,14 @@ def levels_upgma(U: np.ndarray, w: np.ndarray, tau: float, max_edges: float,
         ei = np.asarray(ii, np.int64)
         ej = np.asarray(jj, np.int64)
         del ii, jj
+        rows = build_rows(ei, ej, k)
         if k == m:
             # nodes are single states: the search's d is the exact one (summed in the reference's order)
             sums = w[ei] * w[ej] * dd
         else:
-            sums = np.empty(len(ei))
-            TB = transposed_blocks(Us, ss)
-            _edge_sums(Us, TB, ws, ss, ei, ej, np.random.default_rng(level).permutation(len(ei)),
-                       int(np.diff(ss).max()), sums)
-            del TB
+            sums = member_sums(Us, ws, ss, rows, len(ei), seed=level)
         del dd
         t2 = time.perf_counter()
-        rows = build_rows(ei, ej, k)
         root, merges, resolved, resolved_pairs = sparse_upgma_members(
             np.ascontiguousarray(C), W, ei, ej, sums, Us, ws, ss, b, rows)
         del rows, sums, Us

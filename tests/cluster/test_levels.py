@@ -102,3 +102,32 @@ def test_incremental_after_levels_equals_full():
     assert rep["rebuilt"]                                 # one component: the whole lake again
     assert st2.exact.all()
     assert same_partition(st2.labels, exact_labels(z, 10.0))
+
+
+def test_member_sums_equal_the_scalar_double_loop():
+    """Each edge's member-pair sum, done by the row of its larger node with that node's rows as the
+    inner (vectorised) loop, equals the plain double loop in that order bit for bit; sizes from 1 to
+    70 rows (both kernels' paths), equal-size ties included, nodes chunked over the threads."""
+    from curation.cluster._kernels import dist
+    from curation.cluster._sparse2 import build_rows
+
+    rng = np.random.default_rng(7)
+    sizes = np.concatenate([np.ones(40, int), rng.integers(2, 9, 40), rng.integers(9, 71, 20), [30, 30, 30]])
+    rng.shuffle(sizes)
+    ss = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    U = rng.normal(0, 3, size=(ss[-1], 27))
+    w = rng.integers(1, 4, ss[-1]).astype(np.float64)
+    k = len(sizes)
+    iu, ju = np.triu_indices(k, 1)
+    keep = rng.random(len(iu)) < 0.3
+    ei, ej = iu[keep].astype(np.int64), ju[keep].astype(np.int64)
+    got = L.member_sums(U, w, ss, build_rows(ei, ej, k), len(ei), seed=3)
+    for e in range(len(ei)):
+        a, b = int(ei[e]), int(ej[e])
+        if sizes[a] > sizes[b] or (sizes[a] == sizes[b] and a > b):
+            a, b = b, a                        # b: the owner, the inner loop
+        s = 0.0
+        for x in range(ss[a], ss[a + 1]):
+            for y in range(ss[b], ss[b + 1]):
+                s += w[x] * w[y] * dist.py_func(U, x, U, y)
+        assert got[e] == s, (e, got[e], s)
