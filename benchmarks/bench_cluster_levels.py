@@ -202,7 +202,7 @@ def main() -> None:
     lines += [
         "## The levels",
         "",
-        "| lake | level | cut | nodes | node pairs | clusters after | plan / pairs+sums / UPGMA (s) |",
+        "| lake | level | cut | nodes | node pairs | clusters after | plan / pairs, rows, sums / UPGMA (s) |",
         "|---|---:|---:|---:|---:|---:|---|",
         *level_rows,
     ]

@@ -72,20 +72,63 @@ def _row_costs(ss, pstart, plen, pn):
     return cost
 
 
+@nb.njit(**_opts)
+def _pieces(cost, pstart, plen, nch):
+    """Cut the rows into pieces (node, first entry, end entry) and the pieces into ``nch`` chunks
+    of about equal cost. A row costlier than a chunk (the blob's node owns all its edges) is split
+    into equal entry ranges, so that no thread is left with it alone."""
+    k = len(cost)
+    tot = 0.0
+    for b in range(k):
+        tot += cost[b]
+    target = max(tot / nch, 1.0)
+    n = 0
+    for b in range(k):
+        n += max(1, min(plen[b], int(np.ceil(cost[b] / target))))
+    pb = np.empty(n, np.int64)
+    p0 = np.empty(n, np.int64)
+    p1 = np.empty(n, np.int64)
+    pc = np.empty(n)
+    q = 0
+    for b in range(k):
+        sp = max(1, min(plen[b], int(np.ceil(cost[b] / target))))
+        for r in range(sp):
+            pb[q] = b
+            p0[q] = pstart[b] + plen[b] * r // sp
+            p1[q] = pstart[b] + plen[b] * (r + 1) // sp
+            pc[q] = cost[b] / sp
+            q += 1
+    cstart = np.empty(nch + 1, np.int64)
+    cstart[0] = 0
+    c = 1
+    run = 0.0
+    for q in range(n):
+        run += pc[q]
+        while c < nch and run >= tot * c / nch:
+            cstart[c] = q + 1
+            c += 1
+    while c <= nch:
+        cstart[c] = n
+        c += 1
+    return pb, p0, p1, cstart
+
+
 @nb.njit(parallel=True, **_opts)
-def _edge_sums(U, TB, w, ss, pstart, plen, pn, ps, cstart, corder, big, out):
+def _edge_sums(U, TB, w, ss, pn, ps, pb, p0, p1, cstart, corder, big, out):
     """out[e] = sum over member rows x of node a, y of node b of w_x w_y d(x, y), for every edge
-    e = (a, b) in the adjacency rows (pstart, plen, pn, ps: :func:`_sparse2.build_rows`); node a
-    holds rows ss[a]:ss[a + 1] of U, and ``TB`` the same rows transposed node by node
+    e = (a, b) in the adjacency rows (pn, ps: :func:`_sparse2.build_rows`); node a holds rows
+    ss[a]:ss[a + 1] of U, and ``TB`` the same rows transposed node by node
     (:func:`_kernels.transposed_blocks`). Each edge is summed once, by its owner's row
     (:func:`_owns`), so a node's transposed block is read for all its edges in a row while it is
-    in cache. Nodes cstart[c]:cstart[c + 1] form chunk c; the threads take the chunks in the order
-    ``corder`` (which spreads the costly ones); ``big``: the largest node."""
+    in cache. The rows come in pieces (node pb, entries p0:p1) and pieces cstart[c]:cstart[c + 1]
+    form chunk c (:func:`_pieces`); the threads take the chunks in the order ``corder`` (which
+    spreads the costly ones); ``big``: the largest node."""
     for q in nb.prange(len(corder)):
         c = corder[q]
         acc = np.empty(big)
-        for b in range(cstart[c], cstart[c + 1]):
-            for t in range(pstart[b], pstart[b] + plen[b]):
+        for r in range(cstart[c], cstart[c + 1]):
+            b = pb[r]
+            for t in range(p0[r], p1[r]):
                 a = pn[t]
                 if _owns(ss, b, a):
                     out[ps[t]] = range_sum_blocks(U, w, ss[a], ss[a + 1], U, TB, w, ss[b], ss[b + 1],
@@ -98,13 +141,11 @@ def member_sums(U: np.ndarray, w: np.ndarray, ss: np.ndarray, rows, E: int, seed
     pstart, _, plen, pn, ps = rows
     cost = _row_costs(ss, pstart, plen, pn)
     nch = max(1, min(len(cost), 64 * nb.get_num_threads()))
-    cum = np.cumsum(cost)
-    cuts = np.searchsorted(cum, cum[-1] * np.arange(1, nch) / nch, side="right") if len(cum) else []
-    cstart = np.concatenate([[0], cuts, [len(cost)]]).astype(np.int64)
+    pb, p0, p1, cstart = _pieces(cost, pstart, plen, nch)
     corder = np.random.default_rng(seed).permutation(nch).astype(np.int64)
     TB = transposed_blocks(U, ss)
     out = np.full(E, np.nan)      # a self edge (none in rows) stays NaN: dead
-    _edge_sums(U, TB, w, ss, pstart, plen, pn, ps, cstart, corder, int(np.diff(ss).max()), out)
+    _edge_sums(U, TB, w, ss, pn, ps, pb, p0, p1, cstart, corder, int(np.diff(ss).max()), out)
     return out
 
 
