@@ -5,11 +5,11 @@ exact mode where that still fits, and what the scale mode (the job's path before
 
 Lakes: `generate_states(n, 11)` for each --sizes, and the demo lake (`curation demo`'s default
 simulated lake, its trajectory-states). Each run is its own process (peak RSS is per process):
-- job: `ClusterConfig()`, what `curation cluster` runs (exact by levels between 8e7 and 2e9
+- job: `ClusterConfig()`, what `curation cluster` runs (exact by levels between 2e7 and 2e9
   estimated exact tau-pairs);
 - exact mode: `ClusterConfig(exact_max_edges=1e12)`, every tau-pair held (about 45 bytes each),
   only where the estimate says it fits --exact-memory-gb;
-- scale mode: `ClusterConfig(levels_max_pairs=0)`, the job's path above 8e7 pairs before levels.
+- scale mode: `ClusterConfig(levels_max_pairs=0)`, the job's path above exact mode's pairs before levels.
 With --forced-sizes, lakes above levels_max_pairs, where the job approximates: the job (scale mode)
 against levels forced on (`ClusterConfig(levels_max_pairs=1e12)`), i.e. against exact UPGMA.
 """
@@ -86,8 +86,15 @@ def one(name: str, mode: str) -> None:
                sparse_edges=rep.get("sparse_edges"), points=rep.get("points"), snap=rep.get("snap_radius", 0) / 10.0,
                levels=[dict(cut=lv["cut"], nodes=lv["nodes"], edges=lv["edges"], clusters=lv["clusters"],
                             seconds=lv["seconds"]) for lv in rep.get("levels", [])],
-               exact_states=int(r.exact.sum()))
+               exact_states=int(r.exact.sum()), commit=commit(), date=dt.date.today().isoformat())
     (CACHE / f"{name}.{mode}.json").write_text(json.dumps(out))
+
+
+def _run(name: str, mode: str, env: dict, cached: bool) -> None:
+    if cached and (CACHE / f"{name}.{mode}.json").exists() and (CACHE / f"{name}.{mode}.labels.npy").exists():
+        print(f"{name} {mode}: cached result", flush=True)
+        return
+    subprocess.run([sys.executable, __file__, "--one", name, mode], check=True, env=env)
 
 
 def _level_rows(res: dict, what: str) -> list[str]:
@@ -108,6 +115,8 @@ def main() -> None:
     ap.add_argument("--exact-memory-gb", type=float, default=14.0,
                     help="run exact mode only where 45 bytes x the estimated tau-pairs fit this")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--cached", action="store_true",
+                    help=f"reuse a run's result where {CACHE}/LAKE.MODE.json exists (from an earlier run of the same code)")
     ap.add_argument("--one", nargs=2, metavar=("LAKE", "MODE"), help=argparse.SUPPRESS)
     a = ap.parse_args()
     if a.one:
@@ -122,7 +131,7 @@ def main() -> None:
     for name in forced:
         _states(name)
         for mode in ("job", "levels"):
-            subprocess.run([sys.executable, __file__, "--one", name, mode], check=True, env=env)
+            _run(name, mode, env, a.cached)
             results[(name, mode)] = json.loads((CACHE / f"{name}.{mode}.json").read_text())
             print(name, mode, {k: v for k, v in results[(name, mode)].items() if k != "levels"}, flush=True)
     for name in names:
@@ -132,9 +141,12 @@ def main() -> None:
                 est = results[(name, "job")]["estimate"] or 0.0
                 if 45 * est > a.exact_memory_gb * 1e9:
                     continue
-            subprocess.run([sys.executable, __file__, "--one", name, mode], check=True, env=env)
+            _run(name, mode, env, a.cached)
             results[(name, mode)] = json.loads((CACHE / f"{name}.{mode}.json").read_text())
             print(name, mode, {k: v for k, v in results[(name, mode)].items() if k != "levels"}, flush=True)
+    here = commit()
+    earlier = sorted(f"{n} {m} ({r.get('commit', 'commit not recorded')}, {r.get('date', 'date not recorded')})"
+                     for (n, m), r in results.items() if r.get("commit") != here)
     rows, level_rows, forced_rows = [], [], []
     for name in forced:
         job, lv = results[(name, "job")], results[(name, "levels")]
@@ -165,7 +177,8 @@ def main() -> None:
         level_rows += _level_rows(job, what)
     cmd = (f"PYTHONPATH=. python benchmarks/bench_cluster_levels.py --sizes {' '.join(map(str, a.sizes))}"
            f"{'' if a.demo else ' --no-demo'}"
-           f"{' --forced-sizes ' + ' '.join(map(str, a.forced_sizes)) if a.forced_sizes else ''}")
+           f"{' --forced-sizes ' + ' '.join(map(str, a.forced_sizes)) if a.forced_sizes else ''}"
+           f"{' --cached' if a.cached else ''}")
     lines = [
         "# Exact UPGMA by levels, where exact mode's memory runs out",
         "",
@@ -174,7 +187,8 @@ def main() -> None:
         f"- date: {dt.date.today().isoformat()}, commit {commit()}; machine: {machine()}",
         "- every run is its own process after a JIT warm-up; seconds are the `cluster()` call, RSS the process peak; "
         "τ = 10; one run each (the host is shared: compare within a row)",
-        "- *job*: `ClusterConfig()`: exact by levels while the estimated exact τ-pairs are between 8·10⁷ and 2·10⁹ "
+        *([f"- reused from earlier runs (`--cached`): {', '.join(earlier)}"] if earlier else []),
+        "- *job*: `ClusterConfig()`: exact by levels while the estimated exact τ-pairs are between 2·10⁷ and 2·10⁹ "
         "(decision 0003, step 1b), at most about 2·10⁷ node pairs per level; "
         "*exact mode*: `ClusterConfig(exact_max_edges=1e12)`, every τ-pair held; "
         "*scale mode*: `ClusterConfig(levels_max_pairs=0)`, what the job ran on these lakes before levels, "

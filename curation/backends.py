@@ -9,6 +9,7 @@ fixed order.
 
 from __future__ import annotations
 
+import copy
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -41,6 +42,39 @@ def ray_workers() -> int:
     return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
 
+def writable(x: Any) -> Any:
+    """``x`` with every read-only NumPy array in it (itself, in a tuple / list / dict, or an
+    attribute of an object) replaced by a writable copy; ``x`` itself where there is none.
+
+    Ray hands a task its large arrays as read-only views of the object store, and numba compiles
+    a kernel again for read-only arguments (a distinct type): on a cold cache every worker would
+    compile each kernel anew (about 75 s of the cluster kernels on this machine) instead of loading
+    what the driver compiled and cached."""
+    import numpy as np
+
+    if isinstance(x, np.ndarray):
+        return x if x.flags.writeable else x.copy()
+    if isinstance(x, (tuple, list)):
+        out = [writable(v) for v in x]
+        return x if all(a is b for a, b in zip(out, x)) else type(x)(out)
+    if isinstance(x, dict):
+        out = {k: writable(v) for k, v in x.items()}
+        return x if all(out[k] is v for k, v in x.items()) else out
+    d = getattr(x, "__dict__", None)
+    if d:
+        new = {k: writable(v) for k, v in d.items()}
+        if any(new[k] is not v for k, v in d.items()):
+            y = copy.copy(x)
+            y.__dict__.update(new)
+            return y
+    return x
+
+
+def _task(fn: Callable[..., T], piece: Any, **shared: Any) -> T:
+    """A Ray task: ``fn(piece, **shared)`` on writable copies of what Ray gave read-only."""
+    return fn(writable(piece), **{k: writable(v) for k, v in shared.items()})
+
+
 def map_pieces(fn: Callable[..., T], pieces: Sequence[Any], shared: dict[str, Any], backend: str,
                on_done: Callable[[int], None] | None = None) -> list[T]:
     """``[fn(piece, **shared) for piece in pieces]``, run in parallel on ``backend``, in order."""
@@ -48,9 +82,9 @@ def map_pieces(fn: Callable[..., T], pieces: Sequence[Any], shared: dict[str, An
         import ray
 
         ray_workers()
-        remote = ray.remote(fn)
+        remote = ray.remote(_task)
         refs = {k: ray.put(v) for k, v in shared.items()}
-        futures = [remote.remote(p, **refs) for p in pieces]
+        futures = [remote.remote(fn, p, **refs) for p in pieces]
         out = []
         for i, f in enumerate(futures):
             out.append(ray.get(f))

@@ -41,8 +41,11 @@ _opts = dict(nogil=True, cache=True)
 # exceed the budget before the run gives up (the engine falls back to its scale mode)
 _MIN_STEP = 1.05
 _OVER_BUDGET = 3.0
-# the first level's cut is looked for between this share of tau and tau
+# the first level's cut is looked for between this share of tau and tau, and, when the states are
+# packed so tight that even this cut holds too many pairs (a stopped vehicle logged with millimetre
+# noise), between _FLOOR x tau and it
 _FIRST = 0.01
+_FLOOR = 1e-9
 
 
 class LevelsOverBudget(RuntimeError):
@@ -149,20 +152,33 @@ def member_sums(U: np.ndarray, w: np.ndarray, ss: np.ndarray, rows, E: int, seed
     return out
 
 
-def _next_cut(C: np.ndarray, lo: float, tau: float, max_edges: float) -> tuple[float, float]:
-    """The largest cut in (lo, tau] (log bisection, 6 steps) whose estimated edge count fits; else the
-    smallest step. Returns (b, estimated edges at b)."""
-    est = estimate_edges(C, tau)
-    if est <= max_edges:
-        return tau, est
-    ok, ok_est, hi = lo, None, tau
-    for _ in range(6):
+def _bisect(C: np.ndarray, lo: float, hi: float, max_edges: float, steps: int) -> tuple[float, Optional[float]]:
+    """The largest cut in (lo, hi) on a log grid of 2^steps that fits, by bisection (lo if none)."""
+    ok, ok_est = lo, None
+    for _ in range(steps):
         mid = float(np.sqrt(ok * hi))
         e = estimate_edges(C, mid)
         if e <= max_edges:
             ok, ok_est = mid, e
         else:
             hi = mid
+    return ok, ok_est
+
+
+def _next_cut(C: np.ndarray, lo: float, tau: float, max_edges: float,
+              first: bool = False) -> tuple[float, float]:
+    """The largest cut in (lo, tau] (log bisection, 6 steps) whose estimated edge count fits; else the
+    smallest step. On the first level, when even lo holds too many pairs, the cut is looked for
+    below lo, down to _FLOOR x tau (12 steps). Returns (b, estimated edges at b)."""
+    est = estimate_edges(C, tau)
+    if est <= max_edges:
+        return tau, est
+    if first and estimate_edges(C, lo) > max_edges:
+        floor = _FLOOR * tau
+        ok, ok_est = _bisect(C, floor, lo, max_edges, 12)
+        lo = floor
+    else:
+        ok, ok_est = _bisect(C, lo, tau, max_edges, 6)
     if ok_est is not None and ok > lo:
         return ok, ok_est
     b = min(tau, lo * _MIN_STEP)
@@ -203,7 +219,7 @@ def levels_upgma(U: np.ndarray, w: np.ndarray, tau: float, max_edges: float,
             ws = np.ascontiguousarray(w[order])
             W, C = K.weighted_centroids(lab, k, w, U)
         ss = np.searchsorted(lab[order], np.arange(k + 1)).astype(np.int64)
-        b, est = _next_cut(C, lo, tau, max_edges)
+        b, est = _next_cut(C, lo, tau, max_edges, first=level == 1)
         t1 = time.perf_counter()
         ii, jj, dd = radius_pairs_d(C, b)
         ei = np.asarray(ii, np.int64)

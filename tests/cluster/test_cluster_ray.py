@@ -60,3 +60,39 @@ def test_cluster_stage_ray_equals_local(sim_lake: Path, tmp_path: Path, ray_runt
     ca = ca.drop_columns([c for c in drop if c in ca.column_names])
     cb = cb.drop_columns([c for c in drop if c in cb.column_names])
     assert ca.equals(cb)
+
+
+
+def test_ray_tasks_get_writable_arrays(ray_runtime: None) -> None:
+    """Ray hands tasks read-only views of its object store; numba would compile every kernel again
+    for read-only arguments in every worker, so the tasks get writable copies."""
+    from types import SimpleNamespace
+
+    from curation.backends import map_pieces
+
+    def flags(piece, holder):      # defined here: Ray ships it by value
+        return piece[0].flags.writeable, holder.a.flags.writeable, float(piece[0].sum() + holder.a.sum())
+
+    big = np.arange(200_000, dtype=np.float64)            # large enough for Ray's object store
+    out = map_pieces(flags, [(big, 1), (big[:10], 2)], {"holder": SimpleNamespace(a=big)}, "ray")
+    assert out == [(True, True, 2 * big.sum()), (True, True, big[:10].sum() + big.sum())]
+
+
+def test_writable_copies_only_what_is_read_only() -> None:
+    from types import SimpleNamespace
+
+    from curation.backends import writable
+
+    ro = np.arange(5.0)
+    ro.setflags(write=False)
+    rw = np.arange(3)
+    assert writable(rw) is rw
+    assert writable(ro).flags.writeable and writable(ro) is not ro
+    t = writable((ro, rw, "x"))
+    assert t[0].flags.writeable and t[1] is rw and t[2] == "x"
+    h = SimpleNamespace(a=ro, name="h")
+    h2 = writable(h)
+    assert h2 is not h and h2.a.flags.writeable and h2.name == "h" and not h.a.flags.writeable
+    plain = SimpleNamespace(a=rw)
+    assert writable(plain) is plain
+    assert writable({"k": ro})["k"].flags.writeable

@@ -26,10 +26,14 @@ CASES = [
     ("weighted", 2500, 3, 10.0, 1e4),
     ("blobs", 2000, 4, 10.0, 5e3),
     ("duplicates", 3000, 5, 10.0, 1e4),
+    ("stopped, 1 mm noise", 3000, 6, 10.0, 2e4),
+    ("stopped, 1 µm noise", 3000, 7, 10.0, 2e4),
 ]
 
 
 def _case(what, n, seed):
+    if what.startswith("stopped"):      # the stopped vehicles' states packed far below 0.01 tau
+        return generate_states(n, seed=seed, noise=1e-3 if "mm" in what else 1e-6)
     if what == "generated":
         return generate_states(n, seed=seed)
     if what == "weighted":
@@ -54,6 +58,13 @@ def test_levels_equal_scipy(what, n, seed, tau, budget):
     assert cuts == sorted(cuts) and len(set(cuts)) == len(cuts)
     # a level holds about the budget (its count is estimated from a row sample), never the tau-pairs
     assert rep["peak_edges"] <= L._OVER_BUDGET * budget
+
+
+def test_first_level_goes_below_the_usual_start_for_tight_stopped_states():
+    z = generate_states(3000, seed=6, noise=1e-3)
+    lab, rep = _levels(z, 10.0, 2e4)
+    assert rep["levels"][0]["cut"] < L._FIRST * 10.0
+    assert same_partition(lab, exact_labels(z, 10.0))
 
 
 def test_levels_hold_far_fewer_pairs_than_exact_mode():
