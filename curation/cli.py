@@ -144,7 +144,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--k-v", type=float, default=None, help="weight of |Δ speed| (default 1/40)")
     s.add_argument("--k-h", type=float, default=None, help="weight of |Δ heading rate| (default 1)")
     s.add_argument("--exact-max-pairs", type=float, default=None, metavar="N",
-                   help="stay exact while the lake has at most N tau-pairs (about 45 bytes each; default 8e7, "
+                   help="stay exact while the lake has at most N tau-pairs (about 45 bytes each; default 2e7, "
                         "0 = exact only up to 50,000 states)")
     s.add_argument("--levels-max-pairs", type=float, default=None, metavar="N",
                    help="above --exact-max-pairs, stay exact by levels (memory bounded by --scale-max-pairs) while "

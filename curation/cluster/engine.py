@@ -55,11 +55,11 @@ class ClusterConfig:
     # scale_snap_fraction * tau, pure-noise groups are merged (noise_sigma) and the density
     # control below applies. Measured cost in accuracy: docs/benchmarks/clustering.md.
     scale_above: int = 50000
-    # above scale_above states the run still stays exact when the estimated number of exact
-    # tau-pairs between the unique states is at most this: about 45 bytes and 0.2 us per pair
-    # (a 90k-state simulated lake: 75.4M pairs, 4.2 GB peak, 18.6 s). 0 = scale mode above
-    # scale_above.
-    exact_max_edges: float = 80e6
+    # above scale_above states the run still holds every exact tau-pair (exact mode) when the
+    # estimated number between the unique states is at most this (about 45 bytes each); above it,
+    # levels (below), which hold about max_edges node pairs and were 1.5-3.1x faster from 2.6e7
+    # pairs (docs/decisions/0003, step 1b). 0 = scale mode above scale_above.
+    exact_max_edges: float = 20e6
     scale_snap_fraction: float = 0.03
     # above exact_max_edges the run stays exact, by levels (curation/cluster/_levels.py), while the
     # estimated exact tau-pairs are at most this: its memory is bounded by max_edges node pairs

@@ -26,7 +26,7 @@ class ClusterSection:
     # 0 = exact only up to 50,000 states); above that, exact by levels while it has at most
     # levels_max_pairs (time grows with them; 0 = never), holding about scale_max_pairs node
     # pairs per level; beyond, scale mode, coarsened to about scale_max_pairs
-    exact_max_pairs: float = 80e6
+    exact_max_pairs: float = 20e6
     levels_max_pairs: float = 2e9
     scale_max_pairs: float = 20e6
 
