@@ -1,7 +1,7 @@
 -- name: state_labels
 -- question: which states are labeled, and which are novel relative to the labels as they are now?
 -- grain: one row per trajectory-state
--- inputs: trajectory_states, labels
+-- inputs: tagged_states, labels
 -- parameters: none
 -- The other analyst views build on this one, so the SPEC §5 rule lives in one place: a clustered
 -- state is novel when no member of its cluster is labeled (for a singleton: when it is not labeled
@@ -12,7 +12,7 @@ WITH labeled AS (
     SELECT
         t.state_id, t.date, t.vehicle_id, t.cluster_id, t.is_singleton, t.novelty,
         l.state_id IS NOT NULL AS labeled
-    FROM trajectory_states AS t
+    FROM tagged_states AS t
     LEFT JOIN labeled AS l USING (state_id)
 )
 SELECT
