@@ -143,17 +143,18 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--k-a", type=float, default=None, help="weight of |Δ acceleration| (default 1/20)")
     s.add_argument("--k-v", type=float, default=None, help="weight of |Δ speed| (default 1/40)")
     s.add_argument("--k-h", type=float, default=None, help="weight of |Δ heading rate| (default 1)")
+    s.add_argument("--exact-max-states", type=int, default=None, metavar="N",
+                   help="the clustering summary stays exact (one micro-cluster per distinct state) up to N distinct "
+                        "states (default 50000) ...")
     s.add_argument("--exact-max-pairs", type=float, default=None, metavar="N",
-                   help="stay exact while the lake has at most N tau-pairs (about 45 bytes each; default 2e7, "
-                        "0 = exact only up to 50,000 states)")
-    s.add_argument("--levels-max-pairs", type=float, default=None, metavar="N",
-                   help="above --exact-max-pairs, stay exact by levels (memory bounded by --scale-max-pairs) while "
-                        "the lake has at most N tau-pairs (default 2e9; time grows with N; 0 = never)")
-    s.add_argument("--scale-max-pairs", type=float, default=None, metavar="N",
-                   help="pairs held at once: per exact level, and in scale mode the micro-clusters are coarsened "
-                        "until about N tau-pairs remain (default 2e7)")
+                   help="... or beyond while their tau-pairs are at most N (about 45 bytes each; default 2e7)")
+    s.add_argument("--resolution", type=float, default=None, metavar="SHARE",
+                   help="beyond that, micro-clusters of d-radius SHARE * tau (default 0.1)")
+    s.add_argument("--max-pairs", type=float, default=None, metavar="N",
+                   help="pairs one run's average linkage holds; above, it groups micro-clusters once more (default 8e7)")
     s.add_argument("--backend", choices=["local", "ray"], default="local",
-                   help="run the shards in this process (local) or as Ray tasks (ray; RAY_ADDRESS selects the cluster)")
+                   help="absorb the new states and run the linkage's components in this process (local) or as Ray "
+                        "tasks (ray; RAY_ADDRESS selects the cluster)")
     s.set_defaults(handler=cmd_cluster)
 
     s = sub.add_parser("tag", parents=[common], help="recompute the novelty tags (after labels changed)")
@@ -350,62 +351,38 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
         if getattr(weights, name) < 0:
             raise _usage(f"--{name.replace('_', '-')} must be >= 0, got {getattr(weights, name)}")
     from curation.backends import check_backend
-    from curation.cluster import ClusterConfig
+    from curation.cluster import StreamConfig
+    from curation.errors import ConfigError
 
-    d = ClusterConfig()
-    exact_pairs = d.exact_max_edges if args.exact_max_pairs is None else args.exact_max_pairs
-    scale_pairs = d.max_edges if args.scale_max_pairs is None else args.scale_max_pairs
-    levels_pairs = d.levels_max_pairs if args.levels_max_pairs is None else args.levels_max_pairs
-    if not math.isfinite(exact_pairs) or exact_pairs < 0:
-        raise _usage(f"--exact-max-pairs must be a number >= 0, got {exact_pairs}")
-    if not math.isfinite(levels_pairs) or levels_pairs < 0:
-        raise _usage(f"--levels-max-pairs must be a number >= 0, got {levels_pairs}")
-    if not math.isfinite(scale_pairs) or scale_pairs <= 0:
-        raise _usage(f"--scale-max-pairs must be a positive number, got {scale_pairs}")
-    cfg = ClusterConfig(exact_max_edges=exact_pairs, max_edges=scale_pairs, levels_max_pairs=levels_pairs)
+    given = {k: getattr(args, k) for k in ("exact_max_states", "exact_max_pairs", "resolution", "max_pairs")
+             if getattr(args, k) is not None}
+    if args.tau is not None:
+        given["tau"] = args.tau
+    try:
+        cfg = StreamConfig(**given)
+    except ConfigError as e:
+        raise _usage(str(e)) from None
     backend = check_backend(args.backend)
     with rich_progress(not args.quiet) as progress:
-        s = run_cluster(args.lake, tau=args.tau, weights=weights, full=args.full, config=cfg, progress=progress,
+        s = run_cluster(args.lake, weights=weights, full=args.full, config=cfg, progress=progress,
                         backend=backend)
     c = s.counts
     if s.mode == "nothing_new":
         _say(args, f"nothing new: all {c['states']:,} states are already clustered ({c['clusters']:,} clusters)")
     else:
-        _say(args, f"{s.mode} clustering ({s.reason}): {c['states']:,} states -> {c['clusters']:,} clusters, "
-                   f"{c['singletons']:,} singletons, largest {c['largest_cluster']:,}; "
-                   f"{c['reclustered_states']:,} states re-clustered in {s.timings['total_s']:.1f} s")
-        _say(args, f"exact: {c['exact_states']:,} of {c['states']:,} states are in clusters guaranteed equal "
-                   f"to exact UPGMA; ids kept: {c['ids_kept']:,}")
-        for line in (levels_line(c.get("engine") or {}), scale_mode_line(c.get("engine") or {})):
-            if line:
-                _say(args, line)
+        _say(args, f"{s.mode} ({s.reason}): {c['new_states']:,} new states; {c['states']:,} states in "
+                   f"{c['micro_clusters']:,} micro-clusters -> {c['clusters']:,} clusters, {c['singletons']:,} "
+                   f"singletons, largest {c['largest_cluster']:,}, in {s.timings['total_s']:.1f} s")
+        _say(args, resolution_line(c))
     return s.to_dict()
 
 
-def levels_line(engine: dict[str, Any]) -> str | None:
-    """How an exact-by-levels run went, from the engine's report (None for the other modes)."""
-    rep = engine.get("recluster_report") or engine
-    if rep.get("mode") != "levels":
-        return None
-    tau = float(rep.get("tau") or 0.0)
-    cuts = ", ".join(f"{lv['cut'] / tau:.3g}" for lv in rep.get("levels", [])) if tau > 0 else ""
-    return (f"exact by levels ({rep.get('n', 0):,} states, about {rep.get('exact_pairs_estimate', 0):.3g} τ-pairs): "
-            f"cuts at {cuts} τ, at most {rep.get('edges', 0):,} node pairs held at once")
-
-
-def scale_mode_line(engine: dict[str, Any]) -> str | None:
-    """How approximate a clustering run was, from the engine's report (None if nothing was approximated)."""
-    rep = engine.get("recluster_report") or engine
-    if not rep.get("scale_mode"):
-        return None
-    tau = float(rep.get("tau") or 0.0)
-    radius = float(rep.get("snap_radius") or 0.0)
-    share = f"{radius / tau:.3f} τ" if tau > 0 else f"{radius:g}"
-    noise = "pure-noise groups merged too (the edge budget needed them)" if rep.get("noise_groups") \
-        else "no noise groups needed"
-    return (f"approximate: scale mode ({rep.get('n', 0):,} states): micro-clusters of d-radius ≤ {share}, "
-            f"{rep.get('points', 0):,} weighted points, {rep.get('sparse_edges', 0):,} τ-edges; {noise}. "
-            f"Measured agreement with exact UPGMA: docs/benchmarks/clustering.md")
+def resolution_line(c: dict[str, Any]) -> str:
+    """How exact a clustering run was, from its counts."""
+    if c.get("exact"):
+        return "exact: average linkage over one micro-cluster per distinct state is exact UPGMA"
+    return (f"approximate: {c.get('resolution')}; measured agreement with exact UPGMA: "
+            "docs/benchmarks/streaming.md")
 
 
 def cmd_tag(args: argparse.Namespace) -> dict[str, Any]:
@@ -415,7 +392,8 @@ def cmd_tag(args: argparse.Namespace) -> dict[str, Any]:
     c = s.counts
     _say(args, f"tagged {c['states']:,} states: {c['novel_states']:,} novel ({c['novel_clusters']:,} novel clusters, "
                f"{c['novel_singletons']:,} novel singletons), {c['familiar_clusters']:,} familiar clusters, "
-               f"{c['labeled_states']:,} labeled; {c['dates_rewritten']} date partition(s) rewritten "
+               f"{c['labeled_states']:,} labeled; {c['micro_clusters']:,} micro-clusters "
+               f"{'rewritten' if c['rewritten'] else 'unchanged'} "
                f"in {s.timings['total_s']:.1f} s")
     return s.to_dict()
 
@@ -439,7 +417,7 @@ def _retag(args: argparse.Namespace, out: dict[str, Any]) -> dict[str, Any]:
 
     t = run_tag(args.lake)
     _say(args, f"tags updated: {t.counts['novel_states']:,} novel states, {t.counts['familiar_clusters']:,} "
-               f"familiar clusters ({t.counts['dates_rewritten']} date partition(s) rewritten)")
+               f"familiar clusters")
     return out | {"tag": t.to_dict()}
 
 

@@ -12,7 +12,7 @@ import signal
 
 POINTS = (
     "states.committed",  # trajectory_states committed; quarantine and the run record not yet
-    "cluster.tags_committed",  # cluster tags committed; the clusters table and run record not yet
+    "cluster.summary_committed",  # micro_clusters and clusters committed; assignments and the run record not yet
     "nightly.before_select",  # states and clusters done; the night's selection not yet made
     "select.committed",  # manifest and selections written; the run record not yet
 )

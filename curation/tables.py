@@ -24,18 +24,6 @@ TRAJECTORY_STATES = pa.schema(
         pa.field("past_xy", pa.list_(XY)),  # (4, 2) at -2 … -0.5 s, vehicle frame
         pa.field("extra", pa.string()),  # JSON of the log's extra columns at the keyframe
         pa.field("states_run_id", pa.string()),  # run that built the state
-        # tag columns (SPEC §5), NULL until the clustering/tagging stages have run
-        pa.field("cluster_id", pa.int64()),
-        pa.field("cluster_size", pa.int64()),
-        pa.field("is_singleton", pa.bool_()),
-        pa.field("is_novel", pa.bool_()),
-        pa.field("novelty", pa.float64()),
-        pa.field("typicality", pa.float64()),
-        pa.field("tag_run_id", pa.string()),
-        # clustering bookkeeping: whether the state's flat cluster is guaranteed equal to exact
-        # UPGMA over the whole lake, and its (conservative) tau-component
-        pa.field("cluster_exact", pa.bool_()),
-        pa.field("cluster_component", pa.int64()),
     ]
 )
 
@@ -59,6 +47,39 @@ CLUSTERS = pa.schema(
         pa.field("last_seen_at", pa.timestamp("us", tz="UTC")),
         pa.field("first_date", pa.date32()),  # earliest drive-log date among the members
         pa.field("last_date", pa.date32()),
+    ]
+)
+
+#: where every trajectory-state sits in the clustering summary (companion of ``trajectory_states``,
+#: joined by ``state_id``; appended once per state, so a night never rewrites history)
+ASSIGNMENTS = pa.schema(
+    [
+        pa.field("state_id", pa.string(), nullable=False),
+        pa.field("date", pa.date32(), nullable=False),  # the state's drive-log partition
+        pa.field("micro_id", pa.int64(), nullable=False),  # row of ``micro_clusters``
+        pa.field("states_run_id", pa.string()),  # the states run that built the state (detects rebuilt dates)
+        pa.field("run_id", pa.string(), nullable=False),  # the cluster run that placed it
+    ]
+)
+
+#: the clustering summary (BIRCH / CluStream clustering features): one row per micro-cluster,
+#: rewritten by every cluster run; its size follows the diversity of driving, not the lake
+MICRO_CLUSTERS = pa.schema(
+    [
+        pa.field("micro_id", pa.int64(), nullable=False),  # stable, dense 0..M-1
+        pa.field("cluster_id", pa.int64(), nullable=False),  # the flat UPGMA cluster it belongs to
+        pa.field("weight", pa.int64(), nullable=False),  # states it holds
+        pa.field("linear", pa.list_(pa.float64())),  # (27,) sum of the members' state vectors
+        pa.field("square", pa.list_(pa.float64())),  # (15,) sums of squares (x²+y² per point, scalars²)
+        pa.field("radius_max", pa.float64()),  # bound of any member's d to the centroid (m)
+        pa.field("n_labeled", pa.int64()),  # labeled members as of the run
+        pa.field("novelty", pa.float64()),  # SPEC §5 novelty of its members (at the centroid)
+        pa.field("typicality", pa.float64()),
+        pa.field("representative_state_id", pa.string()),
+        pa.field("first_date", pa.date32()),
+        pa.field("last_date", pa.date32()),
+        pa.field("created_run", pa.string()),
+        pa.field("updated_run", pa.string()),
     ]
 )
 
@@ -145,6 +166,8 @@ SCHEMAS: dict[str, pa.Schema] = {
     "quarantine": QUARANTINE,
     "runs": RUNS,
     "clusters": CLUSTERS,
+    "micro_clusters": MICRO_CLUSTERS,
+    "assignments": ASSIGNMENTS,
     "labels": LABELS,
     "selections": SELECTIONS,
     "metrics": METRICS,
@@ -152,4 +175,5 @@ SCHEMAS: dict[str, pa.Schema] = {
 
 PARTITION_BY: dict[str, list[str]] = {
     "trajectory_states": ["date"],
+    "assignments": ["date"],
 }

@@ -1,9 +1,16 @@
 """Every trajectory-state with its tags: the one way stages and reports read tags.
 
-Tags (SPEC §5, §7: ``cluster_id``, ``cluster_size``, ``is_singleton``, ``is_novel``, ``novelty``,
-``typicality`` …) are a property of the lake's clustering, not of a state's row. Readers go
-through :func:`tagged_states` (Python) or the ``tagged_states`` view (``curation sql``), so where
-the tags are stored is the clustering stage's business alone.
+Tags (SPEC §5, §7) are a property of the lake's clustering, not of a state's row, so they are not
+stored in ``trajectory_states``: the clustering stage keeps, per state, its micro-cluster
+(``assignments``), per micro-cluster its cluster, novelty and typicality (``micro_clusters``), and
+per cluster its size and labeled members (``clusters``). A night appends the new states'
+assignments and rewrites the two small tables; history is never rewritten. Readers go through
+:func:`tagged_states` (Python) or the ``tagged_states`` view (``curation sql``).
+
+Tag columns: ``cluster_id``, ``cluster_size``, ``is_singleton``, ``is_novel`` (its cluster has no
+labeled member, SPEC §5), ``novelty``, ``typicality``, ``micro_id``, ``cluster_exact`` and
+``tag_run_id`` (the clustering run the tags are from). They are NULL for states the clustering has
+not placed yet.
 """
 
 from __future__ import annotations
@@ -11,14 +18,77 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 
 from curation.lake import Lake
+from curation.tables import TRAJECTORY_STATES
+
+TAG_COLUMNS = ("cluster_id", "cluster_size", "is_singleton", "is_novel", "novelty", "typicality", "micro_id",
+               "cluster_exact", "tag_run_id")
+_TYPES = {"cluster_id": pa.int64(), "cluster_size": pa.int64(), "is_singleton": pa.bool_(), "is_novel": pa.bool_(),
+          "novelty": pa.float64(), "typicality": pa.float64(), "micro_id": pa.int64(), "cluster_exact": pa.bool_(),
+          "tag_run_id": pa.string()}
+
+
+def micro_tags(lake: Lake) -> pa.Table:
+    """One row per micro-cluster with the tags its states get (columns of :data:`TAG_COLUMNS`)."""
+    mc = lake.read("micro_clusters", columns=["micro_id", "cluster_id", "novelty", "typicality", "updated_run"])
+    cl = lake.read("clusters", columns=["cluster_id", "active", "size", "n_labeled", "exact"])
+    cl = cl.filter(cl.column("active"))
+    cid = mc.column("cluster_id").to_numpy()
+    ids = cl.column("cluster_id").to_numpy()
+    order = np.argsort(ids)
+    pos = order[np.searchsorted(ids, cid, sorter=order)] if len(ids) else np.zeros(len(cid), np.int64)
+    size = cl.column("size").to_numpy()[pos] if len(ids) else np.zeros(0, np.int64)
+    n_lab = np.asarray(pc.fill_null(cl.column("n_labeled"), 0).to_numpy(), np.int64)[pos] if len(ids) else size
+    exact = np.asarray(cl.column("exact").to_numpy(zero_copy_only=False), bool)[pos] if len(ids) else size > 0
+    return pa.table({
+        "micro_id": mc.column("micro_id"), "cluster_id": mc.column("cluster_id"),
+        "cluster_size": pa.array(size, pa.int64()), "is_singleton": pa.array(size == 1),
+        "is_novel": pa.array(n_lab == 0), "novelty": mc.column("novelty"), "typicality": mc.column("typicality"),
+        "cluster_exact": pa.array(exact), "tag_run_id": mc.column("updated_run"),
+    })
 
 
 def tagged_states(lake: Lake | str, columns: Sequence[str] | None = None, filters: Any = None) -> pa.Table:
-    """The trajectory-states with their tag columns (all columns, or ``columns``).
-
-    ``filters`` is a pyarrow expression over the state columns (e.g. a date filter)."""
+    """The trajectory-states with their tag columns (all columns, or ``columns``, which may name
+    state columns and tag columns). ``filters`` is a pyarrow expression over the state columns
+    (e.g. a date filter)."""
     lake = lake if isinstance(lake, Lake) else Lake(lake)
-    return lake.read("trajectory_states", columns=columns, filters=filters)
+    wanted = list(columns) if columns is not None else [*TRAJECTORY_STATES.names, *TAG_COLUMNS]
+    unknown = [c for c in wanted if c not in TRAJECTORY_STATES.names and c not in TAG_COLUMNS]
+    if unknown:
+        raise KeyError(f"unknown column(s) {unknown}: state columns are {TRAJECTORY_STATES.names}, "
+                       f"tag columns {list(TAG_COLUMNS)}")
+    state_cols = [c for c in wanted if c in TRAJECTORY_STATES.names]
+    tag_cols = [c for c in wanted if c in TAG_COLUMNS]
+    states = lake.read("trajectory_states", columns=list(dict.fromkeys(["state_id", "date", *state_cols])), filters=filters)
+    if not tag_cols:
+        return states.select(wanted)
+    n = states.num_rows
+    micro = np.full(n, -1, np.int64)
+    if n and lake.has_table("assignments"):
+        flt = pc.field("date").isin(pc.unique(states.column("date"))) if filters is not None else None
+        a = lake.read("assignments", columns=["state_id", "micro_id"], filters=flt)
+        pos = pc.index_in(states.column("state_id"), value_set=a.column("state_id").combine_chunks())
+        hit = np.asarray(pc.fill_null(pos, -1).to_numpy(zero_copy_only=False), np.int64)
+        mids = a.column("micro_id").to_numpy()
+        micro[hit >= 0] = mids[hit[hit >= 0]]
+    tags = micro_tags(lake) if (micro >= 0).any() else None
+    out = states
+    valid = micro >= 0
+    if tags is not None:
+        lut = np.full(max(int(pc.max(tags.column("micro_id")).as_py() or 0) + 1, int(micro.max()) + 1), -1, np.int64)
+        lut[tags.column("micro_id").to_numpy()] = np.arange(tags.num_rows)
+        row = np.where(valid, lut[np.maximum(micro, 0)], -1)
+        valid = row >= 0
+    for c in tag_cols:
+        if tags is None or not valid.any():
+            arr = pa.nulls(n, _TYPES[c])
+        else:
+            arr = tags.column(c).combine_chunks().take(pa.array(np.where(valid, row, 0)))
+            arr = pc.if_else(pa.array(valid), arr, pa.scalar(None, _TYPES[c]))
+        out = out.append_column(c, arr.cast(_TYPES[c]))
+    return out.select(wanted)

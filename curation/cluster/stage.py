@@ -1,13 +1,23 @@
-"""Stage 2: cluster every trajectory-state of the lake and write ``clusters`` and the cluster tags.
+"""Stage 2: ``curation cluster`` — keep the lake's clustering summary up to date and cluster it.
 
-``run_cluster`` is what ``curation cluster`` calls. By default it is incremental: states that have
-no ``cluster_id`` yet (new partitions) are added to the previous clustering, and only the
-τ-components they touch are re-clustered (``cluster_incremental``). ``full=True`` rebuilds from
-scratch. Either way, cluster ids are stable: a cluster that persists keeps its id
-(``assign_stable_ids``), and ``clusters`` records when each was first and last seen.
+A run reads only the states it has not placed yet (the night's new partitions):
 
-A full rebuild is forced when the previous clustering cannot be extended: a different τ or
-distance weights, or states that disappeared since (a date rebuilt by ``curation states``).
+1. **absorb**: each new state joins the nearest micro-cluster of the summary (``micro_clusters``)
+   or starts a new one (:func:`curation.cluster.summary.absorb`); the summary is exact (one
+   micro-cluster per distinct state vector) until the lake outgrows the exact budget, then it is
+   coarsened once to micro-clusters of radius ``resolution · τ``;
+2. **cluster**: average linkage cut at τ over the micro-clusters
+   (:func:`curation.cluster.summary.cluster_summary`), exact for the exact summary;
+3. **ids and tags**: cluster ids stay stable (:func:`curation.cluster.ids.assign_stable_ids`,
+   weighted by states); novelty and typicality are computed per micro-cluster;
+4. **commit**: ``micro_clusters`` and ``clusters`` are rewritten (their size follows the diversity
+   of driving, not the lake), the new states' rows are appended to ``assignments`` (state →
+   micro-cluster), one row goes to ``runs``. ``trajectory_states`` is never rewritten: every
+   state's tags are the join ``curation.tagged.tagged_states`` / the ``tagged_states`` view.
+
+A rebuild (first run, ``full=True``, another τ or distance weights, a date rebuilt or removed by
+``curation states``, an interrupted run) replays every date through step 1, one date at a time, so
+memory stays bounded by one date plus the summary.
 """
 
 from __future__ import annotations
@@ -19,29 +29,37 @@ import time
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+import duckdb
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from curation.cluster.distance import DistanceWeights, norm_of_diff, state_vectors
-from curation.cluster.engine import ClusterConfig
-from curation.cluster.incremental import ClusterState, assign_stable_ids, cluster_incremental
+from curation.cluster._neighbours import estimate_edges
+from curation.cluster.config import StreamConfig
+from curation.cluster.distance import DIM, DistanceWeights, state_vectors
+from curation.cluster.ids import assign_stable_ids
+from curation.cluster.novelty import micro_novelty
+from curation.cluster.summary import (N_SPREAD, Summary, absorb, cluster_summary, coarsen,
+                                      summary_typicality)
 from curation.errors import ConfigError, LakeError
 from curation.failpoints import failpoint
 from curation.lake import Lake, new_run_id, record_run
 from curation.progress import ProgressFn
-from curation.tables import CLUSTERS
+from curation.tables import ASSIGNMENTS, CLUSTERS, MICRO_CLUSTERS
 
 log = logging.getLogger(__name__)
 
-_READ = ["state_id", "date", "fut_xy", "v", "a", "h", "cluster_id", "cluster_exact", "cluster_component"]
+_READ = ["state_id", "date", "states_run_id", "fut_xy", "v", "a", "h"]
+_EPOCH = dt.date(1970, 1, 1)
 
 
 @dataclass
 class ClusterSummary:
+    """The outcome of one ``cluster`` run (what its ``runs`` row holds)."""
+
     run_id: str
     lake: str
-    mode: str  # 'full' | 'incremental' | 'nothing_new'
+    mode: str  # 'incremental' | 'rebuild' | 'nothing_new'
     reason: str
     counts: dict[str, Any] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
@@ -57,7 +75,106 @@ def fut_array(col: pa.ChunkedArray | pa.Array, n: int, steps: int = 12) -> np.nd
     return np.asarray(arr.flatten().flatten(), dtype=np.float64).reshape(n, steps, 2)
 
 
-def _last_cluster_params(lake: Lake) -> dict[str, Any] | None:
+# ---- what is new ---------------------------------------------------------------------------------
+def inventory(lake: Lake, name: str) -> dict[dt.date, tuple[str, int]]:
+    """Per date of table ``name``: (the states runs that built its rows, joined; rows)."""
+    t = lake.delta(name)
+    if t is None:
+        return {}
+    con = duckdb.connect(":memory:")
+    try:
+        con.register("t", t.to_pyarrow_dataset())
+        rows = con.sql("SELECT date, string_agg(DISTINCT coalesce(states_run_id, ''), ',' ORDER BY "
+                       "coalesce(states_run_id, '')) AS runs, count(*) AS n FROM t GROUP BY date").fetchall()
+    finally:
+        con.close()
+    return {d: (r, int(n)) for d, r, n in rows}
+
+
+def read_states(lake: Lake, dates: list[dt.date], weights: DistanceWeights) -> tuple[pa.Table, np.ndarray, np.ndarray]:
+    """The states of ``dates`` in state_id order: (state_id / date / states_run_id table, days since
+    1970 (n,) int32, state vectors (n, 27))."""
+    t = lake.read("trajectory_states", columns=_READ, filters=pc.field("date").isin(pa.array(dates, pa.date32())))
+    t = t.take(pc.sort_indices(t.column("state_id")))
+    n = t.num_rows
+    z = state_vectors(fut_array(t.column("fut_xy"), n), t.column("v").to_numpy(zero_copy_only=False),
+                      t.column("a").to_numpy(zero_copy_only=False), t.column("h").to_numpy(zero_copy_only=False),
+                      weights)
+    bad = ~np.isfinite(z).all(axis=1)
+    if bad.any():
+        sid = t.column("state_id")[int(np.flatnonzero(bad)[0])].as_py()
+        raise LakeError(f"{int(bad.sum())} trajectory-states have non-finite values (first: {sid}); the states "
+                        "stage never writes such rows — rebuild the date with `curation states`",
+                        lake=str(lake.root), table="trajectory_states")
+    days = np.asarray(t.column("date").combine_chunks().cast(pa.int32()), np.int32)
+    return t.select(["state_id", "date", "states_run_id"]), days, z
+
+
+# ---- the summary as a table -----------------------------------------------------------------------
+@dataclass
+class Persisted:
+    """The summary and what each micro-cluster carries between runs."""
+
+    summary: Summary
+    cluster_id: np.ndarray   # (M,) previous cluster id, -1 for new micro-clusters
+    typicality: np.ndarray   # (M,) NaN where not computed yet
+    created_run: np.ndarray  # (M,) object
+
+
+def load_summary(lake: Lake, radius: float) -> Persisted:
+    t = lake.read("micro_clusters")
+    t = t.take(pc.sort_indices(t.column("micro_id")))
+    m = t.num_rows
+    if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
+        raise LakeError("micro_clusters ids are not 0..M-1", lake=str(lake.root), table="micro_clusters")
+
+    def mat(name: str, width: int) -> np.ndarray:
+        col = t.column(name).combine_chunks()
+        return np.asarray(col.flatten(), np.float64).reshape(m, width)
+
+    days = {c: np.asarray(t.column(c).combine_chunks().cast(pa.int32()).fill_null(0), np.int32)
+            for c in ("first_date", "last_date")}
+    s = Summary(radius, t.column("weight").to_numpy().astype(np.float64), mat("linear", DIM), mat("square", N_SPREAD),
+                np.asarray(t.column("radius_max").fill_null(0.0).to_numpy(), np.float64), days["first_date"],
+                days["last_date"], np.asarray(t.column("representative_state_id").to_pylist(), object))
+    return Persisted(s, t.column("cluster_id").to_numpy().astype(np.int64),
+                     np.asarray(t.column("typicality").fill_null(np.nan).to_numpy(), np.float64),
+                     np.asarray(t.column("created_run").to_pylist(), object))
+
+
+def _list_column(a: np.ndarray) -> pa.ListArray:
+    m, w = a.shape
+    return pa.ListArray.from_arrays(pa.array(np.arange(0, m * w + 1, w, dtype=np.int32)),
+                                    pa.array(np.ascontiguousarray(a).reshape(-1)))
+
+
+def _dates(days: np.ndarray) -> pa.Array:
+    return pa.array(days.astype(np.int32)).cast(pa.date32())
+
+
+# ---- tags per micro-cluster ------------------------------------------------------------------------
+def labeled_per_micro(lake: Lake, m: int, pending: pa.Table | None = None,
+                      remap: np.ndarray | None = None) -> np.ndarray:
+    """(M,) labeled states per micro-cluster: ``labels`` joined with ``assignments`` (their micro ids
+    mapped through ``remap`` when the run coarsened the summary) and with the run's ``pending``
+    assignments, not committed yet."""
+    labels = lake.read("labels", columns=["state_id"]).column("state_id").combine_chunks().unique()
+    out = np.zeros(m, np.int64)
+    if len(labels) == 0:
+        return out
+    parts = [lake.read("assignments", columns=["state_id", "micro_id"],
+                       filters=pc.field("state_id").isin(labels))]
+    if remap is not None:
+        parts[0] = parts[0].set_column(1, "micro_id", pa.array(remap[parts[0].column("micro_id").to_numpy()], pa.int64()))
+    if pending is not None and pending.num_rows:
+        parts.append(pending.select(["state_id", "micro_id"]).filter(pc.is_in(pending.column("state_id"), labels)))
+    hit = pa.concat_tables(parts)
+    ids = hit.column("micro_id").to_numpy()
+    return np.bincount(ids[ids < m], minlength=m).astype(np.int64)
+
+
+# ---- the run --------------------------------------------------------------------------------------
+def _last_cluster_run(lake: Lake) -> dict[str, Any] | None:
     runs = lake.read("runs", columns=["command", "status", "finished_at", "params", "counts"])
     rows = [r for r in runs.to_pylist() if r["command"] == "cluster" and r["status"] == "success"]
     if not rows:
@@ -66,24 +183,56 @@ def _last_cluster_params(lake: Lake) -> dict[str, Any] | None:
     return {"params": json.loads(last["params"] or "{}"), "counts": json.loads(last["counts"] or "{}")}
 
 
+def _plan(lake: Lake, cfg: StreamConfig, weights: DistanceWeights, full: bool
+          ) -> tuple[str, str, list[dt.date], dict[str, Any] | None]:
+    """(mode, reason, dates to absorb, previous run) — mode 'incremental', 'rebuild' or 'nothing_new'."""
+    states = inventory(lake, "trajectory_states")
+    placed = inventory(lake, "assignments")
+    last = _last_cluster_run(lake)
+    all_dates = sorted(states)
+    if full:
+        return "rebuild", "requested (--full)", all_dates, last
+    if last is None or not placed or "summary_radius" not in last["params"]:
+        return "rebuild", "no previous clustering summary", all_dates, last
+    p = last["params"]
+    if p.get("tau") != cfg.tau or p.get("weights") != asdict(weights):
+        return "rebuild", "tau or distance weights changed since the last run", all_dates, last
+    if any(p.get("config", {}).get(k) != v for k, v in cfg.to_dict().items() if k != "max_pairs"):
+        return "rebuild", "summary settings changed since the last run", all_dates, last
+    changed = [d for d in placed if d not in states or states[d] != placed[d]]
+    if changed:
+        return "rebuild", f"{len(changed)} date(s) were rebuilt or removed since the last run", all_dates, last
+    n_placed = sum(n for _, n in placed.values())
+    in_summary = pc.sum(lake.read("micro_clusters", columns=["weight"]).column("weight")).as_py() or 0
+    if not n_placed == in_summary == int(last["counts"].get("states", -1)):
+        return "rebuild", "the summary does not match the assignments (an interrupted run)", all_dates, last
+    new = [d for d in all_dates if d not in placed]
+    if not new:
+        return "nothing_new", "every state is already in the summary", [], last
+    return "incremental", f"{len(new)} new date(s) absorbed into the summary", new, last
+
+
 def run_cluster(
     lake: Lake | str,
     *,
     tau: float | None = None,
     weights: DistanceWeights | None = None,
     full: bool = False,
-    config: ClusterConfig | None = None,
+    config: StreamConfig | None = None,
     progress: ProgressFn | None = None,
     run_id: str | None = None,
     backend: str = "local",
 ) -> ClusterSummary:
-    """Cluster the lake's trajectory-states; one commit to ``trajectory_states`` (the tags), one to
-    ``clusters``, one row in ``runs``. ``backend='ray'`` runs the shards as Ray tasks (same result)."""
+    """Bring the clustering summary up to date with the lake's states and cluster it (module doc).
+
+    ``backend='ray'`` runs the absorption and the average linkage's components as Ray tasks
+    (same result)."""
     lake = lake if isinstance(lake, Lake) else Lake(lake)
-    cfg = config or ClusterConfig()
-    tau = float(cfg.tau if tau is None else tau)
-    if not np.isfinite(tau) or tau <= 0:
-        raise ConfigError(f"tau must be a positive number, got {tau!r}")
+    cfg = config or StreamConfig()
+    if tau is not None:
+        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not np.isfinite(tau) or tau <= 0:
+            raise ConfigError(f"tau must be a positive number, got {tau!r}")
+        cfg = StreamConfig(**{**cfg.to_dict(), "tau": float(tau)})
     weights = weights or DistanceWeights()
     run_id = run_id or new_run_id()
     started = dt.datetime.now(dt.UTC)
@@ -92,192 +241,265 @@ def run_cluster(
     if not lake.has_table("trajectory_states"):
         raise LakeError(f"no trajectory_states table in {lake.root}: run `curation states` first",
                         lake=str(lake.root), table="trajectory_states")
-
     t0 = time.perf_counter()
-    table = lake.read("trajectory_states")
-    n = table.num_rows
-    order = np.asarray(pc.sort_indices(table.column("state_id")))  # deterministic processing order
-    z_all = state_vectors(fut_array(table.column("fut_xy"), n), table.column("v").to_numpy(),
-                          table.column("a").to_numpy(), table.column("h").to_numpy(), weights)
-    z = z_all[order]
-    prev_id = _int_or(table.column("cluster_id"), -1)[order]
-    timings["read_s"] = time.perf_counter() - t0
-
-    params = {"tau": tau, "weights": asdict(weights), "config": asdict(cfg), "backend": backend}
-    last = _last_cluster_params(lake)
-    clusters_prev = lake.read("clusters") if lake.has_table("clusters") else CLUSTERS.empty_table()
-    max_table = int(pc.max(clusters_prev.column("cluster_id")).as_py()) if clusters_prev.num_rows else -1
-    next_id = max(max_table, int(prev_id.max()) if n else -1) + 1  # never reuse an id, even of a run that died
-    has_prev = prev_id >= 0
-    active_ids = clusters_prev.filter(clusters_prev.column("active")).column("cluster_id").to_numpy()
-    consistent = np.array_equal(np.unique(active_ids), np.unique(prev_id[has_prev]))
-    mode, reason = "incremental", "new states added to the previous clustering"
-    if full:
-        mode, reason = "full", "requested (--full)"
-    elif last is None or not has_prev.any():
-        mode, reason = "full", "no previous clustering"
-    elif last["params"].get("tau") != tau or last["params"].get("weights") != asdict(weights):
-        mode, reason = "full", "tau or distance weights changed since the last clustering"
-    elif int(has_prev.sum()) != int(last["counts"].get("states", -1)):
-        mode, reason = "full", "states were removed or rebuilt since the last clustering"
-    elif not consistent:
-        mode, reason = "full", "the clusters table does not match the states' cluster ids (an interrupted run)"
-    elif has_prev.all():
-        mode, reason = "nothing_new", "every state is already clustered"
-
-    counts: dict[str, Any] = {"states": n, "new_states": int((~has_prev).sum())}
-    t0 = time.perf_counter()
+    mode, reason, dates, last = _plan(lake, cfg, weights, full)
+    timings["plan_s"] = time.perf_counter() - t0
+    params: dict[str, Any] = {"tau": cfg.tau, "weights": asdict(weights), "config": cfg.to_dict(), "backend": backend}
     if mode == "nothing_new":
-        summary = ClusterSummary(run_id, str(lake.root), mode, reason, counts | _cluster_counts(prev_id), timings)
+        assert last is not None
+        params["summary_radius"] = last["params"]["summary_radius"]
+        summary = ClusterSummary(run_id, str(lake.root), mode, reason, last["counts"], timings)
         timings["total_s"] = time.perf_counter() - t_all
-        _record(lake, run_id, started, params, summary, "success")
+        _record(lake, run_id, started, params, summary)
         return summary
-    if mode == "full":
-        st = ClusterState.from_scratch(z, tau, cfg, progress, backend=backend)
-        ids = assign_stable_ids(prev_id, st.labels, next_id=next_id)
-        exact, component = st.exact, st.component
-        counts["reclustered_states"] = n
-        report = st.report
+
+    # 1. absorb the new dates (a rebuild: every date, one at a time, from an empty summary)
+    t0 = time.perf_counter()
+    if mode == "rebuild":
+        prev = Persisted(Summary.empty(0.0), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, object))
+        old_clusters = lake.read("clusters") if lake.has_table("clusters") else CLUSTERS.empty_table()
+        old_prev_ids = _previous_ids_by_state(lake)
     else:
-        old = np.flatnonzero(has_prev)
-        new = np.flatnonzero(~has_prev)
-        _, labels_old = np.unique(prev_id[old], return_inverse=True)
-        prev_state = ClusterState(
-            z[old], labels_old.ravel().astype(np.int64), prev_id[old],
-            _bool_or(table.column("cluster_exact"), False)[order][old],
-            _int_or(table.column("cluster_component"), 0)[order][old], tau, cfg, next_id,
-        )
-        st, report = cluster_incremental(prev_state, z[new], tau, cfg, progress=progress, backend=backend)
-        pos = np.concatenate([old, new])  # cluster_incremental orders previous states first
-        ids = np.empty(n, np.int64)
-        exact = np.empty(n, bool)
-        component = np.empty(n, np.int64)
-        ids[pos], exact[pos], component[pos] = st.ids, st.exact, st.component
-        counts["reclustered_states"] = int(report.get("reclustered_prev_states", 0)) + len(new)
-        if report.get("rebuilt"):
-            reason = (f"new states touch components holding ≥ {report['touched_share']:.0%} of the clustered states: "
-                      "all re-clustered (equal to --full)")
-        else:
-            reason = (f"new states touch {report.get('touched_components', 0)} component(s), "
-                      f"{report.get('touched_share', 0.0):.0%} of the clustered states; the rest kept")
+        assert last is not None
+        prev = load_summary(lake, float(last["params"]["summary_radius"]))
+        old_clusters = lake.read("clusters")
+        old_prev_ids = None
+    timings["load_s"] = time.perf_counter() - t0
+    s = prev.summary
+    m_before = s.m
+    placed: list[pa.Table] = []      # per date: state_id, date, states_run_id
+    micro: list[np.ndarray] = []     # per date: micro-cluster of each state
+    absorbed = {"states": 0, "absorbed": 0, "rejected_by_cap": 0, "new_micro_clusters": 0}
+    history_remap: np.ndarray | None = None   # old micro id -> new, when this run coarsened the summary
+    t_read = t_absorb = 0.0
+    batches = [dates] if mode == "incremental" else [[d] for d in dates]
+    for b, batch in enumerate(batches):
+        t1 = time.perf_counter()
+        ids_t, days, z = read_states(lake, batch, weights)
+        t_read += time.perf_counter() - t1
+        t1 = time.perf_counter()
+        s, mic, rep = absorb(s, z, days, np.asarray(ids_t.column("state_id").to_pylist(), object),
+                             cap=cfg.absorb_cap, backend=backend)
+        for k in absorbed:
+            absorbed[k] += getattr(rep, k)
+        placed.append(ids_t)
+        micro.append(mic)
+        if s.radius == 0 and s.m > cfg.exact_max_states and (
+                cfg.exact_max_pairs <= 0 or estimate_edges(s.centroids(), cfg.tau) > cfg.exact_max_pairs):
+            log.info("cluster: %d distinct states exceed the exact budget: summary coarsened to radius %.3g",
+                     s.m, cfg.radius)
+            m_prev = len(prev.cluster_id)
+            s_old = s
+            s, remap = coarsen(s, cfg.radius)
+            micro = [remap[x] for x in micro]
+            prev = _remap_persisted(prev, s_old, remap, s.m)
+            if mode == "incremental":
+                history_remap = remap[:m_prev]
+        t_absorb += time.perf_counter() - t1
+        del z
+        if progress is not None:
+            progress(b + 1, len(batches), "absorb")
+    timings["read_s"], timings["absorb_s"] = t_read, t_absorb
+    new_assign = pa.concat_tables(placed) if placed else ASSIGNMENTS.empty_table().select(
+        ["state_id", "date", "states_run_id"])
+    new_micro = np.concatenate(micro) if micro else np.zeros(0, np.int64)
+
+    # 2. average linkage over the summary, cut at tau
+    t0 = time.perf_counter()
+    labels, macro = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, backend=backend)
     timings["cluster_s"] = time.perf_counter() - t0
-    counts |= _cluster_counts(ids)
-    counts["exact_states"] = int(exact.sum())
-    counts["ids_kept"] = int(((prev_id >= 0) & (ids == prev_id)).sum())
-    counts["engine"] = _jsonable(report)
 
-    # back to table order, write the tags (one commit)
+    # 3. stable ids, tags per micro-cluster
     t0 = time.perf_counter()
-    inv = np.empty(n, np.int64)
-    inv[order] = np.arange(n)
-    ids_t, exact_t, comp_t = ids[inv], exact[inv], component[inv]
-    uniq, inverse, sizes = np.unique(ids_t, return_inverse=True, return_counts=True)
-    size_t = sizes[inverse.ravel()]
-    tagged = table
-    for name, arr in (
-        ("cluster_id", pa.array(ids_t, pa.int64())),
-        ("cluster_size", pa.array(size_t, pa.int64())),
-        ("is_singleton", pa.array(size_t == 1, pa.bool_())),
-        ("cluster_exact", pa.array(exact_t, pa.bool_())),
-        ("cluster_component", pa.array(comp_t, pa.int64())),
-        ("tag_run_id", pa.array([run_id] * n, pa.string())),
-    ):
-        tagged = tagged.set_column(tagged.schema.get_field_index(name), name, arr)
-    # novelty tags (SPEC §5) in the same commit, so readers never see clusters without them
-    from curation.tag import tag_table
-
-    labels = lake.read("labels", columns=["state_id"]).column("state_id").combine_chunks()
-    tagged, tag_counts = tag_table(tagged, labels, run_id, weights)
-    counts["novel_states"] = tag_counts["novel_states"]
-    counts["labeled_states"] = tag_counts["labeled_states"]
+    max_old = int(pc.max(old_clusters.column("cluster_id")).as_py()) if old_clusters.num_rows else -1
+    pending = new_assign.append_column("micro_id", pa.array(new_micro, pa.int64()))
+    if old_prev_ids is not None:      # a rebuild: carry ids over state by state
+        cluster_of = _stable_ids_by_state(old_prev_ids, pending, labels, max_old + 1)
+    else:
+        prev_ids = np.full(s.m, -1, np.int64)
+        prev_ids[: len(prev.cluster_id)] = prev.cluster_id
+        cluster_of = assign_stable_ids(prev_ids, labels, next_id=max_old + 1, weights=s.weight)
+    n_labeled = labeled_per_micro(lake, s.m, pending, history_remap) if mode == "incremental" else _labeled_in(lake, pending, s.m)
+    novelty, tag_counts = micro_novelty(s.centroids(), s.weight, cluster_of, n_labeled)
+    typ = np.full(s.m, np.nan)
+    typ[: len(prev.typicality)] = prev.typicality
+    touched = np.unique(new_micro) if len(new_micro) else np.zeros(0, np.int64)
+    redo = touched if mode == "incremental" and history_remap is None else np.arange(s.m)
+    typ[redo] = summary_typicality(s, rows=redo)
     timings["tags_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    lake.write("trajectory_states", tagged, mode="overwrite", description=f"cluster and novelty tags ({run_id})")
-    timings["write_states_s"] = time.perf_counter() - t0
-    failpoint("cluster.tags_committed")
 
+    # 4. commit: summary, clusters, then the states' assignments
     t0 = time.perf_counter()
     now = dt.datetime.now(dt.UTC)
-    # in state_id order: centroid sums and tie-breaks (the representative) do not depend on file order
-    idx = pa.array(order)
-    sid_sorted = table.column("state_id").take(idx)
-    labeled_sorted = np.asarray(pc.is_in(sid_sorted, labels).combine_chunks(), dtype=bool)
-    clusters = cluster_table(z, ids, exact, sid_sorted, table.column("date").take(idx),
-                             weights, clusters_prev, run_id, now, labeled_sorted)
+    created = np.full(s.m, run_id, object)
+    created[: len(prev.created_run)] = prev.created_run
+    lake.write("micro_clusters", _micro_table(s, cluster_of, n_labeled, novelty, typ, created, run_id),
+               mode="overwrite", description=f"clustering summary ({run_id})")
+    clusters = cluster_table(s, cluster_of, n_labeled, macro.exact, old_clusters, run_id, now, weights)
     lake.write("clusters", clusters, mode="overwrite", description=f"clusters ({run_id})")
-    timings["write_clusters_s"] = time.perf_counter() - t0
+    failpoint("cluster.summary_committed")
+    rows = pending.append_column("run_id", pa.array([run_id] * pending.num_rows, pa.string())).select(
+        ASSIGNMENTS.names).cast(ASSIGNMENTS)
+    if mode == "rebuild" or history_remap is not None:
+        if history_remap is not None:   # the summary was coarsened: earlier states move to their new micro-clusters
+            rows = pa.concat_tables([_history_remapped(lake, history_remap).select(ASSIGNMENTS.names).cast(ASSIGNMENTS),
+                                     rows])
+        lake.write("assignments", rows, mode="overwrite", description=f"assignments ({run_id})")
+    elif rows.num_rows:
+        lake.write("assignments", rows, mode="append", description=f"assignments ({run_id})")
+    timings["write_s"] = time.perf_counter() - t0
+
+    sizes = np.bincount(np.unique(cluster_of, return_inverse=True)[1].ravel(), weights=s.weight)
+    counts: dict[str, Any] = {
+        "states": s.states, "new_states": int(len(new_micro)), "micro_clusters": s.m,
+        "new_micro_clusters": s.m - m_before if mode == "incremental" else s.m,
+        "clusters": int(len(sizes)), "singletons": int((sizes < 1.5).sum()),
+        "largest_cluster": int(round(float(sizes.max()))) if len(sizes) else 0,
+        "exact": bool(macro.exact), "summary_radius": s.radius,
+        "resolution": "exact" if macro.exact else (
+            f"micro-clusters of radius {s.radius:.3g} (= {s.radius / cfg.tau:.3g} tau)"
+            + (f", grouped to {macro.macro_radius:.3g} for this run" if macro.macro_radius else "")),
+        "absorb": absorbed, "linkage": {k: v for k, v in macro.to_dict().items() if k != "seconds"},
+        **tag_counts,
+    }
+    timings |= {f"linkage_{k}_s": v for k, v in macro.seconds.items()}
     timings["total_s"] = time.perf_counter() - t_all
+    params["summary_radius"] = s.radius
     summary = ClusterSummary(run_id, str(lake.root), mode, reason, counts, timings)
-    _record(lake, run_id, started, params, summary, "success")
-    log.info("cluster run %s (%s): %d states, %d clusters", run_id, mode, n, counts["clusters"])
+    _record(lake, run_id, started, params, summary)
+    log.info("cluster run %s (%s): %d states in %d micro-clusters, %d clusters (%s)", run_id, mode, s.states,
+             s.m, counts["clusters"], counts["resolution"])
     return summary
 
 
-def cluster_table(
-    z: np.ndarray,
-    ids: np.ndarray,
-    exact: np.ndarray,
-    state_id: pa.ChunkedArray,
-    date: pa.ChunkedArray,
-    weights: DistanceWeights,
-    previous: pa.Table,
-    run_id: str,
-    now: dt.datetime,
-    labeled: np.ndarray | None = None,
-) -> pa.Table:
-    """One row per cluster ever seen: the active ones from ``ids``, the vanished ones kept inactive.
+# ---- helpers of the run ------------------------------------------------------------------------
+def _remap_persisted(prev: Persisted, old: Summary, remap: np.ndarray, m: int) -> Persisted:
+    """What the micro-clusters carried, after ``coarsen``: a coarse micro-cluster takes the previous
+    cluster id of its heaviest earlier member and the creating run of its first."""
+    k = len(prev.cluster_id)
+    cid = np.full(m, -1, np.int64)
+    created = np.full(m, None, object)
+    if k:
+        g = remap[:k]
+        by = np.lexsort((-old.weight[:k], g))
+        heads = by[np.r_[0, np.flatnonzero(np.diff(g[by])) + 1]]
+        cid[g[heads]] = prev.cluster_id[heads]
+        first = np.full(m, k, np.int64)
+        np.minimum.at(first, g, np.arange(k))
+        has = first < k
+        created[has] = prev.created_run[first[has]]
+    return Persisted(prev.summary, cid, np.full(m, np.nan), created)
 
-    z: (n, 27) state vectors, ids / exact: (n,) per state, in the same order as ``state_id``; the
-    representative is the member nearest the centroid, ties going to the first in that order.
-    """
-    uniq, lab = np.unique(ids, return_inverse=True)
+
+def _previous_ids_by_state(lake: Lake) -> pa.Table:
+    """state_id -> cluster id of the lake's current clustering (before a rebuild replaces it)."""
+    if not (lake.has_table("assignments") and lake.has_table("micro_clusters")):
+        return pa.table({"state_id": pa.array([], pa.string()), "prev_id": pa.array([], pa.int64())})
+    a = lake.read("assignments", columns=["state_id", "micro_id"])
+    mc = lake.read("micro_clusters", columns=["micro_id", "cluster_id"])
+    lut = np.full(int(pc.max(mc.column("micro_id")).as_py() or 0) + 1 if mc.num_rows else 1, -1, np.int64)
+    lut[mc.column("micro_id").to_numpy()] = mc.column("cluster_id").to_numpy()
+    mid = a.column("micro_id").to_numpy()
+    ok = mid < len(lut)
+    prev = np.where(ok, lut[np.minimum(mid, len(lut) - 1)], -1)
+    return pa.table({"state_id": a.column("state_id"), "prev_id": pa.array(prev, pa.int64())})
+
+
+def _stable_ids_by_state(prev: pa.Table, pending: pa.Table, labels: np.ndarray, next_id: int) -> np.ndarray:
+    """(M,) stable cluster id of each micro-cluster of a rebuilt summary, matching states to the
+    clusters they were in before the rebuild."""
+    j = pending.select(["state_id", "micro_id"]).join(prev, "state_id", join_type="left outer")
+    mid = j.column("micro_id").to_numpy()
+    prev_ids = np.asarray(pc.fill_null(j.column("prev_id"), -1).to_numpy(), np.int64)
+    order = np.argsort(mid, kind="stable")       # elements in micro-cluster order: first-seen order kept
+    ids = assign_stable_ids(prev_ids[order], labels[mid[order]], next_id=next_id)
+    out = np.full(len(labels), -1, np.int64)
+    out[mid[order]] = ids
+    return out
+
+
+def _labeled_in(lake: Lake, pending: pa.Table, m: int) -> np.ndarray:
+    labels = lake.read("labels", columns=["state_id"]).column("state_id").combine_chunks().unique()
+    hit = pending.filter(pc.is_in(pending.column("state_id"), labels))
+    return np.bincount(hit.column("micro_id").to_numpy(), minlength=m).astype(np.int64)
+
+
+def _history_remapped(lake: Lake, remap: np.ndarray) -> pa.Table:
+    a = lake.read("assignments")
+    mid = a.column("micro_id").to_numpy()
+    return a.set_column(a.schema.get_field_index("micro_id"), "micro_id", pa.array(remap[mid], pa.int64()))
+
+
+def _micro_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, novelty: np.ndarray,
+                 typicality: np.ndarray, created: np.ndarray, run_id: str) -> pa.Table:
+    m = s.m
+    return pa.table({
+        "micro_id": pa.array(np.arange(m, dtype=np.int64)),
+        "cluster_id": pa.array(cluster_of, pa.int64()),
+        "weight": pa.array(np.rint(s.weight).astype(np.int64)),
+        "linear": _list_column(s.linear),
+        "square": _list_column(s.square),
+        "radius_max": pa.array(s.rmax, pa.float64()),
+        "n_labeled": pa.array(n_labeled, pa.int64()),
+        "novelty": pa.array(novelty, pa.float64(), from_pandas=True),
+        "typicality": pa.array(typicality, pa.float64(), from_pandas=True),
+        "representative_state_id": pa.array(s.representative.tolist(), pa.string()),
+        "first_date": _dates(s.first_day),
+        "last_date": _dates(s.last_day),
+        "created_run": pa.array(created.tolist(), pa.string()),
+        "updated_run": pa.array([run_id] * m, pa.string()),
+    }).cast(MICRO_CLUSTERS)
+
+
+def cluster_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, exact: bool, previous: pa.Table,
+                  run_id: str, now: dt.datetime, weights: DistanceWeights) -> pa.Table:
+    """One row per cluster ever seen: the active ones from the summary, the vanished ones kept
+    inactive. Centroids are exact (sums of the members' vectors); ``mean_radius`` is the weighted
+    mean d of the micro-clusters' centroids to the cluster's (exact for the exact summary); the
+    representative is the representative state of the micro-cluster nearest the centroid."""
+    from curation.cluster.summary import _d_rows
+
+    uniq, lab = np.unique(cluster_of, return_inverse=True)
     lab = lab.ravel()
     k = len(uniq)
-    cnt = np.bincount(lab, minlength=k).astype(np.float64)
-    cen = np.empty((k, z.shape[1]))
-    for j in range(z.shape[1]):
-        cen[:, j] = np.bincount(lab, weights=z[:, j], minlength=k) / cnt
-    d = np.empty(len(z))
-    for s in range(0, len(z), 200_000):
-        d[s : s + 200_000] = norm_of_diff(z[s : s + 200_000] - cen[lab[s : s + 200_000]])
-    radius = np.bincount(lab, weights=d, minlength=k) / cnt
-    by = np.lexsort((d, lab))
-    first_of = by[np.r_[0, np.flatnonzero(np.diff(lab[by])) + 1]]  # member nearest the centroid
-    exact_all = np.bincount(lab, weights=(~exact).astype(float), minlength=k) == 0
-    days = np.asarray(date.combine_chunks().cast(pa.int32()))
+    cnt = np.bincount(lab, weights=s.weight, minlength=k)
+    cen = np.empty((k, DIM))
+    for j in range(DIM):
+        cen[:, j] = np.bincount(lab, weights=s.linear[:, j], minlength=k) / cnt
+    d = _d_rows(s.centroids(), cen[lab])
+    radius = np.bincount(lab, weights=d * s.weight, minlength=k) / cnt
+    by = np.lexsort((np.arange(s.m), d, lab))
+    first_of = by[np.r_[0, np.flatnonzero(np.diff(lab[by])) + 1]]
     d_min = np.full(k, np.iinfo(np.int32).max)
     d_max = np.full(k, np.iinfo(np.int32).min)
-    np.minimum.at(d_min, lab, days)
-    np.maximum.at(d_max, lab, days)
+    np.minimum.at(d_min, lab, s.first_day)
+    np.maximum.at(d_max, lab, s.last_day)
     prev = {r["cluster_id"]: r for r in previous.select(["cluster_id", "first_seen_run", "first_seen_at"]).to_pylist()}
     fut = cen[:, :24]
     inner = pa.ListArray.from_arrays(pa.array(np.arange(0, 24 * k + 1, 2, dtype=np.int32)), pa.array(fut.reshape(-1)))
     fut_col = pa.ListArray.from_arrays(pa.array(np.arange(0, 12 * k + 1, 12, dtype=np.int32)), inner)
-    first_run = [prev[c]["first_seen_run"] if c in prev else run_id for c in uniq.tolist()]
-    first_at = [prev[c]["first_seen_at"] if c in prev else now for c in uniq.tolist()]
-    active = pa.table(
-        {
-            "cluster_id": pa.array(uniq, pa.int64()),
-            "active": pa.array(np.ones(k, bool)),
-            "size": pa.array(cnt.astype(np.int64)),
-            "n_labeled": pa.array(np.zeros(k, np.int64) if labeled is None
-                                  else np.bincount(lab, weights=labeled.astype(float), minlength=k).astype(np.int64)),
-            "is_singleton": pa.array(cnt == 1),
-            "exact": pa.array(exact_all),
-            "representative_state_id": state_id.combine_chunks().take(pa.array(first_of)),
-            "centroid_fut_xy": fut_col,
-            "centroid_v": pa.array(cen[:, 25] / weights.k_v if weights.k_v else np.full(k, np.nan)),
-            "centroid_a": pa.array(cen[:, 24] / weights.k_a if weights.k_a else np.full(k, np.nan)),
-            "centroid_h": pa.array(cen[:, 26] / weights.k_h if weights.k_h else np.full(k, np.nan)),
-            "mean_radius": pa.array(radius),
-            "first_seen_run": pa.array(first_run, pa.string()),
-            "first_seen_at": pa.array(first_at, pa.timestamp("us", tz="UTC")),
-            "last_seen_run": pa.array([run_id] * k, pa.string()),
-            "last_seen_at": pa.array([now] * k, pa.timestamp("us", tz="UTC")),
-            "first_date": pa.array(d_min.astype(np.int32)).cast(pa.date32()),
-            "last_date": pa.array(d_max.astype(np.int32)).cast(pa.date32()),
-        }
-    )
+    ids = uniq.tolist()
+    active = pa.table({
+        "cluster_id": pa.array(uniq, pa.int64()),
+        "active": pa.array(np.ones(k, bool)),
+        "size": pa.array(np.rint(cnt).astype(np.int64)),
+        "n_labeled": pa.array(np.bincount(lab, weights=n_labeled.astype(float), minlength=k).astype(np.int64)),
+        "is_singleton": pa.array(cnt < 1.5),
+        "exact": pa.array(np.full(k, bool(exact))),
+        "representative_state_id": pa.array(s.representative[first_of].tolist(), pa.string()),
+        "centroid_fut_xy": fut_col,
+        "centroid_v": pa.array(cen[:, 25] / weights.k_v if weights.k_v else np.full(k, np.nan)),
+        "centroid_a": pa.array(cen[:, 24] / weights.k_a if weights.k_a else np.full(k, np.nan)),
+        "centroid_h": pa.array(cen[:, 26] / weights.k_h if weights.k_h else np.full(k, np.nan)),
+        "mean_radius": pa.array(radius),
+        "first_seen_run": pa.array([prev[c]["first_seen_run"] if c in prev else run_id for c in ids], pa.string()),
+        "first_seen_at": pa.array([prev[c]["first_seen_at"] if c in prev else now for c in ids],
+                                  pa.timestamp("us", tz="UTC")),
+        "last_seen_run": pa.array([run_id] * k, pa.string()),
+        "last_seen_at": pa.array([now] * k, pa.timestamp("us", tz="UTC")),
+        "first_date": _dates(d_min),
+        "last_date": _dates(d_max),
+    })
     if previous.num_rows:
         gone = previous.filter(pc.invert(pc.is_in(previous.column("cluster_id"), pa.array(uniq, pa.int64()))))
         gone = gone.set_column(gone.schema.get_field_index("active"), "active", pa.array(np.zeros(gone.num_rows, bool)))
@@ -285,40 +507,20 @@ def cluster_table(
     return active
 
 
-def _cluster_counts(ids: np.ndarray) -> dict[str, int]:
-    ids = ids[ids >= 0]
-    if ids.size == 0:
-        return {"clusters": 0, "singletons": 0, "largest_cluster": 0}
-    _, c = np.unique(ids, return_counts=True)
-    return {"clusters": int(len(c)), "singletons": int((c == 1).sum()), "largest_cluster": int(c.max()),
-            "clustered_states": int(c.sum())}
-
-
-def _int_or(col: pa.ChunkedArray, fill: int) -> np.ndarray:
-    return np.asarray(pc.fill_null(col, fill).combine_chunks(), dtype=np.int64)
-
-
-def _bool_or(col: pa.ChunkedArray, fill: bool) -> np.ndarray:
-    return np.asarray(pc.fill_null(col, fill).combine_chunks(), dtype=bool)
-
-
 def _jsonable(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
     if isinstance(obj, (np.integer,)):
         return int(obj)
-    if isinstance(obj, (np.floating,)):
+    if isinstance(obj, (np.floating, float)):
         return round(float(obj), 6)
-    if isinstance(obj, float):
-        return round(obj, 6)
-    if isinstance(obj, np.ndarray):
-        return None
     return obj
 
 
-def _record(lake: Lake, run_id: str, started: dt.datetime, params: dict[str, Any], s: ClusterSummary,
-            status: str) -> None:
-    record_run(lake, run_id, "cluster", status, started, params=params | {"mode": s.mode, "reason": s.reason},
-               counts=s.counts, timings=s.timings)
+def _record(lake: Lake, run_id: str, started: dt.datetime, params: dict[str, Any], s: ClusterSummary) -> None:
+    record_run(lake, run_id, "cluster", "success", started, params=params | {"mode": s.mode, "reason": s.reason},
+               counts=_jsonable(s.counts), timings=s.timings)

@@ -1,11 +1,12 @@
-"""The nightly job: new drive-log partitions → states → clustering (incremental) with tags →
+"""The nightly job: new drive-log partitions → states → the clustering summary updated with the night's states, with tags →
 selection under the configured budget → manifest and retraining job spec.
 
 Every table change is a Delta commit made by its stage, and every stage is idempotent, so a run
 that dies leaves the previous versions readable and the next run finishes the work:
 
 - states: a partition is recorded as consumed (``runs.partitions``) only after its states commit;
-- cluster: states without a ``cluster_id`` are clustered by the next run;
+- cluster: states not yet in ``assignments`` are absorbed by the next run (an interrupted run is
+  detected and the summary rebuilt);
 - select: a selection is made whenever states were built after the last successful selection
   (run ids sort by time), so a night that died before selecting selects on the rerun, and a night
   that succeeded selects nothing new.
@@ -87,7 +88,7 @@ def run_nightly(
     """One night. ``date`` limits the drive-log partitions considered to that date (still only if it
     is new or was rewritten: rerunning a night that succeeded changes nothing)."""
     from curation.backends import check_backend
-    from curation.cluster import ClusterConfig, DistanceWeights
+    from curation.cluster import DistanceWeights
     from curation.cluster.stage import run_cluster
     from curation.select import run_select
     from curation.states import StatesConfig, run_states
@@ -121,9 +122,7 @@ def run_nightly(
                 t0 = time.perf_counter()
                 c = cfg.cluster
                 cl = run_cluster(lake, tau=c.tau, weights=DistanceWeights(c.k_a, c.k_v, c.k_h),
-                                 config=ClusterConfig(tau=c.tau, exact_max_edges=c.exact_max_pairs,
-                                                      max_edges=c.scale_max_pairs,
-                                                      levels_max_pairs=c.levels_max_pairs),
+                                 config=c.stream_config(),
                                  progress=progress, run_id=run_id,
                                  backend=cfg.run.backend)
                 summary.timings["cluster_s"] = time.perf_counter() - t0
@@ -131,7 +130,8 @@ def run_nightly(
                          summary.timings["cluster_s"])
                 summary.steps["cluster"] = {"mode": cl.mode, "clusters": cl.counts.get("clusters"),
                                             "new_states": cl.counts.get("new_states"),
-                                            "exact_states": cl.counts.get("exact_states")}
+                                            "exact": cl.counts.get("exact"),
+                                            "resolution": cl.counts.get("resolution")}
                 did |= cl.mode != "nothing_new"
 
                 failpoint("nightly.before_select")

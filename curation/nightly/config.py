@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from curation.cluster.config import StreamConfig
 from curation.errors import ConfigError
 
 
@@ -22,13 +23,18 @@ class ClusterSection:
     k_a: float = 1.0 / 20.0
     k_v: float = 1.0 / 40.0
     k_h: float = 1.0
-    # memory: stay exact while the lake has at most this many tau-pairs (about 45 bytes each;
-    # 0 = exact only up to 50,000 states); above that, exact by levels while it has at most
-    # levels_max_pairs (time grows with them; 0 = never), holding about scale_max_pairs node
-    # pairs per level; beyond, scale mode, coarsened to about scale_max_pairs
+    # the clustering summary (curation.cluster.config.StreamConfig, which validates them): exact up
+    # to exact_max_states distinct states or exact_max_pairs tau-pairs, then micro-clusters of
+    # d-radius resolution * tau; max_pairs bounds one run's average linkage
+    exact_max_states: int = 50_000
     exact_max_pairs: float = 20e6
-    levels_max_pairs: float = 2e9
-    scale_max_pairs: float = 20e6
+    resolution: float = 0.1
+    absorb_cap: float = 2.0
+    max_pairs: float = 80e6
+
+    def stream_config(self) -> StreamConfig:
+        return StreamConfig(tau=self.tau, exact_max_states=self.exact_max_states, exact_max_pairs=self.exact_max_pairs,
+                            resolution=self.resolution, absorb_cap=self.absorb_cap, max_pairs=self.max_pairs)
 
 
 @dataclass(frozen=True)
@@ -61,14 +67,13 @@ class NightlyConfig:
                         ("run.stale_lock_hours", self.run.stale_lock_hours)):
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"{name} must be a positive number, got {v!r}")
-        if not isinstance(c.scale_max_pairs, (int, float)) or not math.isfinite(c.scale_max_pairs) \
-                or c.scale_max_pairs <= 0:
-            raise ConfigError(f"cluster.scale_max_pairs must be a positive number, got {c.scale_max_pairs!r}")
-        for name, v in (("cluster.k_a", c.k_a), ("cluster.k_v", c.k_v), ("cluster.k_h", c.k_h),
-                        ("cluster.exact_max_pairs", c.exact_max_pairs),
-                        ("cluster.levels_max_pairs", c.levels_max_pairs)):
+        for name, v in (("cluster.k_a", c.k_a), ("cluster.k_v", c.k_v), ("cluster.k_h", c.k_h)):
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"{name} must be a number >= 0, got {v!r}")
+        try:
+            c.stream_config()
+        except ConfigError as e:
+            raise ConfigError(f"[cluster]: {e}") from None
         if not isinstance(s.budget, int) or s.budget < 0:
             raise ConfigError(f"select.budget must be an integer >= 0, got {s.budget!r}")
         if not isinstance(s.alpha, (int, float)) or not 0 <= s.alpha <= 1:

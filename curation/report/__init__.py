@@ -86,7 +86,9 @@ def build_report(lake: Lake | str, run_id: str | None = None, out: Path | str | 
     elif not any(r["run_id"] == run_id for r in run_rows):
         raise LakeError(f"no run {run_id!r} in {lake.root}/tables/runs", lake=str(lake.root), table="runs")
     rng = np.random.default_rng(seed)
-    st = lake.read("trajectory_states", columns=["state_id", "date", "cluster_id", "cluster_size", "is_singleton",
+    from curation.tagged import tagged_states
+
+    st = tagged_states(lake, columns=["state_id", "date", "cluster_id", "cluster_size", "is_singleton",
                                                  "is_novel", "novelty", "fut_xy"])
     sections: list[str] = []
 

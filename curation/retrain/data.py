@@ -117,6 +117,8 @@ def arrays_from_table(t: pa.Table) -> StateArrays:
 
 def load_states(lake: Lake) -> StateArrays:
     """Every trajectory-state of the lake, sorted by state_id (a deterministic order)."""
-    t = lake.read("trajectory_states", columns=COLUMNS)
+    from curation.tagged import tagged_states
+
+    t = tagged_states(lake, columns=COLUMNS)
     t = t.take(pc.sort_indices(t, sort_keys=[("state_id", "ascending")]))
     return arrays_from_table(t)

@@ -36,6 +36,7 @@ from curation.failpoints import failpoint
 from curation.lake import Lake, Location, is_url, join, location, new_run_id, record_run
 from curation.select.algorithm import ROUNDING_EPS, NotClusteredError, SelectConfig, select
 from curation.tables import SELECTIONS
+from curation.tagged import tagged_states
 
 log = logging.getLogger(__name__)
 
@@ -135,7 +136,7 @@ def run_select(
 
     t0 = time.perf_counter()
     states_version = states_dt.version()
-    states = states_dt.to_pyarrow_dataset().to_table(columns=_STATE_COLUMNS)
+    states = tagged_states(lake, columns=_STATE_COLUMNS)
     _require_clustered(states, lake)
     n_all = states.num_rows
     if test_share > 0 and n_all:

@@ -1,0 +1,102 @@
+"""Novelty relative to the labeled pool (SPEC §5), from clusters and their centroids.
+
+- a cluster is *familiar* when it holds a labeled state; a state is novel when its cluster is a
+  non-singleton cluster with no labeled member (a *novel cluster*) or an unlabeled singleton;
+- ``novelty`` is 0 in a familiar cluster, else the d (SPEC §3) from the state to the centroid of the
+  nearest familiar cluster; NaN while nothing is labeled.
+
+:func:`compute_tags` does this for states (the exact reference); :func:`micro_novelty` for the
+micro-clusters of the clustering summary (what the lake stores), with each micro-cluster's centroid
+standing for its members.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._kernels import nearest_by_group_nb
+
+
+@dataclass
+class Tags:
+    is_novel: np.ndarray  # (n,) bool
+    novelty: np.ndarray  # (n,) float64, NaN where undefined (no familiar cluster)
+    familiar_clusters: int
+    novel_clusters: int
+    novel_singletons: int
+
+
+def cluster_centroids(z: np.ndarray, ids: np.ndarray, weight: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(unique ids (k,), centroids (k, 27), inverse (n,)) of rows z (n, 27) grouped by ids; rows
+    weighted by ``weight`` (default 1)."""
+    uniq, inv = np.unique(ids, return_inverse=True)
+    inv = inv.ravel()
+    w = np.ones(len(z)) if weight is None else np.asarray(weight, np.float64)
+    cnt = np.bincount(inv, weights=w, minlength=len(uniq))
+    cen = np.empty((len(uniq), z.shape[1]))
+    for j in range(z.shape[1]):
+        cen[:, j] = np.bincount(inv, weights=z[:, j] * w, minlength=len(uniq)) / cnt
+    return uniq, cen, inv
+
+
+def nearest_familiar_distance(z: np.ndarray, inv: np.ndarray, centroids: np.ndarray, familiar: np.ndarray,
+                              rows: np.ndarray) -> np.ndarray:
+    """Exact min over the familiar clusters' centroids of the SPEC §3 distance, for the rows
+    ``rows`` of z (n, 27); inv: (n,) cluster index of each row, centroids: (k, 27), familiar: (k,)
+    bool. The rows of one cluster share a candidate scan ordered by the distance from their own
+    centroid (the triangle inequality bounds the rest; d is a norm)."""
+    out = np.full(len(z), np.nan)
+    if rows.size == 0 or not familiar.any():
+        return out[rows]
+    order = rows[np.argsort(inv[rows], kind="stable")]
+    groups, starts = np.unique(inv[order], return_index=True)
+    starts = np.append(starts, order.size).astype(np.int64)
+    nearest_by_group_nb(np.ascontiguousarray(z, dtype=np.float64), order.astype(np.int64), starts,
+                        np.ascontiguousarray(centroids[groups], dtype=np.float64),
+                        np.ascontiguousarray(centroids[familiar], dtype=np.float64), out)
+    return out[rows]
+
+
+def compute_tags(z: np.ndarray, cluster_ids: np.ndarray, labeled: np.ndarray) -> Tags:
+    """Novelty tags of states (SPEC §5). z: (n, 27) state vectors; cluster_ids: (n,); labeled: (n,) bool."""
+    uniq, cen, inv = cluster_centroids(z, cluster_ids)
+    size = np.bincount(inv, minlength=len(uniq))
+    n_lab = np.bincount(inv, weights=labeled.astype(np.float64), minlength=len(uniq))
+    familiar = n_lab > 0
+    novel_cluster = (~familiar) & (size > 1)
+    is_novel = novel_cluster[inv] | ((size[inv] == 1) & ~labeled)
+    novelty = np.zeros(len(z))
+    todo = ~familiar[inv]
+    if familiar.any():
+        novelty[todo] = nearest_familiar_distance(z, inv, cen, familiar, np.flatnonzero(todo))
+    else:
+        novelty[:] = np.nan
+    return Tags(is_novel, novelty, int(familiar.sum()), int(novel_cluster.sum()),
+                int(((size == 1) & ~familiar).sum()))
+
+
+def micro_novelty(centroids: np.ndarray, weight: np.ndarray, cluster_of: np.ndarray, n_labeled: np.ndarray
+                  ) -> tuple[np.ndarray, dict[str, int]]:
+    """(M,) novelty of each micro-cluster's members and the lake's novelty counts.
+
+    centroids (M, 27), weight (M,) states, cluster_of (M,) cluster id, n_labeled (M,) labeled states.
+    A micro-cluster's centroid stands for its members: exact for the exact summary (one
+    micro-cluster per distinct state vector), within the micro-cluster's ``radius_max`` of each
+    member's own value otherwise (d is a norm)."""
+    _, cen, inv = cluster_centroids(centroids, cluster_of, weight)
+    k = len(cen)
+    W = np.bincount(inv, weights=weight, minlength=k)
+    lab = np.bincount(inv, weights=np.asarray(n_labeled, np.float64), minlength=k)
+    familiar = lab > 0
+    out = np.zeros(len(centroids))
+    todo = np.flatnonzero(~familiar[inv])
+    if familiar.any():
+        out[todo] = nearest_familiar_distance(centroids, inv, cen, familiar, todo)
+    else:
+        out[:] = np.nan
+    counts = {"familiar_clusters": int(familiar.sum()), "novel_clusters": int((~familiar & (W > 1.5)).sum()),
+              "novel_singletons": int((~familiar & (W < 1.5)).sum()),
+              "novel_states": int(round(float(W[~familiar].sum()))), "labeled_states": int(np.sum(n_labeled))}
+    return out, counts

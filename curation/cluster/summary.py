@@ -1,0 +1,427 @@
+"""The lake's clustering summary: micro-clusters that every night starts from and updates.
+
+A micro-cluster is a BIRCH / CluStream clustering feature of the states it holds: their count
+``weight``, the sum of their 27-vectors ``linear`` and the sums of squares ``square`` (per future
+point ``x² + y²``, per scalar its square), plus ``rmax``, an upper bound of the d-distance of any
+member to the centroid. Features add up, so a night only touches the micro-clusters its states
+fall into; history is never re-read.
+
+A night (:func:`absorb`): each new state joins the micro-cluster whose centroid is nearest in d,
+if that centroid is within the summary's ``radius`` and the micro-cluster's bound stays within
+``cap * radius`` (centroids are frozen for the night, so the result does not depend on the order
+of the states); the states left over are grouped by the bisection tree of the engine (max
+d-radius ``radius``) into new micro-clusters. ``radius == 0`` is the exact summary: one
+micro-cluster per distinct state vector (DESIGN fact 3), and average linkage over it is exact
+UPGMA of the states.
+
+The clusters (:func:`cluster_summary`): average linkage over the micro-clusters cut at tau, each
+one modelled as a Gaussian blob (its spread from ``square``): the expected distance between
+members of two blobs replaces the centroid distance (the spread correction of the scale mode,
+``_kernels.dist_c``), exact where a micro-cluster is one distinct state. Only centroid pairs within
+tau can be within tau (Jensen), so the pairs come from one radius search. When they exceed the
+pair budget, the micro-clusters are grouped once more for this run only (a coarser macro
+resolution, reported).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import _kernels as K
+from ._neighbours import estimate_edges, radius_pairs_d
+from ._sparse2 import build_rows, sparse_upgma
+from .distance import DIM, N_POINTS
+from .engine import dedup, micro_clusters
+
+log = logging.getLogger(__name__)
+
+#: spread entries per micro-cluster: one isotropic variance per future point, one per scalar
+N_SPREAD = N_POINTS + (DIM - 2 * N_POINTS)
+#: exact summary: states closer than this (d, metres) count as the same state vector
+EXACT_TOLERANCE = 1e-9
+
+
+@dataclass
+class Summary:
+    """Micro-clusters of every state clustered so far (arrays have one row per micro-cluster;
+    the micro-cluster's id is its row)."""
+
+    radius: float                      # absorption radius in d units (metres); 0 = exact
+    weight: np.ndarray                 # (M,) float64 states
+    linear: np.ndarray                 # (M, 27) sum of the state vectors
+    square: np.ndarray                 # (M, 15) sums of squares (per future point x²+y², per scalar)
+    rmax: np.ndarray                   # (M,) bound of any member's d to the centroid
+    first_day: np.ndarray              # (M,) int32 days since 1970-01-01 of the earliest member
+    last_day: np.ndarray               # (M,) int32 of the latest member
+    representative: np.ndarray         # (M,) object: state id of the member nearest the centroid when created
+
+    @classmethod
+    def empty(cls, radius: float) -> Summary:
+        return cls(float(radius), np.zeros(0), np.zeros((0, DIM)), np.zeros((0, N_SPREAD)), np.zeros(0),
+                   np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, object))
+
+    @property
+    def m(self) -> int:
+        return len(self.weight)
+
+    @property
+    def states(self) -> int:
+        return int(round(float(self.weight.sum())))
+
+    def centroids(self) -> np.ndarray:
+        """(M, 27) weighted centroids."""
+        return self.linear / np.maximum(self.weight, 1e-300)[:, None]
+
+    def spreads(self) -> np.ndarray:
+        """(M, 15) per future point the isotropic variance per coordinate about the centroid, per
+        scalar its variance (the layout of ``_kernels.group_spreads``)."""
+        return spreads_of(self.weight, self.linear, self.square)
+
+    def take(self, idx: np.ndarray) -> Summary:
+        return Summary(self.radius, self.weight[idx], self.linear[idx], self.square[idx], self.rmax[idx],
+                       self.first_day[idx], self.last_day[idx], self.representative[idx])
+
+
+def squares(z: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """(n, 15) per row of z (n, 27): x²+y² per future point and the square of each scalar, times w."""
+    p = z[:, : 2 * N_POINTS]
+    out = np.empty((len(z), N_SPREAD))
+    out[:, :N_POINTS] = p[:, 0::2] ** 2 + p[:, 1::2] ** 2
+    out[:, N_POINTS:] = z[:, 2 * N_POINTS:] ** 2
+    if w is not None:
+        out *= w[:, None]
+    return out
+
+
+def spreads_of(weight: np.ndarray, linear: np.ndarray, square: np.ndarray) -> np.ndarray:
+    """Spreads (M, 15) from clustering features (weight, linear sums, sums of squares)."""
+    W = np.maximum(weight, 1e-300)[:, None]
+    c = linear / W
+    c2 = squares(c)
+    V = square / W - c2
+    V[:, :N_POINTS] *= 0.5            # x and y share the point's variance
+    V[weight <= 1] = 0.0
+    return np.maximum(V, 0.0)
+
+
+def _group_sum(idx: np.ndarray, k: int, values: np.ndarray) -> np.ndarray:
+    """Column sums of ``values`` (n, c) grouped by ``idx`` (n,) into (k, c), in row order."""
+    out = np.empty((k, values.shape[1]))
+    for j in range(values.shape[1]):
+        out[:, j] = np.bincount(idx, weights=values[:, j], minlength=k)
+    return out
+
+
+def _d_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """d(a_i, b_i) row by row (SPEC §3)."""
+    n = len(a)
+    if n == 0:
+        return np.zeros(0)
+    out = np.empty(n)
+    K.pairs_nb(np.vstack([a, b]), np.arange(n, dtype=np.int64), np.arange(n, 2 * n, dtype=np.int64), out)
+    return out
+
+
+def nearest_within(C: np.ndarray, z: np.ndarray, radius: float, k: int = 8, chunk: int = 200_000) -> np.ndarray:
+    """(n,) index of the centroid of C nearest in d to each row of z among its ``k`` nearest in L2,
+    if within ``radius`` (d >= L2, so every centroid within radius is an L2 candidate), else -1."""
+    n, m = len(z), len(C)
+    out = -np.ones(n, np.int64)
+    if n == 0 or m == 0:
+        return out
+    lim = max(radius, EXACT_TOLERANCE)
+    tree = cKDTree(C)
+    k = min(k, m)
+    for s in range(0, n, chunk):
+        q = z[s:s + chunk]
+        dl, idx = tree.query(q, k=k, distance_upper_bound=lim * (1 + 1e-12), workers=-1)
+        dl = dl.reshape(len(q), k)
+        idx = idx.reshape(len(q), k)
+        ok = np.isfinite(dl)
+        if not ok.any():
+            continue
+        r, c = np.nonzero(ok)
+        d = np.empty(len(r))
+        K.pairs_nb(np.vstack([q, C]), r.astype(np.int64), (idx[r, c] + len(q)).astype(np.int64), d)
+        dd = np.full((len(q), k), np.inf)
+        dd[r, c] = d
+        best = np.argmin(dd, axis=1)
+        bd = dd[np.arange(len(q)), best]
+        hit = bd <= lim
+        out[s:s + chunk][hit] = idx[np.arange(len(q)), best][hit]
+    return out
+
+
+def _assign_piece(rows: np.ndarray, C: np.ndarray, radius: float) -> np.ndarray:
+    """Ray task: :func:`nearest_within` for one chunk of the night's states."""
+    return nearest_within(C, rows, radius)
+
+
+@dataclass
+class AbsorbReport:
+    states: int = 0
+    absorbed: int = 0
+    rejected_by_cap: int = 0
+    new_micro_clusters: int = 0
+    touched_micro_clusters: int = 0
+
+    def to_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, cap: float = 2.0,
+           backend: str = "local") -> tuple[Summary, np.ndarray, AbsorbReport]:
+    """Add the states ``z`` (n, 27) (their dates as days since epoch, their ids) to the summary.
+
+    Returns (the new summary, (n,) micro-cluster id of each state, report). Ids of existing
+    micro-clusters never change; new ones are appended. Deterministic for a given order of z."""
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    n, m0 = len(z), s.m
+    rep = AbsorbReport(states=n)
+    micro = -np.ones(n, np.int64)
+    if n == 0:
+        return s, micro, rep
+    if m0:
+        C = s.centroids()
+        if backend == "ray" and n > 50_000:
+            from curation.backends import map_pieces, ray_workers
+
+            bounds = np.linspace(0, n, 2 * ray_workers() + 1).astype(np.int64)
+            parts = map_pieces(_assign_piece, [z[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a],
+                               {"C": C, "radius": s.radius}, backend)
+            cand = np.concatenate(parts)
+        else:
+            cand = nearest_within(C, z, s.radius)
+        ok = cand >= 0
+        if s.radius > 0 and ok.any():
+            j = cand[ok]
+            Wn = s.weight + np.bincount(j, minlength=m0)
+            Ln = s.linear + _group_sum(j, m0, z[ok])
+            Cn = Ln / Wn[:, None]
+            touched = np.unique(j)
+            shift = np.zeros(m0)
+            shift[touched] = _d_rows(C[touched], Cn[touched])
+            far = np.zeros(m0)
+            np.maximum.at(far, j, _d_rows(z[ok], Cn[j]))
+            bound = np.maximum(s.rmax + shift, far)
+            bad = bound > cap * s.radius
+            bad[np.setdiff1d(np.arange(m0), touched)] = False
+            keep = ~bad[j]
+            rep.rejected_by_cap = int((~keep).sum())
+            idx_ok = np.flatnonzero(ok)
+            ok[idx_ok[~keep]] = False
+        micro[ok] = cand[ok]
+    rep.absorbed = int((micro >= 0).sum())
+
+    # existing micro-clusters: add the absorbed states' features
+    weight, linear, square, rmax = s.weight.copy(), s.linear.copy(), s.square.copy(), s.rmax.copy()
+    first_day, last_day = s.first_day.copy(), s.last_day.copy()
+    a = np.flatnonzero(micro >= 0)
+    if len(a):
+        j = micro[a]
+        C_old = s.centroids()
+        weight += np.bincount(j, minlength=m0)
+        linear += _group_sum(j, m0, z[a])
+        square += _group_sum(j, m0, squares(z[a]))
+        touched = np.unique(j)
+        rep.touched_micro_clusters = int(len(touched))
+        Cn = linear[touched] / weight[touched, None]
+        bound = rmax[touched] + _d_rows(C_old[touched], Cn)
+        far = np.zeros(m0)
+        np.maximum.at(far, j, _d_rows(z[a], linear[j] / weight[j, None]))
+        rmax[touched] = np.maximum(bound, far[touched]) if s.radius > 0 else 0.0
+        np.minimum.at(first_day, j, day[a].astype(np.int32))
+        np.maximum.at(last_day, j, day[a].astype(np.int32))
+
+    # the rest: new micro-clusters of max d-radius `radius` (bisection tree), in a fixed order
+    rest = np.flatnonzero(micro < 0)
+    new = Summary.empty(s.radius)
+    if len(rest):
+        U, inv, w = dedup(z[rest])
+        leaf, R, Wl, rm, _, _ = micro_clusters(U, w, s.radius)
+        k = len(Wl)
+        state_leaf = leaf[inv]
+        # number the new micro-clusters by their first state (in the given order)
+        first = np.full(k, len(rest), np.int64)
+        np.minimum.at(first, state_leaf, np.arange(len(rest)))
+        order = np.argsort(first, kind="stable")
+        renum = np.empty(k, np.int64)
+        renum[order] = np.arange(k)
+        state_leaf = renum[state_leaf]
+        zr = z[rest]
+        lin = _group_sum(state_leaf, k, zr)
+        wt = np.bincount(state_leaf, minlength=k).astype(np.float64)
+        cen = lin / wt[:, None]
+        d = _d_rows(zr, cen[state_leaf])
+        rmx = np.zeros(k)
+        np.maximum.at(rmx, state_leaf, d)
+        by = np.lexsort((np.arange(len(rest)), d, state_leaf))
+        firsts = by[np.r_[0, np.flatnonzero(np.diff(state_leaf[by])) + 1]]
+        dr = day[rest].astype(np.int32)
+        fd = np.full(k, np.iinfo(np.int32).max, np.int32)
+        ld = np.full(k, np.iinfo(np.int32).min, np.int32)
+        np.minimum.at(fd, state_leaf, dr)
+        np.maximum.at(ld, state_leaf, dr)
+        new = Summary(s.radius, wt, lin, _group_sum(state_leaf, k, squares(zr)), rmx if s.radius > 0 else np.zeros(k),
+                      fd, ld, np.asarray(state_id, dtype=object)[rest][firsts])
+        micro[rest] = m0 + state_leaf
+        rep.new_micro_clusters = k
+    out = Summary(s.radius, np.concatenate([weight, new.weight]), np.vstack([linear, new.linear]),
+                  np.vstack([square, new.square]), np.concatenate([rmax, new.rmax]),
+                  np.concatenate([first_day, new.first_day]), np.concatenate([last_day, new.last_day]),
+                  np.concatenate([s.representative, new.representative]))
+    return out, micro, rep
+
+
+@dataclass
+class MacroReport:
+    """How one run clustered the summary."""
+
+    points: int = 0                    # micro-clusters clustered
+    macro_points: int = 0              # points average linkage ran on (after macro grouping)
+    macro_radius: float = 0.0          # grouping radius of this run (0: the summary itself)
+    pairs: int = 0                     # point pairs within tau held
+    components: int = 0
+    largest_component: int = 0
+    exact: bool = False                # every point one distinct state, no grouping: exact UPGMA
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+def _sparse_piece(piece: tuple, tau: float):
+    P, V, w, li, lj, ld = piece
+    return sparse_upgma(P, V, w, li, lj, ld, tau)
+
+
+def _macro_points(C: np.ndarray, V: np.ndarray, W: np.ndarray, tau: float, max_pairs: float,
+                  rep: MacroReport) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+    """Group the micro-clusters for this run when their pairs within tau exceed ``max_pairs``.
+
+    Returns (group of each micro-cluster or None, centroids, spreads, weights) of the points to
+    cluster. A group's spread is its members' mean spread plus the spread of their centroids."""
+    if max_pairs <= 0 or len(C) < 2 or estimate_edges(C, tau) <= max_pairs:
+        return None, C, V, W
+    eps_max = 0.3 * tau
+    leaf, R, Wg, _, Vb, eps = micro_clusters(C, W, 0.02 * tau, 0.0, max_points=None, eps_max=eps_max,
+                                             max_edges=max_pairs, tau=tau)
+    k = len(Wg)
+    within = _group_sum(leaf, k, V * W[:, None]) / Wg[:, None]
+    rep.macro_radius = float(eps)
+    log.info("summary: %d micro-clusters grouped into %d for this run (radius %.3g)", len(C), k, eps)
+    return leaf, R, Vb + within, Wg
+
+
+def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 20e6,
+                    backend: str = "local") -> tuple[np.ndarray, MacroReport]:
+    """Flat average-linkage clusters of the summary's micro-clusters cut at tau.
+
+    Returns ((M,) labels 0..k-1 in order of first micro-cluster, report)."""
+    import time
+
+    rep = MacroReport(points=s.m)
+    if s.m == 0:
+        return np.zeros(0, np.int64), rep
+    t0 = time.perf_counter()
+    C0, V0, W0 = s.centroids(), s.spreads(), s.weight
+    group, C, V, W = _macro_points(C0, V0, W0, tau, max_pairs, rep)
+    m = len(C)
+    rep.macro_points = m
+    rep.seconds["group"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ii, jj, dd = radius_pairs_d(C, tau)
+    ii = np.asarray(ii, np.int64)
+    jj = np.asarray(jj, np.int64)
+    spread = bool((V > 0).any())
+    if spread:
+        dd = np.empty(len(ii))
+        K.pairs_c_nb(C, V, ii, jj, dd)
+        keep = dd <= tau
+        ii, jj, dd = ii[keep], jj[keep], dd[keep]
+    rep.pairs = int(len(ii))
+    rep.seconds["neighbours"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ncomp, comp = K.components_nb(m, ii, jj)
+    csize = np.bincount(comp, weights=W, minlength=int(ncomp))
+    rep.components = int(ncomp)
+    rep.largest_component = int(round(csize.max()))
+    if backend == "ray" and m > 1:
+        from .engine import _sparse_on_ray
+
+        root, *_ = _sparse_on_ray(C, V, W, ii, jj, dd, tau, comp, backend)
+    else:
+        rows = build_rows(ii, jj, m)
+        root, *_ = sparse_upgma(C, V, W, ii, jj, dd, tau, rows)
+    rep.seconds["upgma"] = time.perf_counter() - t0
+    lab = root if group is None else root[group]
+    _, first, inv = np.unique(lab, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    rep.exact = group is None and s.radius == 0
+    return rank[inv.ravel()], rep
+
+
+def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) -> np.ndarray:
+    """Typicality (Hacohen et al.: 1 / mean d to the k nearest other states) of a state of each
+    micro-cluster in ``rows`` (default: all), from the summary: the k nearest states are taken from
+    the micro-clusters nearest in L2 (own members first), each at its expected blob distance
+    (``dist_c``); exact distances where micro-clusters are single state vectors."""
+    m = s.m
+    rows = np.arange(m) if rows is None else np.asarray(rows, np.int64)
+    out = np.full(len(rows), np.nan)
+    if m == 0 or len(rows) == 0 or s.states <= 1:
+        return out
+    C, V, W = s.centroids(), s.spreads(), s.weight
+    kk = min(m, k + 1)
+    _, idx = cKDTree(C).query(C[rows], k=kk, workers=-1)
+    idx = np.asarray(idx).reshape(len(rows), kk)
+    ii = np.repeat(rows, kk)
+    jj = idx.reshape(-1)
+    d = np.empty(len(ii))
+    K.pairs_c_nb(C, V, ii.astype(np.int64), jj.astype(np.int64), d)
+    d = d.reshape(len(rows), kk)
+    wt = W[idx].copy()
+    wt[idx == rows[:, None]] -= 1.0        # a state is not its own neighbour
+    order = np.argsort(d, axis=1, kind="stable")
+    d = np.take_along_axis(d, order, 1)
+    wt = np.take_along_axis(wt, order, 1)
+    need = float(min(k, s.states - 1))
+    cum = np.cumsum(wt, axis=1)
+    take = np.clip(np.minimum(wt, need - (cum - wt)), 0.0, None)
+    mean = (take * d).sum(1) / np.maximum(take.sum(1), 1e-300)
+    return np.where(mean > 0, 1.0 / np.maximum(mean, 1e-12), np.inf)
+
+
+def coarsen(s: Summary, radius: float) -> tuple[Summary, np.ndarray]:
+    """Group the micro-clusters of ``s`` into micro-clusters of d-radius ``radius`` (the bisection
+    tree of the engine over their centroids). Returns (the coarser summary, (M,) new id of each old
+    micro-cluster). New ids are numbered by their first old micro-cluster, so the order is kept."""
+    if s.m == 0:
+        return Summary.empty(radius), np.zeros(0, np.int64)
+    C = s.centroids()
+    leaf, *_ = micro_clusters(C, s.weight, radius)
+    k = int(leaf.max()) + 1
+    first = np.full(k, s.m, np.int64)
+    np.minimum.at(first, leaf, np.arange(s.m))
+    renum = np.empty(k, np.int64)
+    renum[np.argsort(first, kind="stable")] = np.arange(k)
+    g = renum[leaf]
+    weight = np.bincount(g, weights=s.weight, minlength=k)
+    linear = _group_sum(g, k, s.linear)
+    cen = linear / weight[:, None]
+    d = _d_rows(C, cen[g])
+    rmax = np.zeros(k)
+    np.maximum.at(rmax, g, d + s.rmax)
+    fd = np.full(k, np.iinfo(np.int32).max, np.int32)
+    ld = np.full(k, np.iinfo(np.int32).min, np.int32)
+    np.minimum.at(fd, g, s.first_day)
+    np.maximum.at(ld, g, s.last_day)
+    by = np.lexsort((np.arange(s.m), d, g))
+    firsts = by[np.r_[0, np.flatnonzero(np.diff(g[by])) + 1]]
+    out = Summary(float(radius), weight, linear, _group_sum(g, k, s.square), rmax, fd, ld, s.representative[firsts])
+    return out, g
