@@ -91,14 +91,14 @@ def test_the_curation_loop_from_the_cli(tmp_path: Path, capsys: pytest.CaptureFi
     assert main(["synth", "--lake", str(lake), "--vehicles", "2", "--rows", "60000", "-q"]) == 0
     assert main(["states", "--lake", str(lake), "-q"]) == 0
     assert main(["cluster", "--lake", str(lake), "--exact-max-pairs", "-1", "-q"]) == 2
-    assert main(["cluster", "--lake", str(lake), "--levels-max-pairs", "nan", "-q"]) == 2
-    assert main(["cluster", "--lake", str(lake), "--exact-max-pairs", "1e8", "--scale-max-pairs", "3e7",
-                 "--levels-max-pairs", "5e8", "-q"]) == 0
+    assert main(["cluster", "--lake", str(lake), "--resolution", "nan", "-q"]) == 2
+    assert main(["cluster", "--lake", str(lake), "--exact-max-pairs", "1e8", "--max-pairs", "3e7",
+                 "--resolution", "0.2", "-q"]) == 0
     import json
 
     runs = [r for r in Lake(lake).read("runs").to_pylist() if r["command"] == "cluster"]
     config = json.loads(runs[-1]["params"])["config"]
-    assert config["exact_max_edges"] == 1e8 and config["max_edges"] == 3e7 and config["levels_max_pairs"] == 5e8
+    assert config["exact_max_pairs"] == 1e8 and config["max_pairs"] == 3e7 and config["resolution"] == 0.2
     capsys.readouterr()
     assert main(["select", "--lake", str(lake), "--budget", "50", "--alpha", "1", "--beta", "0.2", "--json"]) == 0
     sel = last_json(capsys.readouterr().out)
@@ -115,7 +115,9 @@ def test_the_curation_loop_from_the_cli(tmp_path: Path, capsys: pytest.CaptureFi
     assert main(["labels", "add", "--lake", str(lake), "--manifest", str(manifest), "--json"]) == 0
     lab = last_json(capsys.readouterr().out)
     assert lab["added"] == 50 and lab["tag"]["counts"]["labeled_states"] == 50
-    t = Lake(lake).read("trajectory_states")
+    from curation.tagged import tagged_states
+
+    t = tagged_states(Lake(lake), columns=["cluster_id", "is_novel"])
     in_picked = pc.is_in(t.column("cluster_id"), pa_array(picked))
     assert not any(t.filter(in_picked).column("is_novel").to_pylist())  # their clusters are familiar now
     assert main(["select", "--lake", str(lake), "--budget", "50", "--alpha", "1", "--beta", "0.2", "--seed", "1",
@@ -159,28 +161,9 @@ def test_demo_runs_the_nightly_job(tmp_path: Path, capsys: pytest.CaptureFixture
     assert main(["demo", "--lake", str(lake), "-q"]) == 0  # a second run finds nothing new and says so
 
 
-def test_levels_line():
-    from curation.cli import levels_line
+def test_resolution_line():
+    from curation.cli import resolution_line
 
-    assert levels_line({"mode": "scale"}) is None and levels_line({}) is None
-    rep = {"mode": "levels", "n": 150000, "tau": 10.0, "exact_pairs_estimate": 2.2e8, "edges": 18_654_602,
-           "levels": [{"cut": 0.39}, {"cut": 10.0}]}
-    line = levels_line({"recluster_report": rep})
-    assert line.startswith("exact by levels (150,000 states") and "cuts at 0.039, 1 τ" in line
-    assert "18,654,602 node pairs" in line
-
-
-def test_scale_mode_line():
-    from curation.cli import scale_mode_line
-
-    assert scale_mode_line({}) is None
-    assert scale_mode_line({"scale_mode": False, "n": 10}) is None
-    rep = {"scale_mode": True, "n": 147344, "tau": 10.0, "snap_radius": 0.375, "points": 89244,
-           "sparse_edges": 14427919, "noise_groups": False}
-    line = scale_mode_line(rep)
-    assert "147,344 states" in line and "0.037 τ" in line and "89,244 weighted points" in line
-    assert "14,427,919 τ-edges" in line and "no noise groups needed" in line
-    # an incremental run that re-clustered the lake reports its inner run
-    line = scale_mode_line({"rebuilt": True, "recluster_report": {**rep, "noise_groups": True}})
-    assert "pure-noise groups merged" in line
-    assert scale_mode_line({"rebuilt": False, "recluster_report": {"scale_mode": False}}) is None
+    assert resolution_line({"exact": True}).startswith("exact")
+    line = resolution_line({"exact": False, "resolution": "micro-clusters of radius 1 (= 0.1 tau)"})
+    assert "approximate" in line and "radius 1" in line and "docs/benchmarks/" in line

@@ -162,14 +162,13 @@ def labeled_per_micro(lake: Lake, m: int, pending: pa.Table | None = None,
     out = np.zeros(m, np.int64)
     if len(labels) == 0:
         return out
-    parts = [lake.read("assignments", columns=["state_id", "micro_id"],
-                       filters=pc.field("state_id").isin(labels))]
+    got = lake.read("assignments", columns=["micro_id"], filters=pc.field("state_id").isin(labels))
+    ids = got.column("micro_id").to_numpy()
     if remap is not None:
-        parts[0] = parts[0].set_column(1, "micro_id", pa.array(remap[parts[0].column("micro_id").to_numpy()], pa.int64()))
+        ids = remap[ids]
     if pending is not None and pending.num_rows:
-        parts.append(pending.select(["state_id", "micro_id"]).filter(pc.is_in(pending.column("state_id"), labels)))
-    hit = pa.concat_tables(parts)
-    ids = hit.column("micro_id").to_numpy()
+        hit = pending.filter(pc.is_in(pending.column("state_id"), labels))
+        ids = np.concatenate([ids, hit.column("micro_id").to_numpy()])
     return np.bincount(ids[ids < m], minlength=m).astype(np.int64)
 
 
@@ -257,8 +256,10 @@ def run_cluster(
     t0 = time.perf_counter()
     if mode == "rebuild":
         prev = Persisted(Summary.empty(0.0), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, object))
-        old_clusters = lake.read("clusters") if lake.has_table("clusters") else CLUSTERS.empty_table()
         old_prev_ids = _previous_ids_by_state(lake)
+        # no state was ever placed (e.g. the first run died before its assignments): nothing to keep
+        old_clusters = lake.read("clusters") if lake.has_table("clusters") and old_prev_ids.num_rows \
+            else CLUSTERS.empty_table()
     else:
         assert last is not None
         prev = load_summary(lake, float(last["params"]["summary_radius"]))

@@ -1,14 +1,15 @@
 """Tiny hand-built tagged lakes for tests and examples of the select / labels stages and the views.
 
 ``write_tagged_states(root, rows)`` writes ``trajectory_states`` with only the columns selection
-and the views read; ``cluster_size`` and ``is_singleton`` are derived from ``cluster_id``.
+and the views read, and the clustering tables that give them their tags (one micro-cluster per
+state; ``cluster_size`` and ``is_singleton`` follow from ``cluster_id``), so ``tagged_states``
+reads them as it reads a clustered lake.
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import os
-from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
@@ -31,22 +32,33 @@ def tagged_state(log_id: str, t_s: float, cluster_id: int | None, *, date: str =
 
 
 def write_tagged_states(root: str | os.PathLike[str], rows: Sequence[dict[str, Any]]) -> Lake:
-    """Write ``rows`` (from :func:`tagged_state`) as the lake's ``trajectory_states`` (overwrite)."""
+    """Write ``rows`` (from :func:`tagged_state`) as the lake's ``trajectory_states`` and clustering
+    tables (overwrite); rows with ``cluster_id`` None are states the clustering has not placed."""
     lake = Lake(root)
-    sizes = Counter(r["cluster_id"] for r in rows if r["cluster_id"] is not None)
     table = pa.table({
         "state_id": [r["state_id"] for r in rows],
         "date": pa.array([r["date"] for r in rows], pa.date32()),
         "log_id": [r["log_id"] for r in rows],
         "vehicle_id": [r["vehicle_id"] for r in rows],
         "timestamp_us": pa.array([r["timestamp_us"] for r in rows], pa.int64()),
-        "cluster_id": pa.array([r["cluster_id"] for r in rows], pa.int64()),
-        "cluster_size": pa.array([sizes.get(r["cluster_id"]) for r in rows], pa.int64()),
-        "is_singleton": pa.array([None if r["cluster_id"] is None else sizes[r["cluster_id"]] == 1 for r in rows]),
-        "novelty": pa.array([r["novelty"] for r in rows], pa.float64()),
     })
-    mode = "overwrite" if lake.has_table("trajectory_states") else "append"
-    lake.write("trajectory_states", table, mode=mode)
+    placed = [r for r in rows if r["cluster_id"] is not None]
+    assignments = pa.table({
+        "state_id": [r["state_id"] for r in placed],
+        "date": pa.array([r["date"] for r in placed], pa.date32()),
+        "micro_id": pa.array(range(len(placed)), pa.int64()),
+        "run_id": ["test"] * len(placed),
+    })
+    micro = pa.table({
+        "micro_id": pa.array(range(len(placed)), pa.int64()),
+        "cluster_id": pa.array([r["cluster_id"] for r in placed], pa.int64()),
+        "weight": pa.array([1] * len(placed), pa.int64()),
+        "novelty": pa.array([r["novelty"] for r in placed], pa.float64()),
+        "updated_run": ["test"] * len(placed),
+    })
+    for name, t in (("trajectory_states", table), ("assignments", assignments), ("micro_clusters", micro)):
+        lake.write(name, t, mode="overwrite" if lake.has_table(name) else "append")
+    write_clusters_for(lake, rows)
     return lake
 
 
@@ -63,6 +75,7 @@ def write_clusters_for(lake: Lake, rows: Sequence[dict[str, Any]]) -> None:
         "size": pa.array([len(by[c]) for c in ids], pa.int64()),
         "n_labeled": pa.array([0] * len(ids), pa.int64()),
         "is_singleton": [len(by[c]) == 1 for c in ids],
+        "exact": [True] * len(ids),
         "representative_state_id": [min(r["state_id"] for r in by[c]) for c in ids],
         "mean_radius": pa.array([0.5] * len(ids), pa.float64()),
         "first_seen_at": pa.array([SEEN_AT] * len(ids), pa.timestamp("us", tz="UTC")),

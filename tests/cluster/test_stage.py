@@ -218,6 +218,20 @@ def test_labels_make_clusters_familiar_exactly_as_the_reference(small_logs: Path
     assert np.array_equal(t.column("is_novel").to_numpy(), ref.is_novel)
     assert np.allclose(np.asarray(t.column("novelty").to_numpy(zero_copy_only=False), float), ref.novelty, atol=1e-9)
     assert run_tag(lake).counts["rewritten"] is False          # nothing changed: nothing written
+    # the next night counts the labels of old and new states alike
+    add_day(small_logs, lake, "2024-01-02")
+    run_states(lake)
+    more = [s for s in tags(lake).column("state_id").to_pylist() if s.startswith("veh0001")][::50]
+    pq.write_table(pa.table({"state_id": more}), tmp_path / "more.parquet")
+    import_labels(lake, tmp_path / "more.parquet")
+    assert run_cluster(lake, config=EXACT).mode == "incremental"
+    t = tags(lake)
+    labeled = np.isin(np.asarray(t.column("state_id").to_pylist()), pick + more)
+    ref = compute_tags(vectors(t), t.column("cluster_id").to_numpy(), labeled)
+    assert np.array_equal(t.column("is_novel").to_numpy(), ref.is_novel)
+    assert np.allclose(np.asarray(t.column("novelty").to_numpy(zero_copy_only=False), float), ref.novelty, atol=1e-9)
+    c = Lake(lake).read("clusters")
+    assert pc.sum(c.column("n_labeled")).as_py() == labeled.sum()
 
 
 def test_interrupted_run_is_rebuilt(small_logs: Path, tmp_path: Path) -> None:

@@ -18,6 +18,7 @@ from curation.lake import Lake
 from curation.nightly import EXIT_LOCKED, LockedError, load_config, run_nightly
 from curation.nightly.config import NightlyConfig, SelectSection
 from curation.synth import SynthConfig, synthesize
+from curation.tagged import tagged_states
 
 CFG = NightlyConfig(select=SelectSection(budget=300, alpha=0.5, beta=0.4, seed=3))
 
@@ -37,7 +38,7 @@ def copy_lake(src: Path, dst: Path) -> Path:
 def snapshot(lake: Path) -> dict[str, object]:
     """Table content that must not depend on interruptions (run ids and times excluded)."""
     L = Lake(lake)
-    st = L.read("trajectory_states").drop_columns(["states_run_id", "tag_run_id"]).sort_by("state_id")
+    st = tagged_states(L).drop_columns(["states_run_id", "tag_run_id"]).sort_by("state_id")
     cl = L.read("clusters").select(["cluster_id", "active", "size", "representative_state_id"]).sort_by("cluster_id")
     sel = sorted(L.read("selections").column("state_id").to_pylist())
     return {"states": st, "clusters": cl, "selections": sel}
@@ -121,23 +122,23 @@ def test_config_validation(tmp_path: Path) -> None:
         load_config(p)
     p.write_text("[cluster]\ntau = 8.0\n")
     assert load_config(p).cluster.tau == 8.0
-    # the memory knobs of the clustering
-    p.write_text("[cluster]\nexact_max_pairs = 0\nscale_max_pairs = 5e6\nlevels_max_pairs = 0\n")
+    # the clustering summary's settings (StreamConfig validates them before any stage runs)
+    p.write_text("[cluster]\nexact_max_states = 1000\nexact_max_pairs = 0\nresolution = 0.2\nmax_pairs = 5e6\n")
     c = load_config(p).cluster
-    assert c.exact_max_pairs == 0 and c.scale_max_pairs == 5e6 and c.levels_max_pairs == 0
-    for bad in ("exact_max_pairs = -1", "scale_max_pairs = 0", "scale_max_pairs = nan", "levels_max_pairs = -2"):
+    assert c.exact_max_states == 1000 and c.exact_max_pairs == 0 and c.resolution == 0.2 and c.max_pairs == 5e6
+    assert c.stream_config().radius == 2.0
+    for bad in ("exact_max_pairs = -1", "resolution = 0", "resolution = nan", "absorb_cap = 0.5", "max_pairs = -2"):
         p.write_text(f"[cluster]\n{bad}\n")
         with pytest.raises(ConfigError, match=bad.split()[0]):
             load_config(p)
-    # the example in the repository loads, with the engine's defaults
-    from curation.cluster import ClusterConfig
+    # the example in the repository loads, with the stage's defaults
+    from curation.cluster import StreamConfig
 
     ex = load_config(Path(__file__).resolve().parents[2] / "jobs" / "nightly.toml").cluster
-    assert ex.exact_max_pairs == ClusterConfig().exact_max_edges and ex.scale_max_pairs == ClusterConfig().max_edges
-    assert ex.levels_max_pairs == ClusterConfig().levels_max_pairs
+    assert ex.stream_config() == StreamConfig()
 
 
-@pytest.mark.parametrize("point", ["states.committed", "cluster.tags_committed", "nightly.before_select",
+@pytest.mark.parametrize("point", ["states.committed", "cluster.summary_committed", "nightly.before_select",
                                    "select.committed"])
 def test_killed_run_is_finished_by_the_rerun(logs: Path, tmp_path: Path, point: str) -> None:
     ref, lake, cfg = reference_and_copy(logs, tmp_path)
@@ -167,7 +168,7 @@ def test_readers_only_see_complete_versions_during_a_run(logs: Path, tmp_path: P
         t = Lake(lake).delta("trajectory_states")
         if t is not None:
             v = t.version()
-            data = t.to_pyarrow_dataset().to_table(columns=["state_id", "cluster_id"])
+            data = t.to_pyarrow_dataset().to_table(columns=["state_id"])
             ids = data.column("state_id")
             assert len(set(ids.to_pylist())) == data.num_rows  # never a half-replaced partition
             seen[v] = data.num_rows
@@ -175,8 +176,7 @@ def test_readers_only_see_complete_versions_during_a_run(logs: Path, tmp_path: P
     assert proc.wait(timeout=60) == 0, proc.stderr.read() if proc.stderr else ""
     final = Lake(lake).read("trajectory_states")
     assert seen, "the reader never saw the table"
-    # every version a reader saw was a complete one: all the states (the states commit, then the
-    # tag commit rewrite the same rows)
+    # every version a reader saw was a complete one: all the states
     assert set(seen.values()) == {final.num_rows}
 
 

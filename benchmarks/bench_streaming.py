@@ -1,0 +1,136 @@
+"""Benchmark: many nights of a growing lake — does a night cost what the night brings?
+
+    python benchmarks/bench_streaming.py --src .bench/fleet --nights 25 --out docs/benchmarks/streaming_nights.md
+
+``--src`` holds one generated fleet-day per date (``curation synth --vehicles 50 --days 1 --start
+DATE --seed S``, about 450k trajectory-states each; missing dates are generated, seed 500 + day).
+Night i copies date i into a fresh lake, runs ``curation nightly`` as its own process (wall time
+and that process's peak RSS from ``wait4``), then records the night's selection as annotated with
+``curation labels add`` (also its own process, timed), as a team would every morning. Per night it
+reports the states in the lake, the nightly wall time and peak RSS, the clustering run's mode,
+summary size and resolution, and the stage timings from ``runs``; with the command, machine,
+date and load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from _machine import commit, emit, machine
+
+
+def timed(cmd: list[str], log: Path) -> tuple[float, float, int, str]:
+    """(wall s, peak RSS GiB, exit code, stdout) of one command in its own process."""
+    t0 = time.perf_counter()
+    with open(log, "ab") as err:
+        p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=err)
+        out = p.stdout.read().decode() if p.stdout else ""
+        _, status, ru = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t0
+    return wall, ru.ru_maxrss / 2**20, os.waitstatus_to_exitcode(status), out
+
+
+def ensure_day(src: Path, day: dt.date, vehicles: int) -> Path:
+    part = src / "drive_logs" / f"date={day.isoformat()}"
+    if not part.is_dir():
+        subprocess.run([sys.executable, "-m", "curation.cli", "synth", "--lake", str(src), "--vehicles", str(vehicles),
+                        "--days", "1", "--start", day.isoformat(), "--seed", str(500 + day.day), "-q"], check=True)
+    return part
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--src", type=Path, default=Path(".bench/fleet"))
+    ap.add_argument("--lake", type=Path, default=Path(".bench/streaming-lake"))
+    ap.add_argument("--nights", type=int, default=25)
+    ap.add_argument("--start", type=dt.date.fromisoformat, default=dt.date(2024, 1, 1))
+    ap.add_argument("--vehicles", type=int, default=50)
+    ap.add_argument("--config", type=Path, default=Path("jobs/nightly.toml"))
+    ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--json-out", type=Path, default=None, help="also write the per-night rows as JSON")
+    a = ap.parse_args()
+    from curation.lake import Lake
+
+    if a.lake.exists():
+        shutil.rmtree(a.lake)
+    (a.lake / "drive_logs").mkdir(parents=True)
+    log = a.lake.parent / (a.lake.name + ".log")
+    log.write_text("")
+    cli = [sys.executable, "-m", "curation.cli"]
+    rows = []
+    load = []
+    for i in range(a.nights):
+        day = a.start + dt.timedelta(days=i)
+        part = ensure_day(a.src, day, a.vehicles)
+        subprocess.run(["cp", "-al", str(part), str(a.lake / "drive_logs" / part.name)], check=True)
+        load.append(os.getloadavg()[0])
+        wall, rss, rc, out = timed([*cli, "nightly", "--lake", str(a.lake), "--config", str(a.config), "-q", "--json"], log)
+        if rc not in (0, 3):
+            raise SystemExit(f"night {i + 1}: curation nightly exited {rc} (see {log})")
+        summary = json.loads(out.strip().splitlines()[-1])
+        runs = {r["command"]: r for r in Lake(a.lake).read("runs").to_pylist() if r["run_id"] == summary["run_id"]}
+        cl = runs.get("cluster") or {}
+        cc = json.loads(cl.get("counts") or "{}")
+        ct = json.loads(cl.get("timings") or "{}")
+        st = json.loads((runs.get("states") or {}).get("timings") or "{}")
+        se = json.loads((runs.get("select") or {}).get("timings") or "{}")
+        manifest = (summary.get("steps", {}).get("select") or {}).get("manifest")
+        lw = lr = 0.0
+        if manifest:
+            lw, lr, rc, _ = timed([*cli, "labels", "add", "--lake", str(a.lake), "--manifest", manifest, "-q"], log)
+            if rc != 0:
+                raise SystemExit(f"night {i + 1}: curation labels add exited {rc} (see {log})")
+        row = {
+            "night": i + 1, "date": day.isoformat(), "states": cc.get("states"), "new_states": cc.get("new_states"),
+            "wall_s": round(wall, 1), "rss_gib": round(rss, 2), "labels_s": round(lw, 1), "labels_rss_gib": round(lr, 2),
+            "mode": json.loads(cl.get("params") or "{}").get("mode"), "micro_clusters": cc.get("micro_clusters"),
+            "clusters": cc.get("clusters"), "exact": cc.get("exact"), "resolution": cc.get("resolution"),
+            "linkage_points": (cc.get("linkage") or {}).get("macro_points"), "pairs": (cc.get("linkage") or {}).get("pairs"),
+            "states_s": round(st.get("total_s", 0.0), 1), "cluster_s": round(ct.get("total_s", 0.0), 1),
+            "absorb_s": round(ct.get("absorb_s", 0.0), 1), "linkage_s": round(ct.get("cluster_s", 0.0), 1),
+            "select_s": round(se.get("total_s", 0.0), 1), "load": round(load[-1], 1),
+        }
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+        if a.json_out:
+            a.json_out.write_text(json.dumps(rows, indent=1))
+
+    n3 = rows[2]["wall_s"] if len(rows) >= 3 else float("nan")
+    last = rows[-1]
+    lines = [
+        f"# Streaming: {a.nights} nights of a growing lake",
+        "",
+        f"Command: `python benchmarks/bench_streaming.py --nights {a.nights}` (config {a.config}); machine: {machine()}; "
+        f"commit {commit()}; {dt.date.today().isoformat()}; load average at the nights' starts "
+        f"{min(load):.1f}–{max(load):.1f} (median {sorted(load)[len(load) // 2]:.1f}).",
+        "",
+        "Each night: one new simulated fleet-day (`curation synth --vehicles 50 --days 1`), `curation nightly` in its own "
+        "process, then that night's selection recorded as annotated (`curation labels add`). Wall and peak RSS are the "
+        "nightly process's own.",
+        "",
+        f"Summary: peak RSS max {max(r['rss_gib'] for r in rows):.2f} GiB; slowest night {max(r['wall_s'] for r in rows):.0f} s; "
+        f"night {last['night']} / night 3 = {last['wall_s'] / n3:.2f}×; {last['states']:,} states in the lake at the end.",
+        "",
+        "| night | states in the lake | new | nightly wall s | peak RSS GiB | states s | cluster s (absorb / linkage) | select s "
+        "| mode | micro-clusters | linkage points | τ-pairs | clusters | resolution | labels add s | load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['night']} | {r['states']:,} | {r['new_states']:,} | {r['wall_s']:.0f} | {r['rss_gib']:.2f} | {r['states_s']:.0f} "
+            f"| {r['cluster_s']:.0f} ({r['absorb_s']:.0f} / {r['linkage_s']:.0f}) | {r['select_s']:.0f} | {r['mode']} "
+            f"| {r['micro_clusters']:,} | {r['linkage_points'] or 0:,} | {r['pairs'] or 0:,} | {r['clusters']:,} | {r['resolution']} "
+            f"| {r['labels_s']:.0f} | {r['load']} |")
+    emit(lines, a.out)
+
+
+if __name__ == "__main__":
+    main()
