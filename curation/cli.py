@@ -151,7 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--resolution", type=float, default=None, metavar="SHARE",
                    help="beyond that, micro-clusters of d-radius SHARE * tau (default 0.1)")
     s.add_argument("--max-pairs", type=float, default=None, metavar="N",
-                   help="pairs one run's average linkage holds; above, it groups micro-clusters once more (default 8e7)")
+                   help="pairs one run's average linkage holds; above, it groups micro-clusters once more (default 3e7)")
     s.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="absorb the new states and run the linkage's components in this process (local) or as Ray "
                         "tasks (ray; RAY_ADDRESS selects the cluster)")

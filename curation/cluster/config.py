@@ -33,7 +33,7 @@ class StreamConfig:
     absorb_cap: float = 2.0
     #: pair budget of one run's average linkage; above it the run groups micro-clusters once more
     #: for itself (a coarser resolution, reported in the run)
-    max_pairs: float = 80e6
+    max_pairs: float = 30e6
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -49,7 +49,7 @@ def norm_of_diff(diff: np.ndarray) -> np.ndarray:
 
 def distance_to_point(z: np.ndarray, c: np.ndarray) -> np.ndarray:
     """d(z_i, c) for all rows of z."""
-    from ._kernels import to_point_nb
+    from .kernels import to_point_nb
     out = np.empty(len(z))
     to_point_nb(np.ascontiguousarray(z, dtype=np.float64), np.ascontiguousarray(c, dtype=np.float64), out)
     return out
@@ -63,7 +63,7 @@ def pairwise(z_a: np.ndarray, z_b: np.ndarray | None = None, block: int = 2048,
     na, nb = len(z_a), len(z_b)
     if out is None:
         out = np.empty((na, nb), dtype=np.float64)
-    from ._kernels import block_nb
+    from .kernels import block_nb
     z_a = np.ascontiguousarray(z_a); z_b = np.ascontiguousarray(z_b)
     for s in range(0, na, block):
         e = min(na, s + block)
@@ -73,7 +73,7 @@ def pairwise(z_a: np.ndarray, z_b: np.ndarray | None = None, block: int = 2048,
 
 def pair_distances(z: np.ndarray, i: np.ndarray, j: np.ndarray, block: int = 1 << 20) -> np.ndarray:
     """d(z[i_k], z[j_k]) for index arrays i, j (blocked)."""
-    from ._kernels import pairs_nb
+    from .kernels import pairs_nb
     out = np.empty(len(i), dtype=np.float64)
     pairs_nb(np.ascontiguousarray(z, dtype=np.float64), np.asarray(i, np.int64), np.asarray(j, np.int64), out)
     return out
@@ -83,7 +83,7 @@ def condensed(z: np.ndarray) -> np.ndarray:
     """Condensed distance vector (scipy order) for the reference, n(n-1)/2 float64."""
     z = np.asarray(z, dtype=np.float64)
     n = len(z)
-    from ._kernels import condensed_nb, condensed_serial_nb
+    from .kernels import condensed_nb, condensed_serial_nb
     out = np.empty(n * (n - 1) // 2, dtype=np.float64)
     if n > 1:
         # below ~1000 states (0.5M pairs) the parallel kernel's start-up costs more than it saves

@@ -9,7 +9,7 @@ Pipeline (see docs/decisions/0003-clustering-algorithm.md):
  4. connected components of the conservative graph d(c_a,c_b) <= tau + R_a + R_b,
     a superset of the state-level tau-graph, so components are unions of true components;
  5. components with <= exact_max_states states: the reference (fastcluster + fcluster) on
-    their original states -> exact; larger ones: sparse weighted UPGMA (_sparse2.sparse_upgma)
+    their original states -> exact; larger ones: sparse weighted UPGMA (sparse_upgma.sparse_upgma)
     on the weighted points with exact Lance-Williams sums per tau-adjacent pair, lazy
     lower bounds resolved by brute force -> exact on the weighted points, so exact for the
     states whenever no micro-cluster merged distinct states.
@@ -26,10 +26,10 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from . import _kernels as K
-from ._levels import LevelsOverBudget, levels_upgma
-from ._sparse2 import build_rows, sparse_upgma
-from ._neighbours import Grid, radius_pairs_d, estimate_edges
+from . import kernels as K
+from .levels import LevelsOverBudget, levels_upgma
+from .sparse_upgma import build_rows, sparse_upgma
+from .radius_pairs import Grid, radius_pairs_d, estimate_edges
 from .exact import exact_labels, DEFAULT_MEMORY_LIMIT
 
 log = logging.getLogger(__name__)
@@ -61,7 +61,7 @@ class ClusterConfig:
     # pairs (docs/decisions/0003, step 1b). 0 = scale mode above scale_above.
     exact_max_edges: float = 20e6
     scale_snap_fraction: float = 0.03
-    # above exact_max_edges the run stays exact, by levels (curation/cluster/_levels.py), while the
+    # above exact_max_edges the run stays exact, by levels (curation/cluster/levels.py), while the
     # estimated exact tau-pairs are at most this: its memory is bounded by max_edges node pairs
     # per level, its time grows with the pairs (a 200k-state generated lake, about 6.5e8 pairs: 88 s,
     # 1.7 GB). Above it, or when no level fits the budget, the scale mode. 0 = no levels.

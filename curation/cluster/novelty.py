@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._kernels import nearest_by_group_nb
+from .kernels import nearest_by_group_nb
 
 
 @dataclass

@@ -34,13 +34,11 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from curation.cluster._neighbours import estimate_edges
 from curation.cluster.config import StreamConfig
 from curation.cluster.distance import DIM, DistanceWeights, state_vectors
 from curation.cluster.ids import assign_stable_ids
 from curation.cluster.novelty import micro_novelty
-from curation.cluster.summary import (N_SPREAD, Summary, absorb, cluster_summary, coarsen,
-                                      summary_typicality)
+from curation.cluster.summary import N_SPREAD, Summary, absorb_within_budget, cluster_summary, summary_typicality
 from curation.errors import ConfigError, LakeError
 from curation.failpoints import failpoint
 from curation.lake import Lake, new_run_id, record_run
@@ -279,23 +277,19 @@ def run_cluster(
         ids_t, days, z = read_states(lake, batch, weights)
         t_read += time.perf_counter() - t1
         t1 = time.perf_counter()
-        s, mic, rep = absorb(s, z, days, np.asarray(ids_t.column("state_id").to_pylist(), object),
-                             cap=cfg.absorb_cap, backend=backend)
+        m_prev = len(prev.cluster_id)
+        s_old = s
+        s, mic, rep, remap = absorb_within_budget(s, z, days, np.asarray(ids_t.column("state_id").to_pylist(), object),
+                                                  cfg, backend)
         for k in absorbed:
             absorbed[k] += getattr(rep, k)
-        placed.append(ids_t)
-        micro.append(mic)
-        if s.radius == 0 and s.m > cfg.exact_max_states and (
-                cfg.exact_max_pairs <= 0 or estimate_edges(s.centroids(), cfg.tau) > cfg.exact_max_pairs):
-            log.info("cluster: %d distinct states exceed the exact budget: summary coarsened to radius %.3g",
-                     s.m, cfg.radius)
-            m_prev = len(prev.cluster_id)
-            s_old = s
-            s, remap = coarsen(s, cfg.radius)
+        if remap is not None:     # coarsened: earlier states of this run and the persisted columns follow
             micro = [remap[x] for x in micro]
             prev = _remap_persisted(prev, s_old, remap, s.m)
             if mode == "incremental":
                 history_remap = remap[:m_prev]
+        placed.append(ids_t)
+        micro.append(mic)
         t_absorb += time.perf_counter() - t1
         del z
         if progress is not None:
@@ -324,8 +318,8 @@ def run_cluster(
     novelty, tag_counts = micro_novelty(s.centroids(), s.weight, cluster_of, n_labeled)
     typ = np.full(s.m, np.nan)
     typ[: len(prev.typicality)] = prev.typicality
-    touched = np.unique(new_micro) if len(new_micro) else np.zeros(0, np.int64)
-    redo = touched if mode == "incremental" and history_remap is None else np.arange(s.m)
+    # typicality is estimated when a micro-cluster is created (a rebuild or coarsening: for all)
+    redo = np.arange(m_before, s.m) if mode == "incremental" and history_remap is None else np.arange(s.m)
     typ[redo] = summary_typicality(s, rows=redo)
     timings["tags_s"] = time.perf_counter() - t0
 

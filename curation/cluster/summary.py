@@ -17,7 +17,7 @@ UPGMA of the states.
 The clusters (:func:`cluster_summary`): average linkage over the micro-clusters cut at tau, each
 one modelled as a Gaussian blob (its spread from ``square``): the expected distance between
 members of two blobs replaces the centroid distance (the spread correction of the scale mode,
-``_kernels.dist_c``), exact where a micro-cluster is one distinct state. Only centroid pairs within
+``kernels.dist_c``), exact where a micro-cluster is one distinct state. Only centroid pairs within
 tau can be within tau (Jensen), so the pairs come from one radius search. When they exceed the
 pair budget, the micro-clusters are grouped once more for this run only (a coarser macro
 resolution, reported).
@@ -31,9 +31,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import _kernels as K
-from ._neighbours import estimate_edges, radius_pairs_d
-from ._sparse2 import build_rows, sparse_upgma
+from . import kernels as K
+from .radius_pairs import estimate_edges, radius_pairs_d
+from .sparse_upgma import build_rows, sparse_upgma
+from .config import StreamConfig
 from .distance import DIM, N_POINTS
 from .engine import dedup, micro_clusters
 
@@ -43,6 +44,8 @@ log = logging.getLogger(__name__)
 N_SPREAD = N_POINTS + (DIM - 2 * N_POINTS)
 #: exact summary: states closer than this (d, metres) count as the same state vector
 EXACT_TOLERANCE = 1e-9
+#: with backend 'ray', nights with at least this many states search their micro-clusters as Ray tasks
+RAY_MIN_STATES = 50_000
 
 
 @dataclass
@@ -78,7 +81,7 @@ class Summary:
 
     def spreads(self) -> np.ndarray:
         """(M, 15) per future point the isotropic variance per coordinate about the centroid, per
-        scalar its variance (the layout of ``_kernels.group_spreads``)."""
+        scalar its variance (the layout of ``kernels.group_spreads``)."""
         return spreads_of(self.weight, self.linear, self.square)
 
     def take(self, idx: np.ndarray) -> Summary:
@@ -187,7 +190,7 @@ def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, 
         return s, micro, rep
     if m0:
         C = s.centroids()
-        if backend == "ray" and n > 50_000:
+        if backend == "ray" and n >= RAY_MIN_STATES:
             from curation.backends import map_pieces, ray_workers
 
             bounds = np.linspace(0, n, 2 * ray_workers() + 1).astype(np.int64)
@@ -242,8 +245,11 @@ def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, 
     new = Summary.empty(s.radius)
     if len(rest):
         U, inv, w = dedup(z[rest])
-        leaf, R, Wl, rm, _, _ = micro_clusters(U, w, s.radius)
-        k = len(Wl)
+        if s.radius > 0:
+            mc = micro_clusters(U, w, s.radius)
+            leaf, k = mc[0], len(mc[2])
+        else:                          # the exact summary: one micro-cluster per distinct vector
+            leaf, k = np.arange(len(U)), len(U)
         state_leaf = leaf[inv]
         # number the new micro-clusters by their first state (in the given order)
         first = np.full(k, len(rest), np.int64)
@@ -294,9 +300,46 @@ class MacroReport:
         return dict(self.__dict__)
 
 
-def _sparse_piece(piece: tuple, tau: float):
+def _sparse_piece(piece: tuple, tau: float) -> np.ndarray:
+    """Ray task: sparse UPGMA over a group of whole τ-components (no pair joins two groups)."""
     P, V, w, li, lj, ld = piece
-    return sparse_upgma(P, V, w, li, lj, ld, tau)
+    return sparse_upgma(P, V, w, li, lj, ld, tau, build_rows(li, lj, len(P)))[0]
+
+
+def _linkage_on_ray(C: np.ndarray, V: np.ndarray, W: np.ndarray, ii: np.ndarray, jj: np.ndarray, dd: np.ndarray,
+                    tau: float, comp: np.ndarray, backend: str) -> np.ndarray:
+    """Sparse UPGMA as Ray tasks: the τ-components are packed into about two pieces per worker
+    (largest first, each to the piece with the fewest pairs so far); no pair crosses a piece, so the
+    result is the local one. Returns (m,) root of each point."""
+    from curation.backends import map_pieces, ray_workers
+
+    m = len(C)
+    ncomp = int(comp.max()) + 1
+    pairs = np.bincount(comp[ii], minlength=ncomp) + np.bincount(comp, minlength=ncomp)
+    k = max(1, min(ncomp, 2 * ray_workers()))
+    load = np.zeros(k)
+    piece_of = np.empty(ncomp, np.int64)
+    for c in np.argsort(-pairs, kind="stable"):
+        j = int(np.argmin(load))
+        piece_of[c] = j
+        load[j] += pairs[c]
+    point_piece = piece_of[comp]
+    members = [np.flatnonzero(point_piece == j) for j in range(k)]
+    loc = np.empty(m, np.int64)
+    for mem in members:
+        loc[mem] = np.arange(len(mem))
+    epiece = point_piece[ii]
+    pieces, keep = [], []
+    for j, mem in enumerate(members):
+        if len(mem) == 0:
+            continue
+        e = np.flatnonzero(epiece == j)
+        pieces.append((np.ascontiguousarray(C[mem]), np.ascontiguousarray(V[mem]), W[mem], loc[ii[e]], loc[jj[e]], dd[e]))
+        keep.append(mem)
+    root = np.empty(m, np.int64)
+    for mem, r in zip(keep, map_pieces(_sparse_piece, pieces, {"tau": tau}, backend)):
+        root[mem] = mem[r]
+    return root
 
 
 def _macro_points(C: np.ndarray, V: np.ndarray, W: np.ndarray, tau: float, max_pairs: float,
@@ -351,9 +394,7 @@ def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 20e6,
     rep.components = int(ncomp)
     rep.largest_component = int(round(csize.max()))
     if backend == "ray" and m > 1:
-        from .engine import _sparse_on_ray
-
-        root, *_ = _sparse_on_ray(C, V, W, ii, jj, dd, tau, comp, backend)
+        root = _linkage_on_ray(C, V, W, ii, jj, dd, tau, comp, backend)
     else:
         rows = build_rows(ii, jj, m)
         root, *_ = sparse_upgma(C, V, W, ii, jj, dd, tau, rows)
@@ -395,6 +436,22 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) 
     take = np.clip(np.minimum(wt, need - (cum - wt)), 0.0, None)
     mean = (take * d).sum(1) / np.maximum(take.sum(1), 1e-300)
     return np.where(mean > 0, 1.0 / np.maximum(mean, 1e-12), np.inf)
+
+
+def absorb_within_budget(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, cfg: StreamConfig,
+                         backend: str = "local") -> tuple[Summary, np.ndarray, AbsorbReport, np.ndarray | None]:
+    """:func:`absorb`, then, when an exact summary has outgrown the exact budget
+    (``cfg.exact_max_states`` distinct states and ``cfg.exact_max_pairs`` τ-pairs), :func:`coarsen`
+    it to ``cfg.radius`` for good. Returns (summary, (n,) micro-cluster of each new state, report,
+    the (M_before,) remap of the earlier micro-clusters when this call coarsened, else None)."""
+    s2, micro, rep = absorb(s, z, day, state_id, cap=cfg.absorb_cap, backend=backend)
+    if s2.radius > 0 or s2.m <= cfg.exact_max_states:
+        return s2, micro, rep, None
+    if cfg.exact_max_pairs > 0 and estimate_edges(s2.centroids(), cfg.tau) <= cfg.exact_max_pairs:
+        return s2, micro, rep, None
+    log.info("summary: %d distinct states exceed the exact budget: coarsened to radius %.3g", s2.m, cfg.radius)
+    s3, remap = coarsen(s2, cfg.radius)
+    return s3, remap[micro], rep, remap[: s.m]
 
 
 def coarsen(s: Summary, radius: float) -> tuple[Summary, np.ndarray]:

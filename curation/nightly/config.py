@@ -30,7 +30,7 @@ class ClusterSection:
     exact_max_pairs: float = 20e6
     resolution: float = 0.1
     absorb_cap: float = 2.0
-    max_pairs: float = 80e6
+    max_pairs: float = 30e6
 
     def stream_config(self) -> StreamConfig:
         return StreamConfig(tau=self.tau, exact_max_states=self.exact_max_states, exact_max_pairs=self.exact_max_pairs,

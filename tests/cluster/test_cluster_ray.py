@@ -1,4 +1,4 @@
-"""Clustering shards as Ray tasks gives the same clusters as the local backend (local Ray runtime)."""
+"""Clustering as Ray tasks gives the same clusters as the local backend (local Ray runtime)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,11 @@ import pytest
 
 from curation.cluster.engine import ClusterConfig, cluster
 from curation.cluster.testing import generate_states
+from curation.cluster import StreamConfig
 from curation.cluster.stage import run_cluster
 from curation.lake import Lake
 from curation.states import run_states
+from curation.tagged import tagged_states
 
 pytest.importorskip("ray")
 
@@ -37,30 +39,36 @@ def test_engine_ray_equals_local(config: ClusterConfig, ray_runtime: None) -> No
     assert a.report["sparse_merges"] == b.report["sparse_merges"]
 
 
-def test_cluster_stage_ray_equals_local(sim_lake: Path, tmp_path: Path, ray_runtime: None) -> None:
-    """Full run on day 1, then the incremental run of day 2: same tables on both backends."""
+@pytest.mark.parametrize("config", [StreamConfig(exact_max_states=100_000), StreamConfig(exact_max_states=500, exact_max_pairs=0)],
+                         ids=["exact", "coarse"])
+def test_cluster_stage_ray_equals_local(config: StreamConfig, sim_lake: Path, tmp_path: Path, ray_runtime: None,
+                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two nights (a rebuild, then an incremental night) with the nearest-micro-cluster search and
+    the linkage as Ray tasks: the same tables as the local backend."""
+    from curation.cluster import summary
+
+    monkeypatch.setattr(summary, "RAY_MIN_STATES", 1)       # the small nights use Ray too
     days = sorted(p.name for p in (sim_lake / "drive_logs").iterdir())
     lakes = {}
     for backend in ("local", "ray"):
         root = tmp_path / backend
         shutil.copytree(sim_lake / "drive_logs" / days[0], root / "drive_logs" / days[0])
         run_states(root)
-        run_cluster(root, backend=backend, config=ClusterConfig(exact_max_states=500))
+        run_cluster(root, backend=backend, config=config)
         shutil.copytree(sim_lake / "drive_logs" / days[1], root / "drive_logs" / days[1])
         run_states(root)
-        s = run_cluster(root, backend=backend, config=ClusterConfig(exact_max_states=500))
+        s = run_cluster(root, backend=backend, config=config)
         assert s.mode == "incremental"
         lakes[backend] = Lake(root)
-    cols = ["state_id", "cluster_id", "cluster_size", "cluster_exact", "cluster_component", "is_novel"]
-    ta, tb = (lk.read("trajectory_states", columns=cols).sort_by("state_id") for lk in lakes.values())
+    cols = ["state_id", "cluster_id", "cluster_size", "cluster_exact", "micro_id", "is_novel", "novelty", "typicality"]
+    ta, tb = (tagged_states(lk, columns=cols).sort_by("state_id") for lk in lakes.values())
     assert ta.num_rows > 1000
     assert ta.equals(tb)
-    drop = ["first_seen_run", "first_seen_at", "last_seen_run", "last_seen_at", "run_id"]
-    ca, cb = (lk.read("clusters").sort_by("cluster_id") for lk in lakes.values())
-    ca = ca.drop_columns([c for c in drop if c in ca.column_names])
-    cb = cb.drop_columns([c for c in drop if c in cb.column_names])
-    assert ca.equals(cb)
-
+    drop = ["first_seen_run", "first_seen_at", "last_seen_run", "last_seen_at", "created_run", "updated_run"]
+    for name, key in (("clusters", "cluster_id"), ("micro_clusters", "micro_id")):
+        ca, cb = (lk.read(name).sort_by(key) for lk in lakes.values())
+        assert ca.drop_columns([c for c in drop if c in ca.column_names]).equals(
+            cb.drop_columns([c for c in drop if c in cb.column_names]))
 
 
 def test_ray_tasks_get_writable_arrays(ray_runtime: None) -> None:

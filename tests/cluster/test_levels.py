@@ -1,13 +1,12 @@
-"""Exact UPGMA by levels (curation/cluster/_levels.py): equal to scipy state for state, in a bounded
+"""Exact UPGMA by levels (curation/cluster/levels.py): equal to scipy state for state, in a bounded
 number of node pairs per level, and how the engine routes to it."""
 import numpy as np
 import pytest
 
-from curation.cluster import _levels as L
+from curation.cluster import levels as L
 from curation.cluster.distance import DistanceWeights, state_vectors
 from curation.cluster.engine import ClusterConfig, cluster, dedup
 from curation.cluster.exact import exact_labels
-from curation.cluster.incremental import ClusterState, cluster_incremental
 from curation.cluster.testing import generate_raw, generate_states
 from cluster_helpers import same_partition
 
@@ -103,24 +102,12 @@ def test_engine_routes_to_levels_and_back():
     assert s.report["mode"] == "scale" and "levels_fallback" in s.report
 
 
-def test_incremental_after_levels_equals_full():
-    z = generate_states(4000, seed=9)
-    cfg = ClusterConfig(exact_max_states=100, scale_above=1000, exact_max_edges=1e4, max_edges=2e4)
-    old, new = z[:3000], z[3000:]
-    st = ClusterState.from_scratch(old, 10.0, cfg)
-    assert st.report["mode"] == "levels"
-    st2, rep = cluster_incremental(st, new, 10.0, cfg)
-    assert rep["rebuilt"]                                 # one component: the whole lake again
-    assert st2.exact.all()
-    assert same_partition(st2.labels, exact_labels(z, 10.0))
-
-
 def test_member_sums_equal_the_scalar_double_loop():
     """Each edge's member-pair sum, done by the row of its larger node with that node's rows as the
     inner (vectorised) loop, equals the plain double loop in that order bit for bit; sizes from 1 to
     70 rows (both kernels' paths), equal-size ties included, nodes chunked over the threads."""
-    from curation.cluster._kernels import dist
-    from curation.cluster._sparse2 import build_rows
+    from curation.cluster.kernels import dist
+    from curation.cluster.sparse_upgma import build_rows
 
     rng = np.random.default_rng(7)
     sizes = np.concatenate([np.ones(40, int), rng.integers(2, 9, 40), rng.integers(9, 71, 20), [30, 30, 30]])

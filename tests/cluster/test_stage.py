@@ -256,3 +256,27 @@ def test_cluster_without_states_is_a_clear_error(tmp_path: Path) -> None:
 
     with pytest.raises(LakeError, match="curation states"):
         run_cluster(tmp_path)
+
+
+def test_tagged_states_view_equals_the_python_reader(small_logs: Path, tmp_path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    from curation.labels import import_labels
+    from curation.shell import connect_lake
+    from curation.tag import run_tag
+
+    lake = fresh(small_logs, tmp_path, ["2024-01-01"])
+    run_states(lake)
+    run_cluster(lake, config=COARSE)
+    pick = tags(lake).column("state_id").to_pylist()[::53]
+    pq.write_table(pa.table({"state_id": pick}), tmp_path / "ids.parquet")
+    import_labels(lake, tmp_path / "ids.parquet")
+    run_tag(lake)
+    cols = ["state_id", "cluster_id", "cluster_size", "is_singleton", "is_novel", "novelty", "typicality", "micro_id",
+            "cluster_exact", "tag_run_id"]
+    want = tagged_states(Lake(lake), columns=cols).sort_by("state_id")
+    con, _ = connect_lake(lake)
+    got = con.sql(f"SELECT {', '.join(cols)} FROM tagged_states ORDER BY state_id").arrow()
+    assert got.num_rows == want.num_rows
+    for c in cols:
+        assert got.column(c).to_pylist() == want.column(c).to_pylist(), c

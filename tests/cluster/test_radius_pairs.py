@@ -6,7 +6,7 @@ nothing)."""
 import numpy as np
 import pytest
 
-from curation.cluster._neighbours import Grid, radius_pairs_d
+from curation.cluster.radius_pairs import Grid, radius_pairs_d
 from curation.cluster.distance import condensed
 from curation.cluster.testing import generate_raw, generate_states
 from curation.cluster.distance import state_vectors

@@ -30,7 +30,7 @@ def _d_cut(P, i, j, thr):
 
 @nb.njit(inline="always", **_opts)
 def _d_ref_cut(P, i, j, thr):
-    """d with an early exit, summed in the order of ``_kernels.dist`` (the reference's matrix): when
+    """d with an early exit, summed in the order of ``kernels.dist`` (the reference's matrix): when
     it does not exit, the value is bit for bit the reference's."""
     s = 0.0
     for k in range(12):

@@ -9,12 +9,12 @@ ladder of cuts b_1 < b_2 < ... < b_L = tau:
 - every level: the edges are the node pairs whose weighted centroids are within b (d is a
   norm, so a pair's average member distance is at least its centroid distance: no pair that can
   merge at height <= b is left out); each edge gets the exact sum of its member-pair distances;
-  the sparse UPGMA (:func:`_sparse2.sparse_upgma_members`) cuts at b, resolving lower bounds by
+  the sparse UPGMA (:func:`sparse_upgma.sparse_upgma_members`) cuts at b, resolving lower bounds by
   brute force over member states, so the cut is exactly UPGMA's cut at b;
 - the clusters of that cut are the next level's nodes.
 
 Each b is the largest on the way to tau whose estimated edge count (a row sample of the
-centroids, :func:`_neighbours.estimate_edges`) fits ``max_edges``. Memory is O(states + edges of
+centroids, :func:`radius_pairs.estimate_edges`) fits ``max_edges``. Memory is O(states + edges of
 one level); the τ-pairs of the states, which exact mode stores (about 45 bytes each), are never
 held. On driving data most τ-pairs sit inside the stopped-vehicle blob, whose states merge with
 each other far below tau: a level cuts the blob into a few hundred nodes before tau is reached.
@@ -28,10 +28,10 @@ from typing import Callable, Optional
 import numba as nb
 import numpy as np
 
-from . import _kernels as K
-from ._kernels import range_sum_blocks, transposed_blocks
-from ._neighbours import estimate_edges, radius_pairs_d
-from ._sparse2 import build_rows, sparse_upgma_members
+from . import kernels as K
+from .kernels import range_sum_blocks, transposed_blocks
+from .radius_pairs import estimate_edges, radius_pairs_d
+from .sparse_upgma import build_rows, sparse_upgma_members
 
 log = logging.getLogger(__name__)
 
@@ -119,9 +119,9 @@ def _pieces(cost, pstart, plen, nch):
 @nb.njit(parallel=True, **_opts)
 def _edge_sums(U, TB, w, ss, pn, ps, pb, p0, p1, cstart, corder, big, out):
     """out[e] = sum over member rows x of node a, y of node b of w_x w_y d(x, y), for every edge
-    e = (a, b) in the adjacency rows (pn, ps: :func:`_sparse2.build_rows`); node a holds rows
+    e = (a, b) in the adjacency rows (pn, ps: :func:`sparse_upgma.build_rows`); node a holds rows
     ss[a]:ss[a + 1] of U, and ``TB`` the same rows transposed node by node
-    (:func:`_kernels.transposed_blocks`). Each edge is summed once, by its owner's row
+    (:func:`kernels.transposed_blocks`). Each edge is summed once, by its owner's row
     (:func:`_owns`), so a node's transposed block is read for all its edges in a row while it is
     in cache. The rows come in pieces (node pb, entries p0:p1) and pieces cstart[c]:cstart[c + 1]
     form chunk c (:func:`_pieces`); the threads take the chunks in the order ``corder`` (which

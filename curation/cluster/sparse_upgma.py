@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ._kernels import _block_sum, _small, dist, dist_c, range_sum
+from .kernels import _block_sum, _small, dist, dist_c, range_sum
 
 _opts = dict(nogil=True, cache=True)
 
@@ -91,7 +91,7 @@ def _rows_of(ss, head, nxt, a):
 @nb.njit(**_opts)
 def _gather_t(U, wU, ss, head, nxt, a, r, TB, g):
     """Cluster a's ``r`` member rows (as :func:`_gather` orders them) transposed into TB: row q,
-    coordinate c at c r + q (the layout of :func:`_kernels._block_sum`); weights into g. Both grown
+    coordinate c at c r + q (the layout of :func:`kernels._block_sum`); weights into g. Both grown
     if needed. Returns (TB, g)."""
     if 27 * r > TB.shape[0]:
         TB = np.empty(max(27 * r, 2 * TB.shape[0]))
