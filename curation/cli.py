@@ -107,7 +107,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--hours-per-day", type=float, default=1.0, help="with --engine sumo: simulated hours per day")
     s.set_defaults(handler=cmd_synth)
 
-    s = sub.add_parser("import", parents=[common], help="turn nuScenes or SUMO output into drive logs")
+    s = sub.add_parser("import", parents=[common],
+                       help="turn nuScenes, Argoverse 2, SUMO output or any tracks file into drive logs")
     isub = s.add_subparsers(dest="import_source", required=True, metavar="SOURCE")
     n = isub.add_parser("nuscenes", parents=[common], help="nuScenes ego poses (+ CAN bus) → one log per scene")
     n.add_argument("--dataroot", required=True, type=Path)
@@ -116,7 +117,39 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--scenes", nargs="+", default=None, help="scene names, tokens or numbers (default: all)")
     n.add_argument("--no-can", action="store_true", help="ignore the CAN bus expansion")
     n.add_argument("--splits", type=Path, default=None, help="JSON: split name -> scene names")
+    n.add_argument("--agents", action="store_true",
+                   help="the tracked agents (sample_annotation): one log per instance_token, instead of the ego poses")
+    n.add_argument("--categories", nargs="+", default=None, metavar="PATTERN",
+                   help="with --agents: category name patterns (default vehicle.*; '*' for all)")
     n.set_defaults(handler=cmd_import_nuscenes)
+    a = isub.add_parser("argoverse2", parents=[common],
+                        help="Argoverse 2 motion-forecasting scenarios → one log per (scenario, track)")
+    a.add_argument("paths", nargs="+", type=Path, help="scenario_*.parquet files or folders holding them")
+    a.add_argument("--lake", required=True, type=_location)
+    a.add_argument("--object-types", nargs="+", default=None, help="keep only these object types (e.g. vehicle bus)")
+    a.add_argument("--date", type=_date, default=None,
+                   help="place every scenario on this day (relative clocks) instead of its own timestamps")
+    a.add_argument("--name", default=None, help="import name (a re-import under the same name replaces it)")
+    a.set_defaults(handler=cmd_import_argoverse2)
+    t = isub.add_parser("tracks", parents=[common], help="any CSV / Parquet tracks file, columns mapped by name")
+    t.add_argument("files", nargs="+", type=Path)
+    t.add_argument("--lake", required=True, type=_location)
+    t.add_argument("--map", default=None, metavar="FIELD=COLUMN,...",
+                   help="log_id=…,time=…,x=…,y=…[,yaw=…,speed=…,vx=…,vy=…,accel=…,yaw_rate=…,vehicle_id=…]")
+    t.add_argument("--preset", choices=["highD", "INTERACTION", "NGSIM"], default=None,
+                   help="a published layout (its mapping; --map entries override it)")
+    t.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], default=None)
+    t.add_argument("--fps", type=float, default=None, help="the time column counts frames at this rate")
+    t.add_argument("--units", choices=["m", "ft"], default=None, help="of x, y, speed, accel")
+    t.add_argument("--latlon", action="store_true", help="x is longitude, y latitude (degrees): projected to metres")
+    t.add_argument("--origin", default=None, metavar="LAT,LON", help="with --latlon: centre of the local frame")
+    t.add_argument("--date", type=_date, default=None, help="relative clocks: the UTC day their zero is on")
+    t.add_argument("--yaw-convention", default=None,
+                   choices=["ccw-east-rad", "ccw-east-deg", "cw-north-deg", "cw-north-rad"])
+    t.add_argument("--log-prefix", default=None, help="put before every log id ({stem} = the file's name)")
+    t.add_argument("--keep", default=None, metavar="COL,...", help="further columns to carry along")
+    t.add_argument("--name", default=None, help="import name (a re-import under the same name replaces it)")
+    t.set_defaults(handler=cmd_import_tracks)
     u = isub.add_parser("sumo", parents=[common], help="SUMO floating-car data (XML or CSV) → one log per vehicle trip")
     u.add_argument("--fcd", required=True, type=Path)
     u.add_argument("--lake", required=True, type=_location)
@@ -263,20 +296,89 @@ def cmd_synth(args: argparse.Namespace) -> dict[str, Any]:
 
 def _import_summary(args: argparse.Namespace, s: Any) -> dict[str, Any]:
     _say(args, f"imported {s.rows:,} rows in {s.logs:,} logs to {args.lake.drive_logs} "
-               f"({s.files} files, {len(s.dates)} date(s), {s.seconds:.1f} s)")
+               f"({len(s.files)} files, {len(s.dates)} date(s), {s.seconds:.1f} s)")
     if s.skipped:
         _say(args, "skipped: " + ", ".join(f"{k}={v}" for k, v in s.skipped.items()))
     return s.to_dict()
 
 
 def cmd_import_nuscenes(args: argparse.Namespace) -> dict[str, Any]:
-    from curation.importers import import_nuscenes
+    from curation.importers import import_nuscenes, import_nuscenes_agents
     from curation.progress import rich_progress
 
+    if args.agents:
+        if args.scenes or args.no_can:
+            raise _usage("--scenes and --no-can apply to the ego-pose import, not to --agents")
+        cats = None if args.categories == ["*"] else (args.categories or ["vehicle.*"])
+        with rich_progress(not args.quiet) as progress:
+            s = import_nuscenes_agents(args.dataroot, args.version, lake=args.lake, categories=cats,
+                                       progress=progress, split_scenes=args.splits)
+        out = _import_summary(args, s)
+        split = s.notes.get("prediction_split")
+        if isinstance(split, dict):
+            _say(args, f"prediction split: {split['instances_by_split']} -> {split['file']}")
+        elif split:
+            _say(args, f"prediction split: {split}")
+        return out
+    if args.categories:
+        raise _usage("--categories applies to --agents")
     with rich_progress(not args.quiet) as progress:
         s = import_nuscenes(args.dataroot, args.version, lake=args.lake, scenes=args.scenes, use_can=not args.no_can,
                             progress=progress, split_scenes=args.splits)
     return _import_summary(args, s)
+
+
+def cmd_import_argoverse2(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.importers import import_argoverse2
+    from curation.progress import rich_progress
+
+    with rich_progress(not args.quiet) as progress:
+        s = import_argoverse2(args.paths, args.lake, object_types=args.object_types, date=args.date, name=args.name,
+                              progress=progress)
+    return _import_summary(args, s)
+
+
+def cmd_import_tracks(args: argparse.Namespace) -> dict[str, Any]:
+    from dataclasses import replace
+
+    from curation.importers import PRESETS, TrackMapping, import_tracks, parse_map
+    from curation.progress import rich_progress
+
+    try:
+        given = parse_map(args.map) if args.map else {}
+        kw: dict[str, Any] = {}
+        for k in ("time_unit", "fps", "units", "date", "yaw_convention", "log_prefix"):
+            if getattr(args, k) is not None:
+                kw[k] = getattr(args, k)
+        if args.latlon:
+            kw["latlon"] = True
+        if args.origin is not None:
+            lat, _, lon = args.origin.partition(",")
+            kw["origin"] = (float(lat), float(lon))
+        if args.keep is not None:
+            kw["keep"] = tuple(c.strip() for c in args.keep.split(",") if c.strip())
+        if args.preset is not None:
+            base = PRESETS[args.preset]
+            cols = dict(base.columns) | given
+            exprs = {k: v for k, v in base.exprs.items() if k not in given}
+            mapping = replace(base, columns=cols, exprs=exprs, **kw)
+        else:
+            if not given:
+                raise ValueError("give --map log_id=…,time=…,x=…,y=… (or a --preset)")
+            mapping = TrackMapping(columns=given, **kw)
+    except ValueError as exc:
+        raise _usage(str(exc)) from exc
+    with rich_progress(not args.quiet) as progress:
+        s = import_tracks(args.files, args.lake, mapping, name=args.name, progress=progress)
+    out = _import_summary(args, s)
+    if "heading" in s.notes:
+        _say(args, f"heading: {s.notes['heading']} ({s.notes['heading_derived_rows']:,} rows; "
+                   f"{s.notes['heading_unknown_logs']} logs never move: yaw 0)")
+    if "projection" in s.notes:
+        _say(args, f"lat/lon projected: {s.notes['projection']['crs']}, origin {s.notes['projection']['origin_lat_lon']}")
+    if "units" in s.notes:
+        _say(args, s.notes["units"])
+    return out
 
 
 def cmd_import_sumo(args: argparse.Namespace) -> dict[str, Any]:

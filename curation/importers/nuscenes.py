@@ -24,6 +24,7 @@ DuckDB's JSON reader, column-projected, instead of ``json.load``.
 from __future__ import annotations
 
 import datetime as dt
+import fnmatch
 import json
 import math
 import os
@@ -53,7 +54,7 @@ from ._common import (
     yaw_from_quaternion,
 )
 
-__all__ = ["import_nuscenes", "read_prediction_split", "PredictionSplit", "TABLES", "FILE_PREFIX"]
+__all__ = ["import_nuscenes", "import_nuscenes_agents", "read_prediction_split", "PredictionSplit", "TABLES", "FILE_PREFIX"]
 
 TABLES = ("scene", "log", "sample", "sample_data", "ego_pose")
 FILE_PREFIX = "nuscenes-"
@@ -546,3 +547,134 @@ def import_nuscenes(
     summary.record = str(write_record(lake, record_name, record))
     summary.seconds = timer()
     return summary
+
+
+# ---- tracked agents (sample_annotation) ------------------------------------------------------------
+AGENT_TABLES = ("sample_annotation", "instance", "category", "sample", "scene", "log")
+AGENTS_PREFIX = "nuscenes-agents-"
+#: the experiment's role of each prediction-challenge split (train / validation / test)
+SPLIT_ROLES = {"train": "train", "train_val": "validation", "val": "test", "mini_train": "train", "mini_val": "test"}
+DEFAULT_CATEGORIES = ("vehicle.*",)
+
+
+def _agent_paths(dataroot: Path, version: str) -> dict[str, Path]:
+    if not dataroot.is_dir():
+        raise ImporterError(f"nuScenes dataroot {dataroot} is not a folder", path=dataroot)
+    tdir = dataroot / version
+    if not tdir.is_dir():
+        raise ImporterError(f"no nuScenes tables folder {tdir}", path=tdir)
+    paths = {t: tdir / f"{t}.json" for t in AGENT_TABLES}
+    missing = [t for t, p in paths.items() if not p.is_file()]
+    if missing:
+        raise ImporterError(f"nuScenes table(s) {', '.join(f'{t}.json' for t in missing)} missing in {tdir} "
+                            "(the agents import reads sample_annotation, instance, category, sample, scene, log)",
+                            path=paths[missing[0]])
+    return paths
+
+
+def _json_src(columns: Mapping[str, str]) -> str:
+    spec = "{" + ", ".join(f"'{k}': '{v}'" for k, v in columns.items()) + "}"
+    return f"read_json(?, format = 'array', columns = {spec})"
+
+
+def import_nuscenes_agents(
+    dataroot: str | os.PathLike[str],
+    version: str = "v1.0-trainval",
+    lake: str | os.PathLike[str] | None = None,
+    categories: Sequence[str] | None = DEFAULT_CATEGORIES,
+    progress: ProgressFn | None = None,
+    *,
+    split_scenes: Mapping[str, Sequence[str]] | str | os.PathLike[str] | None = None,
+) -> ImportSummary:
+    """Import the tracked agents of nuScenes: one drive log per ``instance_token``.
+
+    Rows are the instance's ``sample_annotation`` records: ``translation[0:2]`` → x, y (m, global
+    map frame), ``rotation`` [w, x, y, z] → yaw, the annotated sample's ``timestamp`` (µs) → the
+    time (keyframes, 2 Hz: the states need no interpolation). categories: ``fnmatch`` patterns of
+    category names (default ``vehicle.*``; None = all). Extra columns ``category`` and ``scene``;
+    partition ``date=<log.date_captured>``; files ``nuscenes-agents-<version>-<bucket>.parquet``.
+
+    The prediction challenge split (``maps/prediction/prediction_scenes.json`` with the official
+    scene lists, see :func:`read_prediction_split`) is written to ``<lake>/splits/`` with each
+    instance's split (``train``, ``train_val``, ``val``: the split of its scene) and role for the
+    experiment (train, validation, test).
+    """
+    from ._stream import Query, StreamOptions, write_splits, write_tracks
+
+    if lake is None:
+        raise ImporterError("import_nuscenes_agents needs lake=<folder>")
+    root = Path(dataroot).expanduser().resolve()
+    paths = _agent_paths(root, version)
+    cat_recs = _load_json_list(paths["category"], "nuScenes table category.json")
+    _require(cat_recs, ("token", "name"), paths["category"])
+    if categories is None:
+        wanted = [str(r["token"]) for r in cat_recs]
+    else:
+        pats = [categories] if isinstance(categories, str) else list(categories)
+        wanted = [str(r["token"]) for r in cat_recs if any(fnmatch.fnmatchcase(str(r["name"]), p) for p in pats)]
+        if not wanted:
+            raise ImporterError(f"no nuScenes category matches {pats} (categories: "
+                                f"{sorted(str(r['name']) for r in cat_recs)})", path=paths["category"])
+    ann = _json_src({"token": "VARCHAR", "sample_token": "VARCHAR", "instance_token": "VARCHAR",
+                     "translation": "DOUBLE[]", "rotation": "DOUBLE[]"})
+    smp = _json_src({"token": "VARCHAR", "timestamp": "BIGINT", "scene_token": "VARCHAR"})
+    ins = _json_src({"token": "VARCHAR", "category_token": "VARCHAR"})
+    cat = _json_src({"token": "VARCHAR", "name": "VARCHAR"})
+    scn = _json_src({"token": "VARCHAR", "name": "VARCHAR", "log_token": "VARCHAR"})
+    lg = _json_src({"token": "VARCHAR", "date_captured": "VARCHAR"})
+    # rotation [w, x, y, z] → yaw, as yaw_from_quaternion; a rotation that is not 4 numbers → NULL
+    yaw = ("CASE WHEN len(a.rotation) = 4 THEN atan2(2 * (a.rotation[1] * a.rotation[4] + a.rotation[2] * a.rotation[3]),"
+           " a.rotation[1] ^ 2 + a.rotation[2] ^ 2 - a.rotation[3] ^ 2 - a.rotation[4] ^ 2) END")
+    sql = (
+        "SELECT a.instance_token AS log_id, s.timestamp AS timestamp_us,"
+        " CASE WHEN len(a.translation) >= 2 THEN a.translation[1] END AS x,"
+        " CASE WHEN len(a.translation) >= 2 THEN a.translation[2] END AS y,"
+        f" {yaw} AS yaw, c.name AS category, sc.name AS scene, TRY_CAST(l.date_captured AS DATE) AS _date"
+        f" FROM {ann} a LEFT JOIN {smp} s ON s.token = a.sample_token JOIN {ins} i ON i.token = a.instance_token"
+        f" JOIN {cat} c ON c.token = i.category_token LEFT JOIN {scn} sc ON sc.token = s.scene_token"
+        f" LEFT JOIN {lg} l ON l.token = sc.log_token"
+        " WHERE list_contains(?::VARCHAR[], i.category_token)"
+    )
+    params = [str(paths[t]) for t in ("sample_annotation", "sample", "instance", "category", "scene", "log")]
+    query = Query(sql, params + [wanted], label=str(paths["sample_annotation"]),
+                  size_bytes=paths["sample_annotation"].stat().st_size // 4)  # JSON: ≈ 4× the Parquet-like bytes
+    scene_of: dict[str, str] = {}
+
+    def collect(t: pa.Table) -> pa.Table:
+        g = pa.table({"l": t.column("log_id"), "s": t.column("scene")}).group_by(["l", "s"]).aggregate([])
+        for lid, sc in zip(g.column("l").to_pylist(), g.column("s").to_pylist(), strict=True):
+            if lid is not None and sc is not None:
+                scene_of.setdefault(lid, sc)
+        return t
+
+    split: PredictionSplit | None = None
+    notes: dict[str, Any] = {"version": version, "categories": list(categories) if categories else None,
+                             "category_tokens": len(wanted)}
+    split_file = root / "maps" / "prediction" / "prediction_scenes.json"
+    if split_file.is_file():
+        split = read_prediction_split(root, split_scenes)
+    else:
+        notes["prediction_split"] = f"not found: {split_file} (the experiment uses the log-hash split)"
+
+    def after(store: Lake, summary: ImportSummary) -> None:
+        if split is None:
+            return
+        if not split.scenes:
+            summary.notes["prediction_split"] = ("prediction_scenes.json found, but no official scene lists "
+                                                 "(install nuscenes-devkit or pass --splits)")
+            return
+        ids = sorted(scene_of)
+        names = [split.split_of(scene_of[i]) for i in ids]
+        challenge = {tok.split("_")[0] for toks in split.tokens.values() for tok in toks}
+        path = write_splits(store, f"nuscenes-agents-{version}", ids, names, SPLIT_ROLES, "nuscenes")
+        summary.notes["prediction_split"] = {
+            "file": path, "split_source": split.split_source,
+            "instances_by_split": {k: sum(1 for n in names if n == k) for k in sorted({n for n in names if n})},
+            "instances_without_split": sum(1 for n in names if n is None),
+            "challenge_instances_imported": sum(1 for i in ids if i in challenge),
+        }
+
+    return write_tracks(lake, [query], StreamOptions(name=version, prefix=AGENTS_PREFIX), source="nuscenes-agents",
+                        params={"dataroot": str(root), "version": version, "categories": notes["categories"]},
+                        notes=notes, batch_fn=collect, after_write=after, progress=progress,
+                        record_extra={"prediction_split": split.to_dict() if split is not None else None})

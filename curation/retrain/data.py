@@ -115,8 +115,19 @@ def arrays_from_table(t: pa.Table) -> StateArrays:
     return out if ok.all() else out.take(np.flatnonzero(ok))
 
 
-def load_states(lake: Lake) -> StateArrays:
-    """Every trajectory-state of the lake, sorted by state_id (a deterministic order)."""
-    t = lake.read("trajectory_states", columns=COLUMNS)
+#: the columns of :data:`COLUMNS` that are tags (SPEC §5), not state content
+TAG_COLUMNS = ("cluster_id", "is_singleton")
+
+
+def load_states(lake: Lake, tags: bool = True) -> StateArrays:
+    """Every trajectory-state of the lake, sorted by state_id (a deterministic order). The tags are
+    read through :func:`curation.tagged.tagged_states`; with ``tags=False`` they are not read
+    (cluster_id −1, is_singleton False)."""
+    if tags:
+        from curation.tagged import tagged_states
+
+        t = tagged_states(lake, columns=COLUMNS)
+    else:
+        t = lake.read("trajectory_states", columns=[c for c in COLUMNS if c not in TAG_COLUMNS])
     t = t.take(pc.sort_indices(t, sort_keys=[("state_id", "ascending")]))
     return arrays_from_table(t)
