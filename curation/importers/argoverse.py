@@ -22,6 +22,7 @@ import duckdb
 
 from curation.lake import Lake
 from curation.progress import ProgressFn
+from curation.states.config import StatesConfig
 
 from ._common import ImporterError, ImportSummary, safe_name
 from ._stream import Query, StreamOptions, write_splits, write_tracks
@@ -58,6 +59,26 @@ def _split_of(path: Path) -> str | None:
         if part in ("train", "val", "test"):
             return part
     return None
+
+
+def _check_clock(files: Sequence[Path]) -> None:
+    """Without ``date`` the scenarios' own clocks are used: they must be UTC epoch nanoseconds in the
+    states stage's plausible range."""
+    lo, hi = StatesConfig().ts_min_us * 1000, StatesConfig().ts_max_us * 1000
+    con = duckdb.connect(":memory:")
+    try:
+        row = con.execute("SELECT min(start_timestamp), max(end_timestamp) FROM read_parquet(?, union_by_name = true)",
+                          [[str(f) for f in files]]).fetchone()
+    except duckdb.Error as exc:
+        raise ImporterError(f"cannot read the scenarios' start_timestamp: {str(exc).splitlines()[0]}") from exc
+    finally:
+        con.close()
+    if row is None or row[0] is None:
+        return
+    first, last = int(row[0]), int(row[1] if row[1] is not None else row[0])
+    if first < lo or last >= hi:
+        raise ImporterError(f"the scenarios' start_timestamp {first} ns is not a UTC epoch time between 2000 and 2100: "
+                            "give --date YYYY-MM-DD to place each scenario's clock on that day", path=files[0])
 
 
 def import_argoverse2(
@@ -104,6 +125,8 @@ def import_argoverse2(
     if not good:
         raise ImporterError(f"none of the {len(files)} scenario file(s) can be imported "
                             f"({'; '.join(v[0] for v in summary.skipped_examples.values())})", path=files[0])
+    if date is None:
+        _check_clock(good)
     step = ("CASE WHEN num_timestamps > 1 THEN CAST(end_timestamp - start_timestamp AS DOUBLE) / (num_timestamps - 1)"
             " ELSE 0 END")
     if date is None:

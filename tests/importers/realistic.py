@@ -112,7 +112,7 @@ def make_nuscenes_agents(root: Path, version: str = NUSC_VERSION) -> NuscAgents:
 
 
 # ---- Argoverse 2 ---------------------------------------------------------------------------------
-AV2_START_NS = 315_966_000_000_000_000 + 123_456_789  # an AV2-like GPS-epoch-offset clock
+AV2_START_NS = 1_650_000_000_123_456_789  # 2022-04-15T05:20:00.123 UTC, in ns
 AV2_STEPS = 110
 
 
