@@ -245,10 +245,17 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--quick", action="store_true", help="a reduced sweep that runs in a few minutes")
     s.add_argument("--out", type=_location, default=None,
                    help="local output folder (default: <lake>/experiments/<run>; required for a lake on object storage)")
-    s.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    s.add_argument("--seeds", type=int, nargs="+", default=None,
+                   help="selection and training seeds (default 0 … 9; with --quick 0 1)")
     s.add_argument("--workers", type=_positive_int, default=2)
     s.add_argument("--model", choices=["mlp", "knn"], default="mlp",
                    help="mlp: the reference predictor (default); knn: the 10-nearest-neighbour predictor")
+    s.add_argument("--command", dest="train_command", default=None,
+                   help="your own training and evaluation, run once per pool instead of --model, as "
+                        "`curation retrain --command`: '... {train_manifest} {test_manifest} {output_dir}'")
+    s.add_argument("--split", choices=["auto", "official", "hash"], default="auto",
+                   help="auto: the dataset's official split where the import recorded one, else the log-hash "
+                        "split (default); official: require it; hash: the log-hash split")
     s.set_defaults(handler=cmd_experiment)
 
     s = sub.add_parser("report", parents=[common], help="write the HTML report of a run")
@@ -608,8 +615,9 @@ def cmd_experiment(args: argparse.Namespace) -> dict[str, Any]:
         raise _usage(f"the experiment writes to a local folder: give --out DIR (the lake {args.lake.url} "
                      "is on object storage)" if args.out is None else f"--out must be a local folder, got {args.out}")
     with rich_progress(not args.quiet) as progress:
-        r = run_experiment(args.lake, quick=args.quick, seeds=tuple(args.seeds), out_dir=args.out,
-                           workers=args.workers, model=args.model, progress=progress)
+        r = run_experiment(args.lake, quick=args.quick, seeds=tuple(args.seeds) if args.seeds else None,
+                           out_dir=args.out, workers=args.workers, model=args.model, command=args.train_command,
+                           split=args.split, progress=progress)
     for name, path in r.files.items():
         _say(args, f"{name}: {path}")
     return {"files": {k: str(v) for k, v in r.files.items()}, "info": r.info}

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from curation.experiment.run import (
+from curation.experiment.common import (
     ACTIVE,
     RANDOM,
     SCHEDULE_SHARE,
@@ -21,6 +21,7 @@ from curation.experiment.run import (
     SCHEDULES,
     STRATA,
     STRATUM_METRIC,
+    ci95,
     se,
     write_csv,
 )
@@ -49,6 +50,16 @@ def _diff(a: PerSeed, b: PerSeed) -> tuple[float, float]:
         return float("nan"), float("nan")
     d = [a[s] - b[s] for s in seeds]
     return float(np.mean(d)), se(d)
+
+
+def _diff_ci(a: PerSeed, b: PerSeed) -> tuple[float, float, float, int]:
+    """Mean of the paired per-seed difference a − b, its 95 % interval (:func:`ci95`) and the
+    number of seeds paired."""
+    seeds = sorted(set(a) & set(b))
+    d = [a[s] - b[s] for s in seeds]
+    if not d:
+        return float("nan"), float("nan"), float("nan"), 0
+    return (float(np.mean(d)), *ci95(d), len(d))
 
 
 def _argmin(configs: dict[Key, PerSeed], keys: Sequence[Key]) -> Key:
@@ -186,6 +197,76 @@ def markdown(rows: list[dict[str, Any]], metrics: Sequence[str] = ("minADE_5", "
     return "\n".join(lines)
 
 
+BALANCED = f"{STRATUM_METRIC}_balanced"
+
+
+def has_strata(rows: list[dict[str, Any]]) -> bool:
+    """Whether the rows carry the per-stratum scores (runs written before they existed do not)."""
+    return bool(rows) and all(r.get(BALANCED) is not None for r in rows)
+
+
+def summary_table(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The summary table: per pool size and policy (random, the best fixed (α, β) by the plain mean,
+    each schedule), the plain mean of minADE_5, its per-stratum means and the balanced mean side by
+    side, and for the plain and the balanced mean the paired difference to random over seeds with
+    its 95 % interval (``diff``, ``lo``, ``hi``, ``seeds``; lo = hi = NaN below two seeds)."""
+    metrics = [STRATUM_METRIC] + ([f"{STRATUM_METRIC}_{n}" for n, _, _ in STRATA] + [BALANCED]
+                                  if has_strata(rows) else [])
+    by = {m: _by_config(rows, m) for m in metrics}
+    out = []
+    for s in summarise(rows, STRATUM_METRIC):
+        share = s["pool_share"]
+        keys: list[tuple[str, Key]] = [(RANDOM, (RANDOM, None, None))]
+        if "best" in s:
+            keys.append((f"best fixed (α={s['best_alpha']:g}, β={s['best_beta']:g})",
+                         (ACTIVE, s["best_alpha"], s["best_beta"])))
+        for name in SCHEDULES:
+            sk = next((k for k in by[STRATUM_METRIC][share] if k[0] == name), None)
+            if sk is not None:
+                keys.append((name, sk))
+        for label, key in keys:
+            if key not in by[STRATUM_METRIC][share]:
+                continue
+            rec: dict[str, Any] = {"pool_share": share, "pool_size": s["pool_size"], "policy": label,
+                                   "means": {m: _mean(by[m][share].get(key, {})) for m in metrics}, "vs_random": {}}
+            if key[0] != RANDOM:
+                for m in (STRATUM_METRIC, BALANCED):
+                    if m in by:
+                        d, lo, hi, n = _diff_ci(by[m][share][key], by[m][share].get((RANDOM, None, None), {}))
+                        rec["vs_random"][m] = {"diff": d, "lo": lo, "hi": hi, "seeds": n}
+            out.append(rec)
+    return out
+
+
+def summary_markdown(rows: list[dict[str, Any]]) -> str:
+    """:func:`summary_table` as markdown: one line per pool size and policy."""
+    table = summary_table(rows)
+    strata = has_strata(rows)
+    cols = ["plain"] + ([n for n, _, _ in STRATA] + ["balanced"] if strata else [])
+    diffs = ["Δ plain − random [95 % CI]"] + (["Δ balanced − random [95 % CI]"] if strata else [])
+    seeds = sorted({r["seed"] for r in rows})
+
+    def ci(x: dict[str, Any] | None) -> str:
+        if not x or not np.isfinite(x["diff"]):
+            return "–"
+        if not np.isfinite(x["lo"]):
+            return f"{x['diff']:+.3f} [one seed]"
+        return f"{x['diff']:+.3f} [{x['lo']:+.3f}, {x['hi']:+.3f}]"
+
+    lines = [f"{STRATUM_METRIC} over {len(seeds)} seed(s): the plain mean over the test split"
+             + (", its per-stratum means (by the training states in the test state's cluster) and the balanced "
+                "mean (the strata with equal weight)" if strata else "")
+             + "; Δ = paired per-seed difference to random with its two-sided 95 % Student-t interval "
+             "(negative = better than random). The best fixed (α, β) is chosen on these seeds (in-sample).", "",
+             "| pool | policy | " + " | ".join(cols + diffs) + " |", "|---|---|" + "---|" * (len(cols) + len(diffs))]
+    keys = [STRATUM_METRIC] + ([f"{STRATUM_METRIC}_{n}" for n, _, _ in STRATA] + [BALANCED] if strata else [])
+    for r in table:
+        vals = [f"{r['means'][k]:.3f}" if np.isfinite(r["means"][k]) else "–" for k in keys]
+        ds = [ci(r["vs_random"].get(STRATUM_METRIC))] + ([ci(r["vs_random"].get(BALANCED))] if strata else [])
+        lines.append(f"| {r['pool_share']:.0%} | {r['policy']} | " + " | ".join(vals + ds) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def against_target(rows: list[dict[str, Any]], metric: str = "minADE_5") -> dict[str, Any]:
     """The experiment's target, checked on ``metric``: (1) best active ≤ random in mean at every pool
     size, (2) beyond one SE (Δ + SE < 0) at ≥ 3 of 5, (3) best α non-decreasing in the pool size and
@@ -300,14 +381,6 @@ def target_markdown(t: dict[str, Any]) -> str:
         lines.append("- validation ↔ test agreement (Spearman ρ over the fixed (α, β), validation minADE_5 vs test "
                      f"{t['metric']}): " + ", ".join(f"{p:.0%} {r:+.2f}" for p, r in t["val_test_spearman"]))
     return "\n".join(lines)
-
-
-BALANCED = f"{STRATUM_METRIC}_balanced"
-
-
-def has_strata(rows: list[dict[str, Any]]) -> bool:
-    """Whether the rows carry the per-stratum scores (runs written before they existed do not)."""
-    return bool(rows) and all(r.get(BALANCED) is not None for r in rows)
 
 
 def strata_markdown(rows: list[dict[str, Any]], info: dict[str, Any] | None = None) -> str:
@@ -479,8 +552,11 @@ def write_outputs(rows: list[dict[str, Any]], out: Path, info: dict[str, Any]) -
              "figure_curve": out / "experiment_curve.png"}
     write_csv(rows, files["csv"])
     target = against_target(rows, "minADE_5")
-    text = markdown(rows) + "\n#### Against the target\n\n" + target_markdown(target) + "\n"
-    summary = {"info": info, "minADE_5": summarise(rows, "minADE_5"), "minADE_10": summarise(rows, "minADE_10"),
+    split = (info.get("split") or {}).get("kind", "log-hash")
+    text = (f"#### Summary ({split} split, model {info.get('model', 'mlp')})\n\n" + summary_markdown(rows) + "\n"
+            + markdown(rows) + "\n#### Against the target\n\n" + target_markdown(target) + "\n")
+    summary = {"info": info, "summary_table": summary_table(rows), "minADE_5": summarise(rows, "minADE_5"),
+               "minADE_10": summarise(rows, "minADE_10"),
                "target": target, "target_minADE_10": against_target(rows, "minADE_10")}
     if has_strata(rows):
         text += "\n#### By stratum of test states\n\n" + strata_markdown(rows, info)

@@ -12,39 +12,30 @@ docs/benchmarks/experiment.md records the result.
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from curation.experiment import run as run_mod
-from curation.experiment.run import (
-    ACTIVE,
-    EXPERIMENT_TRAIN,
-    MODELS,
-    POOL_SHARES,
-    RANDOM,
-    STRATA,
-    STRATUM_METRIC,
-    Job,
-    experiment_splits,
-    frequency_strata,
-)
+from curation.experiment.common import ACTIVE, RANDOM, STRATA, STRATUM_METRIC, frequency_strata, se
+from curation.experiment.context import ExperimentContext, run_jobs
+from curation.experiment.run import EXPERIMENT_TRAIN, MODELS, POOL_SHARES, Job, experiment_splits, predict, rounds
 from curation.lake import Lake
 from curation.retrain.metrics import per_agent
 from curation.retrain.training import TrainConfig
 
-def _strata_job(job: Job) -> list[dict[str, Any]]:
-    """All rounds of one policy (:func:`curation.experiment.run._rounds`): per stratum of the test
+__all__ = ["STRATA", "frequency_strata", "run_strata", "strata_markdown", "summarise_strata"]
+
+
+def strata_job(ctx: ExperimentContext, job: Job) -> list[dict[str, Any]]:
+    """All rounds of one policy (:func:`curation.experiment.run.rounds`): per stratum of the test
     split, its size, the mean test minADE_5 and the share of its states whose cluster is in the pool."""
-    train, test = run_mod._TRAIN, run_mod._TEST
-    assert train is not None and test is not None
-    strata: np.ndarray = run_mod._CFG["strata"]
+    train, test, strata = ctx.train, ctx.test, ctx.strata
+    assert strata is not None
     rows = []
-    for r in run_mod._rounds(job):
-        pred, prob = r["model"].predict(test.past, test.v, test.a, test.h)
+    for r in rounds(ctx, job):
+        pred, prob = predict(r["model"], test)
         err = per_agent(pred, prob, test.fut)[STRATUM_METRIC]
         covered = np.isin(test.cluster_id, np.unique(train.cluster_id[r["labeled"]]))
         for i, (name, _, _) in enumerate(STRATA):
@@ -59,29 +50,22 @@ def _strata_job(job: Job) -> list[dict[str, Any]]:
 
 def run_strata(lake: Lake | str, *, seeds: Sequence[int] = (0, 1, 2), alphas: Sequence[float] = (0.0, 0.4, 1.0),
                beta: float = 0.2, pool_shares: Sequence[float] = POOL_SHARES,
-               train_config: TrainConfig | None = None, model: str = "mlp", workers: int = 1) -> list[dict[str, Any]]:
+               train_config: TrainConfig | None = None, model: str = "mlp", workers: int = 1,
+               split: str = "auto") -> list[dict[str, Any]]:
     """Random selection and active selection at each α (one β), grown in rounds as in
     :func:`curation.experiment.run_experiment` (same splits, selection seeds and training), scored
     per stratum of the test split. One row per (policy, α, seed, pool size, stratum)."""
     lake = lake if isinstance(lake, Lake) else Lake(lake)
     if model not in MODELS:
         raise ValueError(f"model must be one of {MODELS}, got {model!r}")
-    train, test, _ = experiment_splits(lake)
-    shares = sorted(pool_shares)
-    cfg = {"sizes": [max(1, round(s * len(train))) for s in shares], "shares": list(shares),
-           "train_config": replace(train_config or EXPERIMENT_TRAIN), "schedule_slope": 2.0, "candidates": (),
-           "model": model, "strata": frequency_strata(test.cluster_id, train.cluster_id)}
+    sp = experiment_splits(lake, split=split)
+    train, test = sp.train, sp.test
+    shares = tuple(sorted(pool_shares))
+    ctx = ExperimentContext(train, test, None, tuple(max(1, round(s * len(train))) for s in shares), shares,
+                            replace(train_config or EXPERIMENT_TRAIN), model=model,
+                            strata=frequency_strata(test.cluster_id, train.cluster_id))
     jobs = [Job(RANDOM, None, None, s) for s in seeds] + [Job(ACTIVE, a, beta, s) for s in seeds for a in alphas]
-    rows: list[dict[str, Any]] = []
-    if workers <= 1:
-        run_mod._setup(train, test, None, cfg)
-        for job in jobs:
-            rows += _strata_job(job)
-    else:
-        with mp.get_context("spawn").Pool(workers, initializer=run_mod._setup,
-                                          initargs=(train, test, None, cfg)) as pool:
-            for r in pool.imap_unordered(_strata_job, jobs):
-                rows += r
+    rows = run_jobs(ctx, strata_job, jobs, workers, label="strata")
     rows.sort(key=lambda r: (r["policy"], -1.0 if r["alpha"] is None else r["alpha"], r["seed"], r["round"],
                              [s[0] for s in STRATA].index(r["stratum"])))
     return rows
@@ -97,8 +81,6 @@ def summarise_strata(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per (pool size, stratum): its share of the test split, random's mean error and coverage, and
     per α the paired difference to random (mean ± SE over seeds), its coverage and its contribution
     to the overall difference (share × difference)."""
-    from curation.experiment.run import se
-
     alphas = sorted({r["alpha"] for r in rows if r["policy"] == ACTIVE})
     out = []
     for share in sorted({r["pool_share"] for r in rows}):

@@ -10,15 +10,17 @@ import numpy as np
 import pytest
 
 from curation.experiment import (
+    ExperimentContext,
+    Job,
     KnnPredictor,
     against_target,
     markdown,
     run_experiment,
+    run_job,
     scheduled_alpha,
     split_masks,
     summarise,
 )
-from curation.experiment import run as run_mod
 from curation.experiment.report import rerender
 from curation.lake import Lake
 from curation.retrain import ModelConfig, TrainConfig, load_states, test_split_mask
@@ -104,18 +106,19 @@ def test_validation_schedule_deterministic_and_disjoint_from_test(retrain_lake: 
     assert val.any() and test.any()
     assert not set(states.log_id[val]) & set(states.log_id[test])
     train = states.take(np.flatnonzero(~test & ~val))
-    cfg = {"sizes": [round(0.1 * len(train)), round(0.25 * len(train))], "shares": [0.1, 0.25],
-           "train_config": TrainConfig(epochs=1, min_steps=20, batch_size=128, model=ModelConfig(hidden=16, layers=1)),
-           "schedule_slope": 2.0, "candidates": (0.0, 0.6, 1.0), "model": "mlp"}
-    run_mod._setup(train, states.take(np.flatnonzero(test)), states.take(np.flatnonzero(val)), cfg)
-    job = run_mod.Job("schedule-val", None, 0.4, 3)
-    a, b = run_mod._run_job(job), run_mod._run_job(job)
+    ctx = ExperimentContext(
+        train, states.take(np.flatnonzero(test)), states.take(np.flatnonzero(val)),
+        (round(0.1 * len(train)), round(0.25 * len(train))), (0.1, 0.25),
+        TrainConfig(epochs=1, min_steps=20, batch_size=128, model=ModelConfig(hidden=16, layers=1)),
+        candidates=(0.0, 0.6, 1.0))
+    job = Job("schedule-val", None, 0.4, 3)
+    a, b = run_job(ctx, job), run_job(ctx, job)
     strip = [{k: v for k, v in row.items() if k != "train_seconds"} for row in a]
     assert strip == [{k: v for k, v in row.items() if k != "train_seconds"} for row in b]
-    assert all(row["alpha"] in cfg["candidates"] for row in a)
-    assert [row["pool_size"] for row in a] == cfg["sizes"]
+    assert all(row["alpha"] in ctx.candidates for row in a)
+    assert [row["pool_size"] for row in a] == list(ctx.sizes)
     # the first round's choice is the fixed-α job of that α (same selection seed, same training seed)
-    fixed = run_mod._run_job(run_mod.Job("active", a[0]["alpha"], 0.4, 3))
+    fixed = run_job(ctx, Job("active", a[0]["alpha"], 0.4, 3))
     assert fixed[0]["minADE_5"] == pytest.approx(a[0]["minADE_5"], rel=1e-12)
 
 

@@ -40,6 +40,17 @@ class Agent:
     speed: float  # m/s along yaw
     samples: int  # consecutive keyframes from the scene's first
     first: int = 0
+    yaw_rate: float = 0.0  # rad/s
+
+    def pose(self, t: float) -> tuple[float, float, float]:
+        """(x, y, yaw) ``t`` seconds after the first annotation: an arc at constant speed and yaw rate."""
+        if self.yaw_rate == 0.0:
+            d = self.speed * t
+            return self.x0 + d * math.cos(self.yaw), self.y0 + d * math.sin(self.yaw), self.yaw
+        r = self.speed / self.yaw_rate
+        yaw = self.yaw + self.yaw_rate * t
+        return (self.x0 + r * (math.sin(yaw) - math.sin(self.yaw)),
+                self.y0 - r * (math.cos(yaw) - math.cos(self.yaw)), yaw)
 
 
 @dataclass
@@ -67,31 +78,45 @@ def make_nuscenes_agents(root: Path, version: str = NUSC_VERSION) -> NuscAgents:
     """``<root>/<version>/{sample_annotation,instance,category,sample,scene,log}.json`` and
     ``<root>/maps/prediction/prediction_scenes.json`` as the devkit lays them out, plus the
     official scene lists (devkit ``create_splits_scenes``) as a JSON file."""
-    cats = sorted({a.category for a in NUSC_AGENTS} | {"movable_object.barrier"})
+    # the prediction challenge's file: scene name → "{instance_token}_{sample_token}"
+    prediction = {"scene-0001": ["inst-car_scene-0001-s04", "inst-car_scene-0001-s05"],
+                  "scene-0002": ["inst-truck_scene-0002-s06"], "scene-0003": ["inst-parked_scene-0003-s04"]}
+    # the official scene lists with the prediction challenge's train / train_val / val named
+    lists = {"train": ["scene-0001"], "train_val": ["scene-0002"], "val": ["scene-0003"]}
+    return write_nuscenes_agents(root, version, NUSC_AGENTS, SCENE_T0, SCENE_DATE, prediction, lists)
+
+
+def write_nuscenes_agents(root: Path, version: str, agents: list[Agent], scene_t0: dict[str, int],
+                          scene_date: dict[str, str], prediction: dict[str, list[str]],
+                          lists: dict[str, list[str]], samples_per_scene: int = 20) -> NuscAgents:
+    """The devkit layout of ``agents`` (positions integrated along a constant yaw rate) in scenes
+    of ``samples_per_scene`` keyframes at 2 Hz starting at ``scene_t0``."""
+    cats = sorted({a.category for a in agents} | {"movable_object.barrier"})
     category = [{"token": f"cat-{c}", "name": c, "description": c} for c in cats]
     logs, scenes, samples = [], [], []
-    for i, (name, t0) in enumerate(SCENE_T0.items()):
-        logs.append({"token": f"log-{i}", "logfile": f"n015-{SCENE_DATE[name]}", "vehicle": "n015",
-                     "date_captured": SCENE_DATE[name], "location": "singapore-onenorth"})
-        stoks = [f"{name}-s{k:02d}" for k in range(20)]
+    n_s = samples_per_scene
+    for i, (name, t0) in enumerate(scene_t0.items()):
+        logs.append({"token": f"log-{i}", "logfile": f"n015-{scene_date[name]}", "vehicle": "n015",
+                     "date_captured": scene_date[name], "location": "singapore-onenorth"})
+        stoks = [f"{name}-s{k:02d}" for k in range(n_s)]
         for k, st in enumerate(stoks):
             samples.append({"token": st, "timestamp": t0 + 500_000 * k, "scene_token": f"sc-{name}",
-                            "prev": stoks[k - 1] if k else "", "next": stoks[k + 1] if k < 19 else ""})
+                            "prev": stoks[k - 1] if k else "", "next": stoks[k + 1] if k < n_s - 1 else ""})
         scenes.append({"token": f"sc-{name}", "name": name, "description": "", "log_token": f"log-{i}",
-                       "nbr_samples": 20, "first_sample_token": stoks[0], "last_sample_token": stoks[-1]})
+                       "nbr_samples": n_s, "first_sample_token": stoks[0], "last_sample_token": stoks[-1]})
     instance, ann = [], []
-    for a in NUSC_AGENTS:
+    for a in agents:
         toks = [f"{a.instance}-a{k:02d}" for k in range(a.samples)]
         instance.append({"token": a.instance, "category_token": f"cat-{a.category}", "nbr_annotations": a.samples,
                          "first_annotation_token": toks[0], "last_annotation_token": toks[-1]})
-        q = qyaw(a.yaw)
-        if a.instance == "inst-truck":
-            q = [-v for v in q]  # the same rotation, the other sign
         for k, tok in enumerate(toks):
-            d = a.speed * 0.5 * k
+            x, y, yaw = a.pose(0.5 * k)
+            q = qyaw(yaw)
+            if a.instance == "inst-truck":
+                q = [-v for v in q]  # the same rotation, the other sign
             ann.append({"token": tok, "sample_token": f"{a.scene}-s{a.first + k:02d}", "instance_token": a.instance,
                         "visibility_token": "4", "attribute_tokens": [],
-                        "translation": [a.x0 + d * math.cos(a.yaw), a.y0 + d * math.sin(a.yaw), 1.0],
+                        "translation": [x, y, 1.0],
                         "size": [1.9, 4.5, 1.6], "rotation": q, "prev": toks[k - 1] if k else "",
                         "next": toks[k + 1] if k + 1 < len(toks) else "", "num_lidar_pts": 10, "num_radar_pts": 1})
     tdir = root / version
@@ -101,14 +126,33 @@ def make_nuscenes_agents(root: Path, version: str = NUSC_VERSION) -> NuscAgents:
     _write(tdir / "sample.json", samples[::-1])
     _write(tdir / "instance.json", instance)
     _write(tdir / "sample_annotation.json", ann[::-1])  # not in time order
-    # the prediction challenge's file: scene name → "{instance_token}_{sample_token}"
-    _write(root / "maps" / "prediction" / "prediction_scenes.json", {
-        "scene-0001": ["inst-car_scene-0001-s04", "inst-car_scene-0001-s05"],
-        "scene-0002": ["inst-truck_scene-0002-s06"], "scene-0003": ["inst-parked_scene-0003-s04"]})
-    # the official scene lists with the prediction challenge's train / train_val / val named
+    _write(root / "maps" / "prediction" / "prediction_scenes.json", prediction)
     splits = root / "splits.json"
-    _write(splits, {"train": ["scene-0001"], "train_val": ["scene-0002"], "val": ["scene-0003"]})
-    return NuscAgents(root, version, NUSC_AGENTS, splits)
+    _write(splits, lists)
+    return NuscAgents(root, version, agents, splits)
+
+
+def nuscenes_agent_fleet(root: Path, scenes: int = 8, per_scene: int = 12, seed: int = 0) -> NuscAgents:
+    """A larger devkit-layout dataroot for the experiment: ``scenes`` scenes of 40 keyframes
+    (20 s) with ``per_scene`` vehicles each (straight drives, turns of several radii and parked cars
+    at several speeds); the scenes are split train / train_val / val 4 : 2 : 2 of 8."""
+    rng = np.random.default_rng(seed)
+    names = [f"scene-{1000 + i:04d}" for i in range(scenes)]
+    t0 = {n: 1_533_151_603_500_000 + 86_400_000_000 * i for i, n in enumerate(names)}
+    dates = {n: f"2018-08-{1 + i:02d}" for i, n in enumerate(names)}
+    agents = []
+    for i, n in enumerate(names):
+        for j in range(per_scene):
+            kind = j % 4
+            speed = 0.0 if kind == 3 else float(rng.uniform(3.0, 15.0))
+            rate = {0: 0.0, 1: 0.15, 2: -0.3, 3: 0.0}[kind] * float(rng.uniform(0.5, 1.5))
+            agents.append(Agent(f"inst-{i:02d}-{j:02d}", "vehicle.car", n, float(rng.uniform(-500, 500)),
+                                float(rng.uniform(-500, 500)), float(rng.uniform(-math.pi, math.pi)), speed,
+                                int(rng.integers(24, 41)), yaw_rate=rate))
+    lists = {"train": names[: scenes // 2], "train_val": names[scenes // 2: 3 * scenes // 4],
+             "val": names[3 * scenes // 4:]}
+    prediction = {n: [f"{a.instance}_{n}-s10" for a in agents if a.scene == n] for n in names}
+    return write_nuscenes_agents(root, NUSC_VERSION, agents, t0, dates, prediction, lists, samples_per_scene=40)
 
 
 # ---- Argoverse 2 ---------------------------------------------------------------------------------
