@@ -51,7 +51,17 @@ from curation.lake import Lake, new_run_id, record_run
 from curation.progress import ProgressFn, null_progress
 from curation.states.config import StatesConfig
 
-from ._common import DriveLogWriter, ImporterError, ImportSummary, Timer, now_iso, read_record, safe_name, write_record
+from ._common import (
+    DriveLogWriter,
+    ImporterError,
+    ImportSummary,
+    Timer,
+    _prune_empty,
+    now_iso,
+    read_record,
+    safe_name,
+    write_record,
+)
 
 log = logging.getLogger(__name__)
 
@@ -443,6 +453,8 @@ def _write_all(store: Lake, queries: Sequence[Query], opts: StreamOptions, summa
         if store.exists(loc):
             store.remove(loc)
             summary.removed.append(str(loc))
+            if store.local:  # an object store has no empty folders to prune
+                _prune_empty(Path(loc).parent, Path(store.path("drive_logs")))  # type: ignore[arg-type]
     summary.removed += [str(p) for p in writer.remove_stale()]
     _write_quarantine(store, _key(opts), run_id, quarantine)
     record = {"source": summary.source, "name": opts.name, "imported_at": now_iso(), "params": dict(run_params),

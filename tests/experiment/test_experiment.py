@@ -49,8 +49,9 @@ def test_split_masks_disjoint_stable_and_the_spec_test_split() -> None:
 
 def test_quick_experiment(retrain_lake: Path, tmp_path: Path) -> None:  # noqa: F811
     r = run_experiment(retrain_lake, quick=True, out_dir=tmp_path / "out")
-    # quick: 3 α × 2 β active + random + two schedules, 2 pool sizes, 1 seed
-    assert len(r.rows) == (3 * 2 + 3) * 2
+    # quick: 3 α × 2 β active + random + two schedules, 2 pool sizes, 2 seeds
+    assert len(r.rows) == (3 * 2 + 3) * 2 * 2 and r.info["seeds"] == [0, 1]
+    assert r.info["split"]["kind"] == "log-hash"  # no import recorded a split
     info = r.info
     sizes = info["pool_sizes"]
     assert sizes == [round(0.1 * info["train_states"]), round(0.2 * info["train_states"])]
@@ -75,7 +76,7 @@ def test_quick_experiment(retrain_lake: Path, tmp_path: Path) -> None:  # noqa: 
     a0 = [x for x in r.rows if x["policy"] == "active" and x["alpha"] == 0.0 and x["round"] == 2]
     assert all(x["novel_picks"] == 0 for x in a0)
     sv = [x for x in r.rows if x["policy"] == "schedule-val"]
-    assert [x["round"] for x in sv] == [1, 2]
+    assert [(x["seed"], x["round"]) for x in sv] == [(0, 1), (0, 2), (1, 1), (1, 2)]
     for x in sv:
         scores = dict(kv.split(":") for kv in x["val_candidates"].split())
         assert sorted(float(a) for a in scores) == sorted(info["schedule_candidates"]) == [0.0, 0.5, 1.0]
@@ -91,11 +92,16 @@ def test_quick_experiment(retrain_lake: Path, tmp_path: Path) -> None:  # noqa: 
     assert Path(r.files["table"]).read_text() == table
     assert "| 10% |" in table and "| 20% |" in table and "schedule-val" in table and "Against the target" in table
     assert "By stratum of test states" in table and "**balanced**" in table
+    assert "#### Summary (log-hash split, model mlp)" in table and "Δ balanced − random [95 % CI]" in table
     summ = summarise(r.rows)
     assert [s["pool_share"] for s in summ] == [0.1, 0.2]
     for s in summ:
-        active = [x["minADE_5"] for x in r.rows if x["policy"] == "active" and x["pool_share"] == s["pool_share"]]
-        assert s["best"] == pytest.approx(min(active))
+        by_cfg: dict[tuple[float, float], list[float]] = {}
+        for x in r.rows:
+            if x["policy"] == "active" and x["pool_share"] == s["pool_share"]:
+                by_cfg.setdefault((x["alpha"], x["beta"]), []).append(x["minADE_5"])
+        assert all(len(v) == 2 for v in by_cfg.values())  # both seeds
+        assert s["best"] == pytest.approx(min(np.mean(v) for v in by_cfg.values()))
         assert s["best_diff"] == pytest.approx(s["best"] - s["random"])
         assert set(s["schedules"]) == {"schedule-share", "schedule-val"}
 
@@ -140,7 +146,7 @@ def test_knn_predictor_exact_on_its_own_states() -> None:
 def test_quick_experiment_knn(retrain_lake: Path, tmp_path: Path) -> None:  # noqa: F811
     r = run_experiment(retrain_lake, quick=True, model="knn", alphas=(0.0, 1.0), betas=(1.0,),
                        out_dir=tmp_path / "knn")
-    assert r.info["model"] == "knn" and len(r.rows) == (2 + 3) * 2
+    assert r.info["model"] == "knn" and len(r.rows) == (2 + 3) * 2 * 2
     assert all(0 < x["minADE_10"] <= x["minADE_5"] for x in r.rows)
 
 
