@@ -18,7 +18,7 @@ import math
 import os
 import re
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -276,6 +276,35 @@ def _prune_empty(folder: Path, stop: Path) -> None:
         except OSError:
             return
         folder = folder.parent
+
+
+# ---- the runs record -----------------------------------------------------------------------------
+def recorded_import(lake: str | os.PathLike[str] | Lake, source: str, params: Mapping[str, Any],
+                    fn: Callable[[], ImportSummary]) -> ImportSummary:
+    """Run the import ``fn`` and append its row to ``runs`` (command ``import``): ``success`` with
+    the counts, or ``failed`` with the error (re-raised); the run id lands in ``notes['run_id']``."""
+    from curation.lake import new_run_id, record_run
+
+    store = lake if isinstance(lake, Lake) else Lake(lake)
+    run_id, started = new_run_id(), dt.datetime.now(dt.UTC)
+    run_params = {"source": source, **params}
+    try:
+        summary = fn()
+    except BaseException as exc:
+        try:
+            record_run(store, run_id, "import", "failed", started, params=run_params,
+                       error=f"{type(exc).__name__}: {exc}")
+        except Exception:  # noqa: BLE001 - never mask the import's own error with a bookkeeping one
+            import logging
+
+            logging.getLogger(__name__).exception("could not record the failed import %s", run_id)
+        raise
+    counts = {"rows": summary.rows, "logs": summary.logs, "files": len(summary.files),
+              "rows_quarantined": dict(sorted(summary.skipped.items())), "files_removed": len(summary.removed)}
+    record_run(store, run_id, "import", "success", started, params=run_params, counts=counts,
+               timings={"total_s": summary.seconds})
+    summary.notes["run_id"] = run_id
+    return summary
 
 
 # ---- import records ------------------------------------------------------------------------------

@@ -49,6 +49,7 @@ from ._common import (
     drive_table,
     now_iso,
     read_record,
+    recorded_import,
     utc_date,
     write_record,
     yaw_from_quaternion,
@@ -417,6 +418,26 @@ def import_nuscenes(
     and the record ``<lake>/imports/nuscenes_<version>.json`` (merged with an earlier one: scenes
     imported before and not now stay listed). Re-importing a scene replaces its file.
     """
+    if lake is None:
+        raise ImporterError("import_nuscenes needs lake=<folder>")
+    scenes = list(scenes) if scenes is not None else None
+    params = {"dataroot": str(dataroot), "version": version, "scenes": sorted(scenes) if scenes else None,
+              "use_can": use_can}
+    return recorded_import(lake, "nuscenes", params, lambda: _import_nuscenes(
+        dataroot, version, lake, scenes, use_can, progress, split_scenes=split_scenes))
+
+
+def _import_nuscenes(
+    dataroot: str | os.PathLike[str],
+    version: str = "v1.0-trainval",
+    lake: str | os.PathLike[str] | None = None,
+    scenes: Iterable[str] | None = None,
+    use_can: bool = True,
+    progress: ProgressFn | None = None,
+    *,
+    split_scenes: Mapping[str, Sequence[str]] | str | os.PathLike[str] | None = None,
+) -> ImportSummary:
+
     if lake is None:
         raise ImporterError("import_nuscenes needs lake=<folder>")
     timer = Timer()

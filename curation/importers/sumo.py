@@ -46,6 +46,7 @@ from ._common import (
     Timer,
     drive_table,
     now_iso,
+    recorded_import,
     safe_name,
     utc_date,
     wrap_angle,
@@ -307,6 +308,23 @@ def import_sumo(
     ``<lake>/imports/sumo_<prefix><stem>.json``; importing the same file again replaces them
     (and removes files of the same name left in other date partitions by an earlier import).
     """
+    params = {"fcd": str(fcd_path), "start": str(start), "date": str(date) if date else None,
+              "vehicle_prefix": vehicle_prefix, "gap_s": gap_s}
+    return recorded_import(lake, "sumo", params, lambda: _import_sumo(fcd_path, lake, start, date, vehicle_prefix,
+                                                                       progress, gap_s=gap_s))
+
+
+def _import_sumo(
+    fcd_path: str | os.PathLike[str],
+    lake: str | os.PathLike[str],
+    start: dt.datetime | dt.date | str | float | int = DEFAULT_START,
+    date: dt.date | str | None = None,
+    vehicle_prefix: str = "",
+    progress: ProgressFn | None = None,
+    *,
+    gap_s: float = DEFAULT_GAP_S,
+) -> ImportSummary:
+
     timer = Timer()
     progress = progress or null_progress
     path = Path(fcd_path).expanduser()

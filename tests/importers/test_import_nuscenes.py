@@ -275,3 +275,14 @@ def test_read_prediction_split_without_definitions(nusc: FakeNuScenes):
 def test_read_prediction_split_missing(nusc: FakeNuScenes):
     with pytest.raises(ImporterError, match=r"maps/prediction/prediction_scenes\.json"):
         read_prediction_split(nusc.root)
+
+
+def test_runs_record(nusc: FakeNuScenes, lake: Path, tmp_path: Path):
+    from curation.lake import Lake
+
+    s = import_nuscenes(nusc.root, VERSION, lake=lake)
+    with pytest.raises(ImporterError):
+        import_nuscenes(tmp_path / "nowhere", VERSION, lake=lake)
+    runs = [r for r in Lake(lake).read("runs").to_pylist() if r["command"] == "import"]
+    assert [r["status"] for r in runs] == ["success", "failed"]
+    assert json.loads(runs[0]["counts"])["rows"] == s.rows and s.notes["run_id"] == runs[0]["run_id"]

@@ -262,3 +262,27 @@ def test_streams_and_reports_progress(tmp_path: Path, lake: Path):
     assert t["x"][n_t:n_t + 2] == [1.0, 2.0]
     d = discover(lake)
     assert not d.problems and len(d.files[dt.date(2024, 5, 1)]) == 1
+
+
+def test_csv_hostile_rows(tmp_path: Path, lake: Path):
+    """NaN, a duplicated row and rows out of order: the NaN row is counted, the duplicate kept once,
+    the rows written in time order."""
+    p = tmp_path / "hostile.csv"
+    p.write_text("time,id,x,y,angle,speed\n0.2,a,2,2,90,2\n0.0,a,0,2,90,2\n0.1,a,nan,2,90,2\n"
+                 "0.3,a,3,2,90,2\n0.3,a,3,2,90,2\n0.1,a,1,2,90,2\n")
+    s = import_sumo(p, lake, start=0)
+    t = pq.read_table(lake / "drive_logs/date=1970-01-01/sumo-hostile.parquet").to_pydict()
+    assert t["timestamp_us"] == [0, 100_000, 200_000, 300_000] and t["x"] == [0.0, 1.0, 2.0, 3.0]
+    assert s.rows == 4 and sum(s.skipped.values()) == 2
+
+
+def test_runs_record(fcd_xml: Path, lake: Path, tmp_path: Path):
+    from curation.lake import Lake
+
+    import_sumo(fcd_xml, lake, start=START)
+    import_sumo(fcd_xml, lake, start=START)
+    with pytest.raises(ImporterError):
+        import_sumo(tmp_path / "missing.xml", lake)
+    runs = [r for r in Lake(lake).read("runs").to_pylist() if r["command"] == "import"]
+    assert [r["status"] for r in runs] == ["success", "success", "failed"]
+    assert json.loads(runs[0]["counts"])["rows"] == 7 and json.loads(runs[0]["params"])["source"] == "sumo"
