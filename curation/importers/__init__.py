@@ -7,7 +7,7 @@
 ``import_nuscenes_agents`` (tracked agents), ``import_argoverse2`` and ``import_tracks`` (any
 CSV / Parquet tracks file) stream through one writer (``_stream``). All return an :class:`ImportSummary` and raise :class:`ImporterError` (a
 :class:`curation.errors.InputError`) when the input cannot be imported at all. See
-``docs/importers.md``.
+``docs/importers/README.md``.
 """
 
 from ._common import ImporterError, ImportSummary, wrap_angle, yaw_from_quaternion
