@@ -17,7 +17,7 @@ dataset publishes them:
 * ``sumo``: an FCD CSV as ``xml2csv.py`` writes it.
 
 Each import runs in a fresh child process into an empty lake; its wall time and its peak resident
-memory (``ru_maxrss`` of that child, from ``wait4``) are reported. The machine may be shared: the
+memory (the child's own ``VmHWM``, read at its end) are reported. The machine may be shared: the
 load average (``uptime``) is recorded before every import.
 """
 
@@ -192,7 +192,17 @@ def child(kind: str, src: str, lake: str) -> None:
     else:
         raise SystemExit(f"unknown kind {kind}")
     print(json.dumps({"rows": s.rows, "logs": s.logs, "files": len(s.files), "seconds": time.perf_counter() - t,
-                      "skipped": s.skipped}))
+                      "skipped": s.skipped, "peak_rss_mib": _vm_hwm_mib()}))
+
+
+def _vm_hwm_mib() -> float:
+    """Peak resident memory of this process since its exec (``VmHWM``), MiB. Not ``ru_maxrss``:
+    Linux carries the parent's peak over a (v)fork + exec into the child's ``ru_maxrss``."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
+    raise RuntimeError("no VmHWM in /proc/self/status")
 
 
 def run_child(kind: str, src: Path, lake: Path) -> dict[str, float]:
@@ -202,15 +212,12 @@ def run_child(kind: str, src: Path, lake: Path) -> dict[str, float]:
     w = time.perf_counter()
     proc = subprocess.Popen([sys.executable, __file__, "--child", kind, str(src), str(lake)], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, env=env, text=True)
-    _, status, usage = os.wait4(proc.pid, 0)
+    out, err = proc.communicate()
     wall = time.perf_counter() - w
-    out, err = proc.stdout.read(), proc.stderr.read()  # type: ignore[union-attr]
-    proc.returncode = os.waitstatus_to_exitcode(status)
     if proc.returncode != 0:
         raise SystemExit(f"{kind} failed ({proc.returncode}): {err.strip().splitlines()[-1:]}")
     res = json.loads(out.strip().splitlines()[-1])
     res["wall_s"] = wall
-    res["peak_rss_mib"] = usage.ru_maxrss / 1024  # KiB on Linux
     return res
 
 
