@@ -65,7 +65,7 @@ def ci95(values: Sequence[float]) -> tuple[float, float]:
         return float("nan"), float("nan")
     from scipy.stats import t
 
-    half = float(t.ppf(0.975, v.size - 1)) * se(v)
+    half = float(t.ppf(0.975, v.size - 1)) * se(values)
     m = float(v.mean())
     return m - half, m + half
 
