@@ -215,7 +215,7 @@ def run_child(kind: str, src: Path, lake: Path) -> dict[str, float]:
     out, err = proc.communicate()
     wall = time.perf_counter() - w
     if proc.returncode != 0:
-        raise SystemExit(f"{kind} failed ({proc.returncode}): {err.strip().splitlines()[-1:]}")
+        return {"error": (err.strip().splitlines() or ["?"])[-1][:300], "wall_s": wall}
     res = json.loads(out.strip().splitlines()[-1])
     res["wall_s"] = wall
     return res
@@ -282,6 +282,11 @@ def main() -> None:
         r = run_child(kind, src, work / f"lake-{kind}")
         r["input_rows"] = input_rows(kind, src)
         print(f"{kind}: generated in {gen:.0f} s; {r}", file=sys.stderr, flush=True)
+        if "error" in r:
+            lines.append(f"| {kind} | {src.name} | {size / 2**20:,.0f} MiB | {r['input_rows']:,} | failed after "
+                         f"{r['wall_s']:.0f} s: {r['error']} | | | | | | {load} |")
+            emit(lines, args.out)
+            continue
         lines.append(f"| {kind} | {src.name} | {size / 2**20:,.0f} MiB | {r['input_rows']:,} | {r['rows']:,} | "
                      f"{r['logs']:,} | {r['wall_s']:.1f} | {r['input_rows'] / r['wall_s']:,.0f} | {r['peak_rss_mib']:,.0f} | "
                      f"{'yes' if r['peak_rss_mib'] <= LIMIT_MIB else '**no**'} | {load} |")

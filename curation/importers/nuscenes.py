@@ -593,6 +593,47 @@ def _agent_paths(dataroot: Path, version: str) -> dict[str, Path]:
     return paths
 
 
+def _agent_lookups(paths: Mapping[str, Path], categories: Sequence[str]) -> Any:
+    """A batch function: rows (log_id = instance token, _sample, x, y, yaw) of the wanted categories
+    with their sample's timestamp, scene and log date and the instance's category; rows of other
+    categories dropped; an unknown sample leaves the timestamp NULL (quarantined as missing)."""
+    con = duckdb.connect(":memory:")
+    try:
+        smp = _read_json_table(con, paths["sample"], {"token": "VARCHAR", "timestamp": "BIGINT",
+                                                      "scene_token": "VARCHAR"}, "SELECT * FROM {t}")
+        scn = _read_json_table(con, paths["scene"], {"token": "VARCHAR", "name": "VARCHAR", "log_token": "VARCHAR"},
+                               "SELECT * FROM {t}")
+        lg = _read_json_table(con, paths["log"], {"token": "VARCHAR", "date_captured": "VARCHAR"},
+                              "SELECT * FROM {t}")
+        ins = _read_json_table(con, paths["instance"], {"token": "VARCHAR", "category_token": "VARCHAR"},
+                               "SELECT * FROM {t}")
+        cat = _read_json_table(con, paths["category"], {"token": "VARCHAR", "name": "VARCHAR"}, "SELECT * FROM {t}")
+        samples = con.sql(
+            "SELECT s.token, s.timestamp, sc.name AS scene, TRY_CAST(l.date_captured AS DATE) AS date FROM smp s"
+            " LEFT JOIN scn sc ON sc.token = s.scene_token LEFT JOIN lg l ON l.token = sc.log_token").to_arrow_table()
+        instances = con.sql("SELECT i.token, c.name AS category FROM ins i JOIN cat c ON c.token = i.category_token"
+                            " WHERE list_contains(?::VARCHAR[], i.category_token)",
+                            params=[list(categories)]).to_arrow_table()
+    finally:
+        con.close()
+    del smp, scn, lg, ins, cat
+    s_tok, i_tok = samples.column("token").combine_chunks(), instances.column("token").combine_chunks()
+
+    def resolve(t: pa.Table) -> pa.Table:
+        ii = pc.index_in(t.column("log_id"), value_set=i_tok)
+        keep = pc.is_valid(ii)
+        t, ii = t.filter(keep), ii.filter(keep)
+        si = pc.index_in(t.column("_sample"), value_set=s_tok)
+        cols = {"log_id": t.column("log_id"), "timestamp_us": samples.column("timestamp").take(si),
+                "x": t.column("x"), "y": t.column("y"), "yaw": t.column("yaw"),
+                "category": instances.column("category").take(ii),
+                "scene": samples.column("scene").take(si), "_date": samples.column("date").take(si)}
+        # the writer's own columns (the bucket) pass through
+        cols |= {c: t.column(c) for c in t.column_names if c not in cols and c != "_sample"}
+        return pa.table(cols)
+    return resolve
+
+
 def _json_src(columns: Mapping[str, str]) -> str:
     spec = "{" + ", ".join(f"'{k}': '{v}'" for k, v in columns.items()) + "}"
     return f"read_json(?, format = 'array', columns = {spec})"
@@ -636,32 +677,24 @@ def import_nuscenes_agents(
         if not wanted:
             raise ImporterError(f"no nuScenes category matches {pats} (categories: "
                                 f"{sorted(str(r['name']) for r in cat_recs)})", path=paths["category"])
-    ann = _json_src({"token": "VARCHAR", "sample_token": "VARCHAR", "instance_token": "VARCHAR",
-                     "translation": "DOUBLE[]", "rotation": "DOUBLE[]"})
-    smp = _json_src({"token": "VARCHAR", "timestamp": "BIGINT", "scene_token": "VARCHAR"})
-    ins = _json_src({"token": "VARCHAR", "category_token": "VARCHAR"})
-    cat = _json_src({"token": "VARCHAR", "name": "VARCHAR"})
-    scn = _json_src({"token": "VARCHAR", "name": "VARCHAR", "log_token": "VARCHAR"})
-    lg = _json_src({"token": "VARCHAR", "date_captured": "VARCHAR"})
+    ann = _json_src({"sample_token": "VARCHAR", "instance_token": "VARCHAR", "translation": "DOUBLE[]",
+                     "rotation": "DOUBLE[]"})
     # rotation [w, x, y, z] → yaw, as yaw_from_quaternion; a rotation that is not 4 numbers → NULL
     yaw = ("CASE WHEN len(a.rotation) = 4 THEN atan2(2 * (a.rotation[1] * a.rotation[4] + a.rotation[2] * a.rotation[3]),"
            " a.rotation[1] ^ 2 + a.rotation[2] ^ 2 - a.rotation[3] ^ 2 - a.rotation[4] ^ 2) END")
-    sql = (
-        "SELECT a.instance_token AS log_id, s.timestamp AS timestamp_us,"
-        " CASE WHEN len(a.translation) >= 2 THEN a.translation[1] END AS x,"
-        " CASE WHEN len(a.translation) >= 2 THEN a.translation[2] END AS y,"
-        f" {yaw} AS yaw, c.name AS category, sc.name AS scene, TRY_CAST(l.date_captured AS DATE) AS _date"
-        f" FROM {ann} a LEFT JOIN {smp} s ON s.token = a.sample_token JOIN {ins} i ON i.token = a.instance_token"
-        f" JOIN {cat} c ON c.token = i.category_token LEFT JOIN {scn} sc ON sc.token = s.scene_token"
-        f" LEFT JOIN {lg} l ON l.token = sc.log_token"
-        " WHERE list_contains(?::VARCHAR[], i.category_token)"
-    )
-    params = [str(paths[t]) for t in ("sample_annotation", "sample", "instance", "category", "scene", "log")]
-    query = Query(sql, params + [wanted], label=str(paths["sample_annotation"]),
+    # sample_annotation is streamed as a plain scan, in file order (the first of a repeated (instance,
+    # sample) is the one kept); the small lookup tables are joined to each batch in memory
+    sql = ("SELECT a.instance_token AS log_id, a.sample_token AS _sample,"
+           " CASE WHEN len(a.translation) >= 2 THEN a.translation[1] END AS x,"
+           " CASE WHEN len(a.translation) >= 2 THEN a.translation[2] END AS y,"
+           f" {yaw} AS yaw FROM {ann} a")
+    query = Query(sql, [str(paths["sample_annotation"])], label=str(paths["sample_annotation"]),
                   size_bytes=paths["sample_annotation"].stat().st_size // 4)  # JSON: ≈ 4× the Parquet-like bytes
+    resolve = _agent_lookups(paths, wanted)
     scene_of: dict[str, str] = {}
 
     def collect(t: pa.Table) -> pa.Table:
+        t = resolve(t)
         g = pa.table({"l": t.column("log_id"), "s": t.column("scene")}).group_by(["l", "s"]).aggregate([])
         for lid, sc in zip(g.column("l").to_pylist(), g.column("s").to_pylist(), strict=True):
             if lid is not None and sc is not None:
