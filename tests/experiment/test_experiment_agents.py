@@ -149,3 +149,16 @@ def test_ci95_and_summary_table_on_hand_made_rows() -> None:
     assert t[1]["vs_random"]["minADE_5_balanced"]["diff"] == pytest.approx(-0.5)
     assert t[0]["means"]["minADE_5_unseen"] == 3.0 and np.isnan(t[0]["means"]["minADE_5_rare"])
 
+
+
+def test_worker_processes_give_the_same_rows(agents_lake: tuple[Path, dict[str, list[str]]], tmp_path: Path) -> None:
+    """The context goes to each spawned worker once; the rows equal those of the in-process run."""
+    lake, _ = agents_lake
+    kw = {"quick": True, "model": "knn", "alphas": (0.0, 1.0), "betas": (1.0,), "schedule_candidates": (0.0, 1.0)}
+    one = run_experiment(lake, out_dir=tmp_path / "one", workers=1, **kw)
+    two = run_experiment(lake, out_dir=tmp_path / "two", workers=2, **kw)
+
+    def strip(rows: list[dict]) -> list[dict]:  # NaN (an empty stratum) compared as None
+        return [{k: None if isinstance(v, float) and np.isnan(v) else v for k, v in r.items() if k != "train_seconds"}
+                for r in rows]
+    assert strip(one.rows) == strip(two.rows) and len(one.rows) == (2 + 3) * 2 * 2
