@@ -24,6 +24,7 @@ DuckDB's JSON reader, column-projected, instead of ``json.load``.
 from __future__ import annotations
 
 import datetime as dt
+import fnmatch
 import json
 import math
 import os
@@ -48,12 +49,13 @@ from ._common import (
     drive_table,
     now_iso,
     read_record,
+    recorded_import,
     utc_date,
     write_record,
     yaw_from_quaternion,
 )
 
-__all__ = ["import_nuscenes", "read_prediction_split", "PredictionSplit", "TABLES", "FILE_PREFIX"]
+__all__ = ["import_nuscenes", "import_nuscenes_agents", "read_prediction_split", "PredictionSplit", "TABLES", "FILE_PREFIX"]
 
 TABLES = ("scene", "log", "sample", "sample_data", "ego_pose")
 FILE_PREFIX = "nuscenes-"
@@ -418,6 +420,26 @@ def import_nuscenes(
     """
     if lake is None:
         raise ImporterError("import_nuscenes needs lake=<folder>")
+    scenes = list(scenes) if scenes is not None else None
+    params = {"dataroot": str(dataroot), "version": version, "scenes": sorted(scenes) if scenes else None,
+              "use_can": use_can}
+    return recorded_import(lake, "nuscenes", params, lambda: _import_nuscenes(
+        dataroot, version, lake, scenes, use_can, progress, split_scenes=split_scenes))
+
+
+def _import_nuscenes(
+    dataroot: str | os.PathLike[str],
+    version: str = "v1.0-trainval",
+    lake: str | os.PathLike[str] | None = None,
+    scenes: Iterable[str] | None = None,
+    use_can: bool = True,
+    progress: ProgressFn | None = None,
+    *,
+    split_scenes: Mapping[str, Sequence[str]] | str | os.PathLike[str] | None = None,
+) -> ImportSummary:
+
+    if lake is None:
+        raise ImporterError("import_nuscenes needs lake=<folder>")
     timer = Timer()
     progress = progress or null_progress
     root = Path(dataroot).expanduser().resolve()
@@ -546,3 +568,167 @@ def import_nuscenes(
     summary.record = str(write_record(lake, record_name, record))
     summary.seconds = timer()
     return summary
+
+
+# ---- tracked agents (sample_annotation) ------------------------------------------------------------
+AGENT_TABLES = ("sample_annotation", "instance", "category", "sample", "scene", "log")
+AGENTS_PREFIX = "nuscenes-agents-"
+#: the experiment's role of each prediction-challenge split (train / validation / test)
+SPLIT_ROLES = {"train": "train", "train_val": "validation", "val": "test", "mini_train": "train", "mini_val": "test"}
+DEFAULT_CATEGORIES = ("vehicle.*",)
+
+
+def _agent_paths(dataroot: Path, version: str) -> dict[str, Path]:
+    if not dataroot.is_dir():
+        raise ImporterError(f"nuScenes dataroot {dataroot} is not a folder", path=dataroot)
+    tdir = dataroot / version
+    if not tdir.is_dir():
+        raise ImporterError(f"no nuScenes tables folder {tdir}", path=tdir)
+    paths = {t: tdir / f"{t}.json" for t in AGENT_TABLES}
+    missing = [t for t, p in paths.items() if not p.is_file()]
+    if missing:
+        raise ImporterError(f"nuScenes table(s) {', '.join(f'{t}.json' for t in missing)} missing in {tdir} "
+                            "(the agents import reads sample_annotation, instance, category, sample, scene, log)",
+                            path=paths[missing[0]])
+    return paths
+
+
+def _agent_lookups(paths: Mapping[str, Path], categories: Sequence[str]) -> Any:
+    """A batch function: rows (log_id = instance token, _sample, x, y, yaw) of the wanted categories
+    with their sample's timestamp, scene and log date and the instance's category; rows of other
+    categories dropped; an unknown sample leaves the timestamp NULL (quarantined as missing)."""
+    con = duckdb.connect(":memory:")
+    try:
+        smp = _read_json_table(con, paths["sample"], {"token": "VARCHAR", "timestamp": "BIGINT",
+                                                      "scene_token": "VARCHAR"}, "SELECT * FROM {t}")
+        scn = _read_json_table(con, paths["scene"], {"token": "VARCHAR", "name": "VARCHAR", "log_token": "VARCHAR"},
+                               "SELECT * FROM {t}")
+        lg = _read_json_table(con, paths["log"], {"token": "VARCHAR", "date_captured": "VARCHAR"},
+                              "SELECT * FROM {t}")
+        ins = _read_json_table(con, paths["instance"], {"token": "VARCHAR", "category_token": "VARCHAR"},
+                               "SELECT * FROM {t}")
+        cat = _read_json_table(con, paths["category"], {"token": "VARCHAR", "name": "VARCHAR"}, "SELECT * FROM {t}")
+        samples = con.sql(
+            "SELECT s.token, s.timestamp, sc.name AS scene, TRY_CAST(l.date_captured AS DATE) AS date FROM smp s"
+            " LEFT JOIN scn sc ON sc.token = s.scene_token LEFT JOIN lg l ON l.token = sc.log_token").to_arrow_table()
+        instances = con.sql("SELECT i.token, c.name AS category FROM ins i JOIN cat c ON c.token = i.category_token"
+                            " WHERE list_contains(?::VARCHAR[], i.category_token)",
+                            params=[list(categories)]).to_arrow_table()
+    finally:
+        con.close()
+    del smp, scn, lg, ins, cat
+    s_tok, i_tok = samples.column("token").combine_chunks(), instances.column("token").combine_chunks()
+
+    def resolve(t: pa.Table) -> pa.Table:
+        ii = pc.index_in(t.column("log_id"), value_set=i_tok)
+        keep = pc.is_valid(ii)
+        t, ii = t.filter(keep), ii.filter(keep)
+        si = pc.index_in(t.column("_sample"), value_set=s_tok)
+        cols = {"log_id": t.column("log_id"), "timestamp_us": samples.column("timestamp").take(si),
+                "x": t.column("x"), "y": t.column("y"), "yaw": t.column("yaw"),
+                "category": instances.column("category").take(ii),
+                "scene": samples.column("scene").take(si), "_date": samples.column("date").take(si)}
+        # the writer's own columns (the bucket) pass through
+        cols |= {c: t.column(c) for c in t.column_names if c not in cols and c != "_sample"}
+        return pa.table(cols)
+    return resolve
+
+
+def _json_src(columns: Mapping[str, str]) -> str:
+    spec = "{" + ", ".join(f"'{k}': '{v}'" for k, v in columns.items()) + "}"
+    return f"read_json(?, format = 'array', columns = {spec})"
+
+
+def import_nuscenes_agents(
+    dataroot: str | os.PathLike[str],
+    version: str = "v1.0-trainval",
+    lake: str | os.PathLike[str] | None = None,
+    categories: Sequence[str] | None = DEFAULT_CATEGORIES,
+    progress: ProgressFn | None = None,
+    *,
+    split_scenes: Mapping[str, Sequence[str]] | str | os.PathLike[str] | None = None,
+) -> ImportSummary:
+    """Import the tracked agents of nuScenes: one drive log per ``instance_token``.
+
+    Rows are the instance's ``sample_annotation`` records: ``translation[0:2]`` → x, y (m, global
+    map frame), ``rotation`` [w, x, y, z] → yaw, the annotated sample's ``timestamp`` (µs) → the
+    time (keyframes, 2 Hz: the states need no interpolation). categories: ``fnmatch`` patterns of
+    category names (default ``vehicle.*``; None = all). Extra columns ``category`` and ``scene``;
+    partition ``date=<log.date_captured>``; files ``nuscenes-agents-<version>-<bucket>.parquet``.
+
+    The prediction challenge split (``maps/prediction/prediction_scenes.json`` with the official
+    scene lists, see :func:`read_prediction_split`) is written to ``<lake>/splits/`` with each
+    instance's split (``train``, ``train_val``, ``val``: the split of its scene) and role for the
+    experiment (train, validation, test).
+    """
+    from ._stream import Query, StreamOptions, write_splits, write_tracks
+
+    if lake is None:
+        raise ImporterError("import_nuscenes_agents needs lake=<folder>")
+    root = Path(dataroot).expanduser().resolve()
+    paths = _agent_paths(root, version)
+    cat_recs = _load_json_list(paths["category"], "nuScenes table category.json")
+    _require(cat_recs, ("token", "name"), paths["category"])
+    if categories is None:
+        wanted = [str(r["token"]) for r in cat_recs]
+    else:
+        pats = [categories] if isinstance(categories, str) else list(categories)
+        wanted = [str(r["token"]) for r in cat_recs if any(fnmatch.fnmatchcase(str(r["name"]), p) for p in pats)]
+        if not wanted:
+            raise ImporterError(f"no nuScenes category matches {pats} (categories: "
+                                f"{sorted(str(r['name']) for r in cat_recs)})", path=paths["category"])
+    ann = _json_src({"sample_token": "VARCHAR", "instance_token": "VARCHAR", "translation": "DOUBLE[]",
+                     "rotation": "DOUBLE[]"})
+    # rotation [w, x, y, z] → yaw, as yaw_from_quaternion; a rotation that is not 4 numbers → NULL
+    yaw = ("CASE WHEN len(a.rotation) = 4 THEN atan2(2 * (a.rotation[1] * a.rotation[4] + a.rotation[2] * a.rotation[3]),"
+           " a.rotation[1] ^ 2 + a.rotation[2] ^ 2 - a.rotation[3] ^ 2 - a.rotation[4] ^ 2) END")
+    # sample_annotation is streamed as a plain scan, in file order (the first of a repeated (instance,
+    # sample) is the one kept); the small lookup tables are joined to each batch in memory
+    sql = ("SELECT a.instance_token AS log_id, a.sample_token AS _sample,"
+           " CASE WHEN len(a.translation) >= 2 THEN a.translation[1] END AS x,"
+           " CASE WHEN len(a.translation) >= 2 THEN a.translation[2] END AS y,"
+           f" {yaw} AS yaw FROM {ann} a")
+    query = Query(sql, [str(paths["sample_annotation"])], label=str(paths["sample_annotation"]),
+                  size_bytes=paths["sample_annotation"].stat().st_size // 4)  # JSON: ≈ 4× the Parquet-like bytes
+    resolve = _agent_lookups(paths, wanted)
+    scene_of: dict[str, str] = {}
+
+    def collect(t: pa.Table) -> pa.Table:
+        t = resolve(t)
+        g = pa.table({"l": t.column("log_id"), "s": t.column("scene")}).group_by(["l", "s"]).aggregate([])
+        for lid, sc in zip(g.column("l").to_pylist(), g.column("s").to_pylist(), strict=True):
+            if lid is not None and sc is not None:
+                scene_of.setdefault(lid, sc)
+        return t
+
+    split: PredictionSplit | None = None
+    notes: dict[str, Any] = {"version": version, "categories": list(categories) if categories else None,
+                             "category_tokens": len(wanted)}
+    split_file = root / "maps" / "prediction" / "prediction_scenes.json"
+    if split_file.is_file():
+        split = read_prediction_split(root, split_scenes)
+    else:
+        notes["prediction_split"] = f"not found: {split_file} (the experiment uses the log-hash split)"
+
+    def after(store: Lake, summary: ImportSummary) -> None:
+        if split is None:
+            return
+        if not split.scenes:
+            summary.notes["prediction_split"] = ("prediction_scenes.json found, but no official scene lists "
+                                                 "(install nuscenes-devkit or pass --splits)")
+            return
+        ids = sorted(scene_of)
+        names = [split.split_of(scene_of[i]) for i in ids]
+        challenge = {tok.split("_")[0] for toks in split.tokens.values() for tok in toks}
+        path = write_splits(store, f"nuscenes-agents-{version}", ids, names, SPLIT_ROLES, "nuscenes")
+        summary.notes["prediction_split"] = {
+            "file": path, "split_source": split.split_source,
+            "instances_by_split": {k: sum(1 for n in names if n == k) for k in sorted({n for n in names if n})},
+            "instances_without_split": sum(1 for n in names if n is None),
+            "challenge_instances_imported": sum(1 for i in ids if i in challenge),
+        }
+
+    return write_tracks(lake, [query], StreamOptions(name=version, prefix=AGENTS_PREFIX), source="nuscenes-agents",
+                        params={"dataroot": str(root), "version": version, "categories": notes["categories"]},
+                        notes=notes, batch_fn=collect, after_write=after, progress=progress,
+                        record_extra={"prediction_split": split.to_dict() if split is not None else None})
