@@ -1,0 +1,102 @@
+"""Delta tables: open, read and write one table of the contract schemas (``curation.tables``).
+
+Functions of a table URI and deltalake storage options; :class:`~curation.lake.Lake` gives them the
+lake's paths and options and turns object-store errors into one-line :class:`LakeError`\\ s.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from typing import Any
+
+import pyarrow as pa
+from deltalake import DeltaTable, write_deltalake
+from deltalake.exceptions import TableNotFoundError
+
+from curation.errors import LakeError
+
+
+def open_table(uri: str, storage_options: dict[str, str] | None) -> DeltaTable | None:
+    """The Delta table at ``uri``, or None when it has never been written."""
+    try:
+        return DeltaTable(uri, storage_options=storage_options)
+    except TableNotFoundError:
+        return None
+
+
+def read_table(table: DeltaTable | None, schema: pa.Schema, columns: Sequence[str] | None = None,
+               filters: Any = None) -> pa.Table:
+    """Read a table (optionally some columns / a pyarrow filter expression) in partition order.
+
+    A table that was never written (None) reads as an empty table of its contract ``schema``.
+    """
+    if table is None:
+        empty = schema.empty_table()
+        return empty.select(list(columns)) if columns else empty
+    ds = in_partition_order(table.to_pyarrow_dataset())
+    return ds.to_table(columns=list(columns) if columns else None, filter=filters)
+
+
+def write_table(
+    uri: str,
+    data: pa.Table,
+    *,
+    name: str,
+    mode: str = "append",
+    predicate: str | None = None,
+    partition_by: list[str] | None = None,
+    description: str | None = None,
+    storage_options: dict[str, str] | None = None,
+) -> None:
+    """Write ``data`` (in its contract schema: :func:`conform`) to the table at ``uri`` as ONE Delta
+    commit. ``mode='overwrite'`` with a ``predicate`` replaces only the matching rows (replaceWhere)."""
+    write_deltalake(  # type: ignore[call-overload]
+        uri,
+        data,
+        mode=mode,
+        predicate=predicate,
+        partition_by=partition_by,
+        commit_properties=None,
+        configuration=None,
+        name=name,
+        description=description,
+        storage_options=storage_options,
+    )
+
+
+def conform(data: pa.Table, schema: pa.Schema) -> pa.Table:
+    """Cast ``data`` to the contract ``schema``: same column order, missing columns as NULL."""
+    cols = []
+    for field in schema:
+        if field.name in data.column_names:
+            col = data.column(field.name)
+            if not col.type.equals(field.type):
+                col = col.cast(field.type)
+            cols.append(col)
+        else:
+            cols.append(pa.nulls(data.num_rows, type=field.type))
+    return pa.Table.from_arrays(cols, schema=schema.remove_metadata())
+
+
+def in_partition_order(dataset: Any) -> Any:
+    """A Delta table's pyarrow dataset with its files in partition order (stable: within a partition,
+    the log's order), so a table reads in the same row order from every store. deltalake lists the
+    files of one commit in the order they were written, which on an object store is the order in
+    which the uploads finished; order-dependent float sums (centroids) would differ in the last bit."""
+    import pyarrow.dataset as pads
+
+    frags = list(dataset.get_fragments())
+    keys = [str(f.partition_expression) for f in frags]
+    order = sorted(range(len(frags)), key=keys.__getitem__)
+    if order == list(range(len(frags))):
+        return dataset
+    return pads.FileSystemDataset([frags[i] for i in order], dataset.schema, dataset.format, dataset.filesystem)
+
+
+def store_error(exc: BaseException, what: str, lake_url: str) -> LakeError:
+    """An object-store error of deltalake as one line (its causes joined, terminal colours dropped)."""
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    parts = [ln.strip().lstrip("↳").strip() for ln in text.splitlines()]
+    detail = ": ".join(p for p in parts if p)
+    return LakeError(f"{what}: {detail}"[:1000], lake=lake_url)

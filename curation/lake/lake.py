@@ -1,0 +1,219 @@
+"""The :class:`Lake`: a lake folder or object-store prefix, its paths and its Delta tables."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import pyarrow as pa
+from deltalake import DeltaTable
+from deltalake.exceptions import CommitFailedError, DeltaError
+
+from curation import tables
+from curation.errors import LakeError
+from curation.lake.delta import conform, open_table, read_table, store_error, write_table
+from curation.lake.filesystems import (
+    Files,
+    filesystem,
+    local_filesystem,
+    make_default,
+    normalise_options,
+    register_filesystems,
+)
+from curation.lake.locations import Location, is_url, join, local_path, parent_of, protocol_of
+
+log = logging.getLogger("curation.lake")
+
+_UNSAFE_RENAME = "AWS_S3_ALLOW_UNSAFE_RENAME"
+_WARNED: set[str] = set()
+
+
+class Lake(Files):
+    """A lake folder or object-store prefix. Cheap to construct; nothing is read until asked for.
+
+    ``storage_options`` (deltalake / object_store spelling, e.g. ``AWS_ENDPOINT_URL``) complete what
+    the environment says; for ``s3://`` the credential, region and endpoint options are handed to
+    s3fs too. They are ignored for a local lake.
+    """
+
+    def __init__(self, root: str | os.PathLike[str] | Lake, storage_options: Mapping[str, Any] | None = None) -> None:
+        options: dict[str, str]
+        if isinstance(root, Lake):
+            options = {**(root.options or {}), **normalise_options(storage_options)}
+            root = root.root
+        else:
+            options = normalise_options(storage_options)
+        self.root: Location
+        self.options: dict[str, str]
+        self._fs: Any
+        if is_url(root):
+            proto, rest = str(root).split("://", 1)
+            rest = rest.strip("/")
+            if not rest:
+                raise LakeError(f"a lake URL names a bucket (and a prefix): {proto}://BUCKET/PREFIX, got {root!r}")
+            self.protocol = proto.lower()
+            self.local = False
+            self.root = f"{self.protocol}://{rest}"
+            self.options = options
+            self._fs = filesystem(self.protocol, options)
+            _warn_unsafe_rename(self.root, options)
+        else:
+            self.protocol = "file"
+            self.local = True
+            self.root = local_path(root)
+            self.options = {}
+            self._fs = None
+
+    def __repr__(self) -> str:
+        return f"Lake({self.url!r})"
+
+    @property
+    def url(self) -> str:
+        """The lake as text: its absolute folder, or its URL."""
+        return str(self.root)
+
+    @property
+    def storage_options(self) -> dict[str, str] | None:
+        """What deltalake gets as ``storage_options`` (None: the environment alone).
+
+        An S3 endpoint given as ``http://…`` (a local MinIO or test server) also allows plain HTTP
+        (``AWS_ALLOW_HTTP=true``), which deltalake otherwise refuses and s3fs does not ask for."""
+        opts = dict(self.options)
+        if self.protocol in ("s3", "s3a") and "AWS_ALLOW_HTTP" not in opts and "AWS_ALLOW_HTTP" not in os.environ:
+            endpoint = next((v for k in ("AWS_ENDPOINT_URL", "AWS_ENDPOINT_URL_S3", "AWS_ENDPOINT")
+                             if (v := opts.get(k) or os.environ.get(k))), "")
+            if endpoint.lower().startswith("http://"):
+                opts["AWS_ALLOW_HTTP"] = "true"
+        return opts or None
+
+    @property
+    def fs(self) -> Any:
+        """The fsspec filesystem of the lake (fsspec's local filesystem for a local lake)."""
+        if self._fs is None:
+            self._fs = local_filesystem()
+        return self._fs
+
+    # ---- paths -------------------------------------------------------------------------------
+    def path(self, *parts: str) -> Location:
+        """A location under the lake root."""
+        return join(self.root, *parts)
+
+    @property
+    def drive_logs(self) -> Location:
+        return self.path("drive_logs")
+
+    @property
+    def tables_dir(self) -> Location:
+        return self.path("tables")
+
+    @property
+    def manifests_dir(self) -> Location:
+        return self.path("manifests")
+
+    def table_path(self, name: str) -> Location:
+        if name not in tables.SCHEMAS:
+            raise LakeError(f"unknown table {name!r}; known: {sorted(tables.SCHEMAS)}", table=name)
+        return join(self.tables_dir, name)
+
+    def relative(self, location: Location) -> str:
+        """``location`` relative to the lake root, '/'-separated."""
+        if is_url(location):
+            prefix = self.url.rstrip("/") + "/"
+            return str(location).removeprefix(prefix)
+        return Path(location).relative_to(self.root).as_posix()
+
+    def require_drive_logs(self) -> None:
+        if not self.isdir(self.drive_logs):
+            raise LakeError(
+                f"no drive logs at {self.drive_logs} (expected Hive-partitioned Parquet under "
+                "drive_logs/date=YYYY-MM-DD/; `curation synth --lake DIR` generates a demo lake)",
+                lake=self.url,
+            )
+
+    def _remote(self, location: Location) -> tuple[Any, str] | None:
+        if is_url(location) and not self.local and protocol_of(location) == self.protocol:
+            return self._fs, str(location)
+        return super()._remote(location)
+
+    def make_default(self) -> None:
+        """Make this lake's filesystem the one that code seeing only URLs of its protocol uses
+        (:func:`~curation.lake.filesystem_for`: DuckDB scans of file lists, Parquet footers)."""
+        if not self.local:
+            make_default(self.protocol, self._fs)
+
+    def register(self, con: Any) -> None:
+        """Let a DuckDB connection read this lake's files by URL (nothing to do for a local lake)."""
+        if not self.local:
+            self.make_default()
+            register_filesystems(con, [self.url])
+
+    # ---- tables ------------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def _store_errors(self, what: str) -> Iterator[None]:
+        """deltalake's errors of a remote lake as one-line LakeErrors (a local lake's, and commit
+        conflicts, as they are)."""
+        try:
+            yield
+        except (OSError, DeltaError) as exc:
+            if self.local or isinstance(exc, CommitFailedError):
+                raise
+            raise store_error(exc, what, self.url) from exc
+
+    def delta(self, name: str) -> DeltaTable | None:
+        """The Delta table, or None when it has never been written."""
+        path = self.table_path(name)
+        with self._store_errors(f"cannot read table {name} at {path}"):
+            return open_table(str(path), self.storage_options)
+
+    def has_table(self, name: str) -> bool:
+        return self.delta(name) is not None
+
+    def version(self, name: str) -> int | None:
+        t = self.delta(name)
+        return None if t is None else t.version()
+
+    def read(self, name: str, columns: Sequence[str] | None = None, filters: Any = None) -> pa.Table:
+        """Read a whole table (optionally some columns / a pyarrow filter expression).
+
+        A table that was never written reads as an empty table with the contract schema.
+        """
+        return read_table(self.delta(name), tables.SCHEMAS[name], columns, filters)
+
+    def write(
+        self,
+        name: str,
+        data: pa.Table,
+        *,
+        mode: str = "append",
+        predicate: str | None = None,
+        description: str | None = None,
+    ) -> int:
+        """Write ``data`` to table ``name`` as ONE Delta commit and return the new version.
+
+        ``mode='overwrite'`` with a ``predicate`` replaces only the matching rows (replaceWhere);
+        readers see either the old or the new version, never a mix.
+        """
+        data = conform(data, tables.SCHEMAS[name])
+        path = self.table_path(name)
+        self.makedirs(parent_of(path))
+        with self._store_errors(f"cannot write table {name} at {path}"):
+            write_table(str(path), data, name=name, mode=mode, predicate=predicate,
+                        partition_by=tables.PARTITION_BY.get(name), description=description,
+                        storage_options=self.storage_options)
+        v = self.version(name)
+        assert v is not None
+        return v
+
+
+def _warn_unsafe_rename(root: str, options: Mapping[str, str]) -> None:
+    """Warn once per lake when Delta commits on S3 are not protected against concurrent writers."""
+    if _UNSAFE_RENAME in options or _UNSAFE_RENAME in os.environ:
+        value = options.get(_UNSAFE_RENAME, os.environ.get(_UNSAFE_RENAME, ""))
+        if value.lower() == "true" and root not in _WARNED:
+            _WARNED.add(root)
+            log.warning("%s=true: Delta commits on %s are not protected against concurrent writers",
+                        _UNSAFE_RENAME, root)
