@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench clean
+.PHONY: demo test test-slow check lint typecheck bench clean
 
 $(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -15,8 +15,24 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(BIN)/curation demo --lake demo-lake
 
+# the fast suite; --durations names the slowest tests (budget: tests/conftest.py, README "Development")
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -m "not slow" --durations=10
+
+# quality gates: lint (pyflakes, bugbear, complexity <= 25), types on the core packages, the entry points
+check: lint typecheck
+	$(BIN)/python -m curation --help > /dev/null
+	$(BIN)/python -c "import importlib.metadata as m, curation; assert curation.__version__ == m.version('curation')"
+
+# The clustering and tagging packages are being rewritten; their findings are not gated until then
+# (delete LINT_PENDING once they are clean).
+LINT_PENDING := --extend-exclude curation/cluster --extend-exclude curation/tag --extend-exclude curation/tagged.py
+
+lint: $(STAMP)
+	$(BIN)/ruff check $(LINT_PENDING) .
+
+typecheck: $(STAMP)
+	$(BIN)/mypy
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow

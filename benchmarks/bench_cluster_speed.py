@@ -46,7 +46,7 @@ def main():
             res[k] = stats(ref, r.labels)
     out = {"n": a.n, "seed": a.seed, "rounds": a.rounds,
            "median_s": {k: statistics.median(v) for k, v in times.items()},
-           "speedup_median_of_rounds": {k: statistics.median([r / e for r, e in zip(times["reference"], times[k])])
+           "speedup_median_of_rounds": {k: statistics.median([r / e for r, e in zip(times["reference"], times[k], strict=True)])
                                         for k in cfgs},
            "agreement": res, "all_s": times}
     print(json.dumps(out, indent=1))

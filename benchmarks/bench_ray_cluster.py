@@ -76,7 +76,7 @@ def main() -> None:
         "| backend | median s | " + " | ".join(PHASES) + " |",
         "|---|---:|" + "---:|" * len(PHASES),
     ]
-    for k, (walls, ph) in rows.items():
+    for k, (_walls, ph) in rows.items():
         lines.append(f"| {k} | {med[k]:.2f} | " + " | ".join(f"{ph[p]:.2f}" for p in PHASES) + " |")
     one, two = med["ray, 1 worker"], med["ray, 2 workers"]
     lines += ["", f"Speed-up of 2 Ray workers over 1: **{one / two:.2f}×**; local threads {med['local (threads)']:.2f} s.",

@@ -39,7 +39,8 @@ def ray_workers() -> int:
     if not ray.is_initialized():
         ray.init(address=os.environ.get("RAY_ADDRESS"), ignore_reinit_error=True, include_dashboard=False,
                  log_to_driver=False)
-    return max(1, int(ray.cluster_resources().get("CPU", 1)))
+    resources: dict[str, float] = ray.cluster_resources()  # type: ignore[no-untyped-call]
+    return max(1, int(resources.get("CPU", 1)))
 
 
 def writable(x: Any) -> Any:
@@ -56,10 +57,10 @@ def writable(x: Any) -> Any:
         return x if x.flags.writeable else x.copy()
     if isinstance(x, (tuple, list)):
         out = [writable(v) for v in x]
-        return x if all(a is b for a, b in zip(out, x)) else type(x)(out)
+        return x if all(a is b for a, b in zip(out, x, strict=True)) else type(x)(out)
     if isinstance(x, dict):
-        out = {k: writable(v) for k, v in x.items()}
-        return x if all(out[k] is v for k, v in x.items()) else out
+        copied = {k: writable(v) for k, v in x.items()}
+        return x if all(copied[k] is v for k, v in x.items()) else copied
     d = getattr(x, "__dict__", None)
     if d:
         new = {k: writable(v) for k, v in d.items()}
@@ -82,20 +83,20 @@ def map_pieces(fn: Callable[..., T], pieces: Sequence[Any], shared: dict[str, An
         import ray
 
         ray_workers()
-        remote = ray.remote(_task)
+        remote: Any = ray.remote(_task)
         refs = {k: ray.put(v) for k, v in shared.items()}
         futures = [remote.remote(fn, p, **refs) for p in pieces]
-        out = []
-        for i, f in enumerate(futures):
-            out.append(ray.get(f))
+        out: list[T] = []
+        for i, ref in enumerate(futures):
+            out.append(ray.get(ref))
             if on_done:
                 on_done(i + 1)
         return out
     with ThreadPoolExecutor(max_workers=max(1, len(pieces))) as pool:
         futs = [pool.submit(fn, p, **shared) for p in pieces]
-        out = []
-        for i, f in enumerate(futs):
-            out.append(f.result())
+        done: list[T] = []
+        for i, fut in enumerate(futs):
+            done.append(fut.result())
             if on_done:
                 on_done(i + 1)
-        return out
+        return done

@@ -266,7 +266,8 @@ def _import_summary(args: argparse.Namespace, s: Any) -> dict[str, Any]:
                f"({s.files} files, {len(s.dates)} date(s), {s.seconds:.1f} s)")
     if s.skipped:
         _say(args, "skipped: " + ", ".join(f"{k}={v}" for k, v in s.skipped.items()))
-    return s.to_dict()
+    summary: dict[str, Any] = s.to_dict()
+    return summary
 
 
 def cmd_import_nuscenes(args: argparse.Namespace) -> dict[str, Any]:

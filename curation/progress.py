@@ -26,7 +26,7 @@ def rich_progress(enabled: bool = True) -> Iterator[ProgressFn]:
         yield null_progress
         return
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
     bar = Progress(
         TextColumn("{task.description}"),
@@ -36,7 +36,7 @@ def rich_progress(enabled: bool = True) -> Iterator[ProgressFn]:
         console=Console(stderr=True),
         transient=True,
     )
-    tasks: dict[str, int] = {}
+    tasks: dict[str, TaskID] = {}
 
     def update(done: int, total: int, what: str) -> None:
         if what not in tasks:

@@ -126,3 +126,46 @@ def tagged_lake(tagged_lake_src: Path, tmp_path: Path) -> Path:
     dst = tmp_path / "lake"
     shutil.copytree(tagged_lake_src / "tables", dst / "tables")
     return dst
+
+
+# ---- markers and the fast suite's duration budget ----------------------------------------------
+#: A test that touches a lake on disk (any of these fixtures) or runs a whole stage or job is an
+#: integration test; every other test is a unit test (in memory, no files). ``-m unit`` runs the
+#: unit tests alone.
+LAKE_FIXTURES = frozenset({"lake", "sim_lake", "tagged_lake", "tagged_lake_src", "ray_runtime", "tmp_path",
+                           "tmp_path_factory", "s3_server"})
+INTEGRATION_DIRS = frozenset({"objectstore", "nightly", "experiment", "importers"})
+#: Budget of one unit test (seconds, call phase). Over it, the test is named at the end of the run;
+#: with CURATION_TEST_BUDGET=strict the run fails.
+UNIT_BUDGET_S = 5.0
+_over_budget: list[tuple[str, float]] = []
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        folder = Path(str(item.fspath)).parent.name
+        uses_lake = bool(LAKE_FIXTURES.intersection(getattr(item, "fixturenames", ())))
+        if uses_lake or folder in INTEGRATION_DIRS:
+            item.add_marker(pytest.mark.integration)
+        else:
+            item.add_marker(pytest.mark.unit)
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    if report.when == "call" and "unit" in report.keywords and report.duration > UNIT_BUDGET_S:
+        _over_budget.append((report.nodeid, report.duration))
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter, exitstatus: int,
+                            config: pytest.Config) -> None:
+    if _over_budget:
+        terminalreporter.section(f"unit tests over the {UNIT_BUDGET_S:g} s budget")
+        for nodeid, seconds in sorted(_over_budget, key=lambda x: -x[1]):
+            terminalreporter.line(f"{seconds:7.2f} s  {nodeid}")
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    import os
+
+    if _over_budget and os.environ.get("CURATION_TEST_BUDGET") == "strict" and exitstatus == 0:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED

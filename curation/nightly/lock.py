@@ -16,6 +16,7 @@ import os
 import socket
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 from curation.errors import CurationError
 from curation.lake import Lake, parent_of
@@ -47,15 +48,16 @@ class LakeLock:
         self.path = self.lake.path("_curation.lock")
         self.run_id = run_id
         self.stale_after_s = stale_after_s
-        self.took_over: dict | None = None
+        self.took_over: dict[str, Any] | None = None
 
-    def holder(self) -> dict | None:
+    def holder(self) -> dict[str, Any] | None:
         try:
-            return json.loads(self.lake.read_text(self.path))
+            info: dict[str, Any] = json.loads(self.lake.read_text(self.path))
+            return info
         except (FileNotFoundError, json.JSONDecodeError):
             return None
 
-    def _stale(self, info: dict | None) -> bool:
+    def _stale(self, info: dict[str, Any] | None) -> bool:
         if info is None:
             return True  # unreadable: a holder that died while writing it
         try:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -112,6 +112,7 @@ def run_states(
     problems: list[FileProblem] = list(found.problems)
     good: list[DriveFile] = []
     candidates = [f for d in todo for f in found.files[d]]
+    checked_files: Iterator[DriveFile | FileProblem]
     if lake.local:
         checked_files = map(inspect_file, candidates)
     else:  # footers on an object store: one round trip each, so several at a time (order kept)

@@ -78,7 +78,7 @@ def _set_variables(con: duckdb.DuckDBPyConnection, values: dict[str, Any]) -> No
         con.execute(f"SET VARIABLE {name} = ?", [value])
 
 
-def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table, dict[str, list]]:
+def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table, dict[str, list[Any]]]:
     """The view over the consumed files, the table of their partition values, and the DuckDB
     variables the view reads.
 
@@ -100,13 +100,13 @@ def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table, dict[str
                 keys.setdefault(k, None)
     paths = [f.path for f in files]
     rank = {p: i for i, p in enumerate(sorted(paths))}  # the order of ORDER BY filename
-    meta = {"filename": paths, "date": [f.date for f in files], "file_rank": [rank[p] for p in paths]}
+    meta: dict[str, list[Any]] = {"filename": paths, "date": [f.date for f in files], "file_rank": [rank[p] for p in paths]}
     for k in keys:
         meta[f"part_{k}"] = [dict(f.partition_keys).get(k) for f in files]
     partitions = pa.table(meta, schema=pa.schema(
         [("filename", pa.string()), ("date", pa.date32()), ("file_rank", pa.int32())]
         + [(f"part_{k}", pa.string()) for k in keys]))
-    variables: dict[str, list] = {"file_names": paths, "file_dates": meta["date"], "file_ranks": meta["file_rank"]}
+    variables: dict[str, list[Any]] = {"file_names": paths, "file_dates": meta["date"], "file_ranks": meta["file_rank"]}
     part_var: dict[str, str] = {}
     for i, k in enumerate(keys):
         part_var[k] = f"file_part_{i}"          # variable names never contain path text

@@ -7,6 +7,7 @@ never stops the others.
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import hashlib
 import os
 import re
@@ -88,7 +89,7 @@ def discover(lake: Lake | str | os.PathLike[str], dates: Iterable[dt.date] | Non
         dirnames[:] = sorted(d for d in dirnames if not d.startswith((".", "_")))
         for name in sorted(filenames):
             full = Path(dirpath) / name
-            rel = full.relative_to(lake_root).as_posix()  # type: ignore[arg-type]
+            rel = full.relative_to(lake_root).as_posix()
 
             def stat(full: Path = full) -> tuple[int, int, str | None]:
                 st = full.stat()
@@ -109,7 +110,7 @@ def _discover_remote(lake: Lake, dates: Iterable[dt.date] | None) -> Discovery:
         parts = url[len(prefix):].split("/")
         if any(p.startswith((".", "_")) for p in parts[:-1]):  # hidden folders, as os.walk skips them
             continue
-        _add(out, url, "drive_logs/" + "/".join(parts), wanted, lambda info=info: _remote_stat(info))
+        _add(out, url, "drive_logs/" + "/".join(parts), wanted, functools.partial(_remote_stat, info))
     return _sorted(out)
 
 
@@ -120,7 +121,7 @@ def _add(out: Discovery, path: str, rel: str, wanted: set[dt.date] | None,
         out.ignored += 1
         return
     keys = tuple(
-        tuple(part.split("=", 1)) for part in rel.split("/")[1:-1] if "=" in part
+        (key, value) for key, _, value in (part.partition("=") for part in rel.split("/")[1:-1] if "=" in part)
     )
     key_map = dict(keys)
     if "date" not in key_map:
@@ -138,7 +139,7 @@ def _add(out: Discovery, path: str, rel: str, wanted: set[dt.date] | None,
         return
     size, mtime_ns, version = stat()
     out.files.setdefault(day, []).append(
-        DriveFile(path, rel, day, keys, size, mtime_ns, version=version)  # type: ignore[arg-type]
+        DriveFile(path, rel, day, keys, size, mtime_ns, version=version)
     )
 
 

@@ -77,9 +77,14 @@ class SynthConfig:
     p_curb_stop: float = 0.1
 
     def __post_init__(self) -> None:
-        def bad(name: str, why: str) -> None:
-            raise ValueError(f"SynthConfig.{name}={getattr(self, name)!r}: {why}")
+        self._check_types()
+        self._check_ranges()
 
+    def _bad(self, name: str, why: str) -> None:
+        raise ValueError(f"SynthConfig.{name}={getattr(self, name)!r}: {why}")
+
+    def _check_types(self) -> None:
+        bad = self._bad
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name == "start":
@@ -95,6 +100,8 @@ class SynthConfig:
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                     bad(f.name, "must be a finite number")
 
+    def _check_ranges(self) -> None:
+        bad = self._bad
         for name in ("vehicles", "days", "grid_blocks"):
             if getattr(self, name) < 1:
                 bad(name, "must be >= 1")
@@ -126,6 +133,10 @@ class SynthConfig:
                      "yaw_rate_noise_radps", "dropout_rate_per_hour", "lane_changes_per_km"):
             if getattr(self, name) < 0:
                 bad(name, "must be >= 0")
+        self._check_noise_and_dynamics()
+
+    def _check_noise_and_dynamics(self) -> None:
+        bad = self._bad
         if self.gps_noise_m > 5.0:
             bad("gps_noise_m", "must be <= 5")
         if self.gps_noise_corr_s <= 0:

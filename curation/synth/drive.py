@@ -85,7 +85,7 @@ class Drive:
         out = DriveSample(*(np.empty(n) for _ in range(6)), np.empty(n, dtype=np.int64))
         bounds = np.searchsorted(t, np.array(self.leg_t0[1:] + [np.inf]), side="left")
         lo = 0
-        for li, (leg, hi) in enumerate(zip(self.legs, bounds)):
+        for li, (leg, hi) in enumerate(zip(self.legs, bounds, strict=True)):
             if hi <= lo:
                 continue
             sl = slice(lo, hi)
@@ -179,7 +179,7 @@ def _route(net: RoadNetwork, rng: np.random.Generator, cfg: SynthConfig, lot0: i
                     k = cand[int(rng.integers(len(cand)))]
                     seg = seg[:k + 1] + [seg[k - 1]]
                     want_u = False
-            for a_, b_ in zip(seg[:-1], seg[1:]):
+            for a_, b_ in zip(seg[:-1], seg[1:], strict=True):
                 est += net.edge_time_s(net.edge_of[(a_, b_)])
             path += seg[1:]
             if est >= budget_s:
@@ -225,7 +225,7 @@ def plan_drive(net: RoadNetwork, rng: np.random.Generator, cfg: SynthConfig, dri
     b.arc(LOT_TURN_R_M, -math.pi / 2, LOT_SPEED_MPS, park)
     stops: list[tuple[float, float]] = []
     node_stops: list[tuple[float, int, str, int]] = []     # (s, node, control, turn code)
-    eids = [net.edge_of[(u, v)] for u, v in zip(path[:-1], path[1:])]
+    eids = [net.edge_of[(u, v)] for u, v in zip(path[:-1], path[1:], strict=True)]
     for k, ei in enumerate(eids[:-1]):
         net.trace_edge(b, ei, sf)
         ctrl = net.approach_control(ei)
@@ -324,7 +324,7 @@ def _lane_changes(prim: Primitives, rng: np.random.Generator, cfg: SynthConfig) 
     if not multi.any() or cfg.lane_changes_per_km <= 0:
         return np.zeros((0, 3))
     edges = np.flatnonzero(np.diff(np.concatenate(([0], multi.astype(np.int8), [0]))))
-    for a_i, b_i in zip(edges[0::2], edges[1::2]):
+    for a_i, b_i in zip(edges[0::2], edges[1::2], strict=True):
         a = float(prim.s0[a_i]) + 30.0
         b = float(prim.s0[b_i - 1] + prim.length[b_i - 1]) - 30.0
         if b - a < 200:

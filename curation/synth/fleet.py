@@ -162,4 +162,4 @@ def synthesize(lake_dir: str | os.PathLike | Lake, cfg: SynthConfig,
     return SynthSummary(rows=rows, logs=logs_n, vehicles=cfg.vehicles, dates=cfg.days,
                         files=len(paths), file_paths=tuple(paths),
                         seconds=time.perf_counter() - t0,
-                        maneuver_seconds={m: float(s) for m, s in zip(MANEUVERS, secs)})
+                        maneuver_seconds={m: float(s) for m, s in zip(MANEUVERS, secs, strict=True)})

@@ -102,7 +102,7 @@ class RoadNetwork:
         self.lots = lots
         self.edge_of: dict[tuple[int, int], int] = {(e.u, e.v): i for i, e in enumerate(edges)}
         self.out: list[list[int]] = [[] for _ in nodes]
-        for i, e in enumerate(edges):
+        for e in edges:
             self.out[e.u].append(e.v)
         n = len(nodes)
         w = np.array([self.edge_time_s(i) for i in range(len(edges))])

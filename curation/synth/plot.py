@@ -11,7 +11,7 @@ import numpy as np
 from .config import SynthConfig
 from .fleet import make_network
 from .geometry import PathBuilder, eval_path
-from .network import HIGHWAY, LANE_OFFSET_M, RB_ISLAND_M, RoadNetwork
+from .network import HIGHWAY, RB_ISLAND_M, RoadNetwork
 
 __all__ = ["plot_lake", "network_lines"]
 
@@ -63,7 +63,7 @@ def plot_lake(lake_dir: str | os.PathLike, cfg: SynthConfig, out_png: str | os.P
         ax1.plot(jx + 14 * e.d0[1], jy - 14 * e.d0[0], "s", ms=4, color="#cfd8ee", zorder=1)
     chosen = rng.choice(ids, size=min(n_logs, len(ids)), replace=False)
     colors = plt.cm.tab10(np.arange(len(chosen)))
-    for c, lid in zip(colors, chosen):
+    for c, lid in zip(colors, chosen, strict=True):
         m = df["log_id"] == lid
         ax1.plot(df["x"][m], df["y"][m], color=c, lw=1.1, zorder=3, label=str(lid))
         ax1.plot(df["x"][m][0], df["y"][m][0], "o", color=c, ms=5, zorder=4)

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.distance import squareform
@@ -27,7 +29,7 @@ def test_hand_computed_custom_weights():
     w = DistanceWeights(k_a=1.0, k_v=0.5, k_h=2.0)
     z = state_vectors(*_two_states(), weights=w)
     assert pairwise(z)[0, 1] == pytest.approx(16 + 2 * 1.0 + 4 * 0.5 + 0.5 * 2.0, abs=1e-12)
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         w.k_a = 3.0  # frozen
 
 

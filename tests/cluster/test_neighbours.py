@@ -61,5 +61,5 @@ def test_threads_give_the_same_arrays():
     g = Grid(z, 0.8)
     one = g.pairs()
     many = g.pairs_threaded(threads=2)
-    for a, b in zip(one, many):
+    for a, b in zip(one, many, strict=True):
         np.testing.assert_array_equal(a, b)

@@ -130,7 +130,7 @@ def test_idempotent_reimport(nusc: FakeNuScenes, lake: Path):
     s = import_nuscenes(nusc.root, VERSION, lake=lake)
     after = {p: p.read_bytes() for p in (lake / "drive_logs").rglob("*.parquet")}
     assert sorted(before) == sorted(after) and s.removed == []
-    assert all(pq.read_table(p).equals(pq.read_table(q)) for p, q in zip(sorted(before), sorted(after)))
+    assert all(pq.read_table(p).equals(pq.read_table(q)) for p, q in zip(sorted(before), sorted(after), strict=True))
     # a scene whose partition changes (log date fixed upstream) moves: the old file is removed
     logs = json.loads((nusc.tables / "log.json").read_text())
     logs[0]["date_captured"] = "2018-07-25"

@@ -159,7 +159,6 @@ def test_segments_gap_of_one_microsecond_splits():
 
 def test_the_fixed_test_split_is_never_selected(tmp_path):
     """States of test-split logs (the retraining job's evaluation set) are left out of selection."""
-    import numpy as np
 
     from curation.lake import Lake
     from curation.retrain.data import test_split_mask

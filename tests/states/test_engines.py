@@ -317,7 +317,7 @@ def test_vehicle_id_from_path_column_or_both_and_other_partition_keys(tmp_path: 
         wavy("d", n, start=T0, seed=14))
     ref, got = build_both(tmp_path)
     assert_same(ref, got)
-    vid = dict(zip(got.states.column("log_id").to_pylist(), got.states.column("vehicle_id").to_pylist()))
+    vid = dict(zip(got.states.column("log_id").to_pylist(), got.states.column("vehicle_id").to_pylist(), strict=True))
     assert vid == {"a": "p1", "b": "c2", "c": "p3", "d": "p4"}
-    extra = dict(zip(got.states.column("log_id").to_pylist(), got.states.column("extra").to_pylist()))
+    extra = dict(zip(got.states.column("log_id").to_pylist(), got.states.column("extra").to_pylist(), strict=True))
     assert extra["d"] == '{"fleet":"north"}' and extra["a"] is None

@@ -52,7 +52,7 @@ def reference_states(lake: Path, max_gap_us: int) -> dict[str, dict[str, np.ndar
             if can:
                 v, a, h = gv[k], ga[k], gh[k]
             else:
-                def signed(i: int) -> float:
+                def signed(i: int, gx: np.ndarray = gx, gy: np.ndarray = gy, gyaw: np.ndarray = gyaw) -> float:
                     ddx, ddy = gx[i] - gx[i - 1], gy[i] - gy[i - 1]
                     sign = -1.0 if ddx * np.cos(gyaw[i]) + ddy * np.sin(gyaw[i]) < 0 else 1.0
                     return sign * np.hypot(ddx, ddy) / 0.5
