@@ -76,6 +76,10 @@ def _positive_int(value: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from curation.select.algorithm import SelectConfig
+    from curation.settings import add_arguments
+    from curation.states.config import StatesConfig
+
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--json", action="store_true", help="print one JSON summary line last")
     common.add_argument("--debug", action="store_true", help="show tracebacks and debug logs")
@@ -129,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--date", type=_date, action="append", dest="dates", metavar="YYYY-MM-DD",
                    help="(re)build exactly this date partition; repeatable. Default: new or rewritten ones")
-    s.add_argument("--max-gap-s", type=float, default=None, help="longest gap interpolated across (default 0.5)")
+    add_arguments(s, StatesConfig)
     s.add_argument("--threads", type=_positive_int, default=None,
                    help="parallel pipelines (default: all cores, or the Ray cluster's CPUs)")
     s.add_argument("--backend", choices=["local", "ray"], default="local",
@@ -162,12 +166,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also recompute typicality (it depends on the states only, and is computed by `cluster`)")
     s.set_defaults(handler=cmd_tag)
 
-    s = sub.add_parser("select", parents=[common], help="select states to annotate under a budget (SPEC §6)")
+    s = sub.add_parser("select", parents=[common],
+                       help="select states to annotate under a budget (the paper's Algorithm 1)")
     s.add_argument("--lake", required=True, type=_location)
-    s.add_argument("--budget", required=True, type=int, help="number of states to select (B)")
-    s.add_argument("--alpha", required=True, type=float, help="share of the budget for novel data, in [0, 1]")
-    s.add_argument("--beta", required=True, type=float, help="most a cluster gives per phase, share of its size, in (0, 1]")
-    s.add_argument("--seed", type=int, default=0)
+    add_arguments(s, SelectConfig, required=("budget", "alpha", "beta"))
     s.set_defaults(handler=cmd_select)
 
     s = sub.add_parser("labels", parents=[common], help="record annotations that came back")
@@ -310,9 +312,10 @@ def _synth_sumo(args: argparse.Namespace) -> dict[str, Any]:
 
 def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
     from curation.progress import rich_progress
+    from curation.settings import from_args
     from curation.states import StatesConfig, run_states
 
-    cfg = StatesConfig() if args.max_gap_s is None else StatesConfig(max_gap_s=args.max_gap_s)
+    cfg = from_args(StatesConfig, args)
     with rich_progress(not args.quiet) as progress:
         from curation.backends import check_backend
 
@@ -423,8 +426,11 @@ def cmd_tag(args: argparse.Namespace) -> dict[str, Any]:
 
 def cmd_select(args: argparse.Namespace) -> dict[str, Any]:
     from curation.select import run_select
+    from curation.select.algorithm import SelectConfig
+    from curation.settings import from_args
 
-    s = run_select(args.lake, budget=args.budget, alpha=args.alpha, beta=args.beta, seed=args.seed)
+    cfg = from_args(SelectConfig, args)  # validated before the stage starts
+    s = run_select(args.lake, budget=cfg.budget, alpha=cfg.alpha, beta=cfg.beta, seed=cfg.seed)
     c = s.counts
     by = ", ".join(f"{k}={c.get(k, 0):,}" for k in ("novel_cluster", "novel_singleton", "familiar", "random_fill"))
     _say(args, f"selected {c.get('selected', 0):,} of {c.get('unlabeled', 0):,} unlabeled states ({by})")
@@ -536,7 +542,7 @@ def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:
 
 def cmd_demo(args: argparse.Namespace) -> dict[str, Any]:
     from curation.nightly import NightlyConfig, run_nightly
-    from curation.nightly.config import SelectSection
+    from curation.select.algorithm import SelectConfig
     from curation.progress import rich_progress
     from curation.report import build_report
     from curation.synth import SynthConfig, synthesize
@@ -552,7 +558,7 @@ def cmd_demo(args: argparse.Namespace) -> dict[str, Any]:
         else:
             _say(args, f"using the drive logs already in {lake.drive_logs}")
         _say(args, "running the nightly job (states -> clusters and tags -> selection -> manifest) ...")
-        n = run_nightly(lake, config=NightlyConfig(select=SelectSection(budget=1000, alpha=0.5, beta=0.4)),
+        n = run_nightly(lake, config=NightlyConfig(select=SelectConfig(budget=1000, alpha=0.5, beta=0.4)),
                         progress=progress)
     st = n.steps
     if n.nothing_new:

@@ -90,7 +90,7 @@ def run_nightly(
     from curation.cluster import ClusterConfig, DistanceWeights
     from curation.cluster.stage import run_cluster
     from curation.select import run_select
-    from curation.states import StatesConfig, run_states
+    from curation.states import run_states
 
     cfg = config or NightlyConfig()
     if isinstance(lake, Lake):
@@ -107,7 +107,7 @@ def run_nightly(
             summary.steps["stale_lock_taken_over"] = lock.took_over
         try:
             t0 = time.perf_counter()
-            st = run_states(lake, [date] if date else None, StatesConfig(max_gap_s=cfg.states.max_gap_s),
+            st = run_states(lake, [date] if date else None, cfg.states,
                             progress=progress, run_id=run_id, force=False, backend=check_backend(cfg.run.backend))
             summary.timings["states_s"] = time.perf_counter() - t0
             log.info("states: %d partition(s), %d states in %.1f s", len(st.dates), st.counts.get("states", 0),

@@ -2,83 +2,72 @@
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from curation.errors import ConfigError
+from curation.select.algorithm import SelectConfig
+from curation.settings import from_mapping, setting, validate
+from curation.states.config import StatesConfig
 
 
-@dataclass(frozen=True)
-class StatesSection:
-    max_gap_s: float = 0.5
+#: The states section is the stage's own configuration, the select section the selection's.
+StatesSection = StatesConfig
+SelectSection = SelectConfig
 
 
 @dataclass(frozen=True)
 class ClusterSection:
-    tau: float = 10.0
-    k_a: float = 1.0 / 20.0
-    k_v: float = 1.0 / 40.0
-    k_h: float = 1.0
-    # memory: stay exact while the lake has at most this many tau-pairs (about 45 bytes each;
-    # 0 = exact only up to 50,000 states); above that, exact by levels while it has at most
-    # levels_max_pairs (time grows with them; 0 = never), holding about scale_max_pairs node
-    # pairs per level; beyond, scale mode, coarsened to about scale_max_pairs
-    exact_max_pairs: float = 20e6
-    levels_max_pairs: float = 2e9
-    scale_max_pairs: float = 20e6
+    """The clustering settings of the nightly job (validated on construction)."""
 
+    SECTION: ClassVar[str] = "cluster"
 
-@dataclass(frozen=True)
-class SelectSection:
-    budget: int = 1000
-    alpha: float = 0.5
-    beta: float = 0.4
-    seed: int = 0
+    tau: float = setting(10.0, "cophenetic cut of the UPGMA dendrogram: states closer than τ share a cluster", gt=0)
+    k_a: float = setting(1.0 / 20.0, "distance weight of |Δ acceleration|", ge=0)
+    k_v: float = setting(1.0 / 40.0, "distance weight of |Δ speed|", ge=0)
+    k_h: float = setting(1.0, "distance weight of |Δ heading-change rate|", ge=0)
+    exact_max_pairs: float = setting(20e6, "exact UPGMA holding every τ-pair while the lake has at most this many "
+                                           "(about 45 bytes each; 0 = exact only up to 50,000 states)", ge=0)
+    levels_max_pairs: float = setting(2e9, "above exact_max_pairs, exact by levels while the lake has at most this "
+                                           "many τ-pairs (time grows with them; 0 = never)", ge=0)
+    scale_max_pairs: float = setting(20e6, "node pairs held per level; beyond levels_max_pairs, micro-clusters are "
+                                           "coarsened to about this many τ-pairs (scale mode)", gt=0)
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 @dataclass(frozen=True)
 class RunSection:
-    backend: str = "local"  # 'local' (threads) or 'ray' (states and clustering as Ray tasks; RAY_ADDRESS selects the cluster)
-    stale_lock_hours: float = 12.0
+    """How the nightly job runs (validated on construction)."""
+
+    SECTION: ClassVar[str] = "run"
+
+    backend: str = setting("local", "local (threads) or ray (states and clustering as Ray tasks; RAY_ADDRESS "
+                                    "selects the cluster)", choices=("local", "ray"))
+    stale_lock_hours: float = setting(12.0, "a lock older than this, or whose process is gone, is taken over", gt=0)
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 @dataclass(frozen=True)
 class NightlyConfig:
-    states: StatesSection = field(default_factory=StatesSection)
+    states: StatesConfig = field(default_factory=StatesConfig)
     cluster: ClusterSection = field(default_factory=ClusterSection)
-    select: SelectSection = field(default_factory=SelectSection)
+    select: SelectConfig = field(default_factory=SelectConfig)
     run: RunSection = field(default_factory=RunSection)
     # storage options of an object-store lake (deltalake spelling: AWS_ENDPOINT_URL = "...", ...);
     # credentials are better left to the environment
     storage: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        c, s = self.cluster, self.select
-        for name, v in (("cluster.tau", c.tau), ("states.max_gap_s", self.states.max_gap_s),
-                        ("run.stale_lock_hours", self.run.stale_lock_hours)):
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"{name} must be a positive number, got {v!r}")
-        if not isinstance(c.scale_max_pairs, (int, float)) or not math.isfinite(c.scale_max_pairs) \
-                or c.scale_max_pairs <= 0:
-            raise ConfigError(f"cluster.scale_max_pairs must be a positive number, got {c.scale_max_pairs!r}")
-        for name, v in (("cluster.k_a", c.k_a), ("cluster.k_v", c.k_v), ("cluster.k_h", c.k_h),
-                        ("cluster.exact_max_pairs", c.exact_max_pairs),
-                        ("cluster.levels_max_pairs", c.levels_max_pairs)):
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"{name} must be a number >= 0, got {v!r}")
-        if not isinstance(s.budget, int) or s.budget < 0:
-            raise ConfigError(f"select.budget must be an integer >= 0, got {s.budget!r}")
-        if not isinstance(s.alpha, (int, float)) or not 0 <= s.alpha <= 1:
-            raise ConfigError(f"select.alpha must be in [0, 1], got {s.alpha!r}")
-        if not isinstance(s.beta, (int, float)) or not 0 < s.beta <= 1:
-            raise ConfigError(f"select.beta must be in (0, 1], got {s.beta!r}")
-        if not isinstance(s.seed, int):
-            raise ConfigError(f"select.seed must be an integer, got {s.seed!r}")
-        if self.run.backend not in ("local", "ray"):
-            raise ConfigError(f"run.backend must be 'local' or 'ray', got {self.run.backend!r}")
+        for f in fields(self):
+            if f.name != "storage" and not isinstance(getattr(self, f.name), SECTIONS[f.name]):
+                raise ConfigError(f"NightlyConfig.{f.name} must be a {SECTIONS[f.name].__name__}, "
+                                  f"got {getattr(self, f.name)!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """The configuration as recorded in ``runs.params`` (storage option names only, no values)."""
@@ -87,7 +76,10 @@ class NightlyConfig:
         return out
 
 
-_SECTIONS = {"states": StatesSection, "cluster": ClusterSection, "select": SelectSection, "run": RunSection}
+#: The sections of the TOML file, each a settings class (curation.settings).
+SECTIONS: dict[str, type[Any]] = {"states": StatesConfig, "cluster": ClusterSection, "select": SelectConfig,
+                                  "run": RunSection}
+
 
 
 def load_config(path: str | Path | None) -> NightlyConfig:
@@ -108,13 +100,9 @@ def load_config(path: str | Path | None) -> NightlyConfig:
                 raise ConfigError(f"{p}: [storage] must be a table of KEY = \"value\" storage options")
             parts["storage"] = {k.upper(): (str(v).lower() if isinstance(v, bool) else str(v)) for k, v in values.items()}
             continue
-        if section not in _SECTIONS:
-            raise ConfigError(f"{p}: unknown section [{section}] (known: {', '.join(_SECTIONS)}, storage)")
+        if section not in SECTIONS:
+            raise ConfigError(f"{p}: unknown section [{section}] (known: {', '.join(SECTIONS)}, storage)")
         if not isinstance(values, dict):
             raise ConfigError(f"{p}: [{section}] must be a table")
-        known = {f.name for f in fields(_SECTIONS[section])}
-        for key in values:
-            if key not in known:
-                raise ConfigError(f"{p}: unknown key {section}.{key} (known: {', '.join(sorted(known))})")
-        parts[section] = _SECTIONS[section](**values)
+        parts[section] = from_mapping(SECTIONS[section], values, str(p))
     return NightlyConfig(**parts)

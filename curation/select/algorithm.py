@@ -18,13 +18,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
 from curation.errors import ConfigError, CurationError
+from curation.settings import setting, validate
 
 NOVEL_CLUSTER = "novel_cluster"
 NOVEL_SINGLETON = "novel_singleton"
@@ -44,32 +45,18 @@ class NotClusteredError(CurationError):
 class SelectConfig:
     """Parameters of one selection (SPEC §6).
 
-    budget: B, the number of states to select (≥ 0).
-    alpha: share of the budget for novel data, in [0, 1].
-    beta: depth; one cluster gives at most max(1, ⌊β·|c|⌋) states per phase, in (0, 1].
-    seed: seed of the PCG64 generator (``numpy.random.default_rng``), ≥ 0.
+    The settings (their defaults are the nightly job's) are validated on construction.
     """
 
-    budget: int
-    alpha: float
-    beta: float
-    seed: int = 0
+    SECTION: ClassVar[str] = "select"  # its name in the nightly job's TOML and in error messages
+
+    budget: int = setting(1000, "B, the number of states to select", ge=0)
+    alpha: float = setting(0.5, "share of the budget for novel data", ge=0, le=1)
+    beta: float = setting(0.4, "depth: one cluster gives at most max(1, ⌊β·|c|⌋) states per phase", gt=0, le=1)
+    seed: int = setting(0, "seed of the PCG64 generator (numpy.random.default_rng)", ge=0)
 
     def __post_init__(self) -> None:
-        if isinstance(self.budget, bool) or not isinstance(self.budget, (int, np.integer)) or self.budget < 0:
-            raise ConfigError(f"budget must be an integer ≥ 0, got {self.budget!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ConfigError(f"seed must be an integer ≥ 0, got {self.seed!r}")
-        a = _number("alpha", self.alpha)
-        if not 0.0 <= a <= 1.0:
-            raise ConfigError(f"alpha must be in [0, 1], got {self.alpha!r}")
-        b = _number("beta", self.beta)
-        if not 0.0 < b <= 1.0:
-            raise ConfigError(f"beta must be in (0, 1], got {self.beta!r}")
-        object.__setattr__(self, "budget", int(self.budget))
-        object.__setattr__(self, "seed", int(self.seed))
-        object.__setattr__(self, "alpha", a)
-        object.__setattr__(self, "beta", b)
+        validate(self)
 
     @property
     def novel_target(self) -> int:
@@ -208,15 +195,6 @@ def select(
     why = np.repeat(np.array(reasons, dtype=object), reason_len) if picks else np.zeros(0, dtype=object)
     assert pos.size == total, (pos.size, total)
     return Selection(order[pos], why, novel_target, familiar_target)
-
-
-def _number(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise ConfigError(f"{name} must be finite, got {value!r}")
-    return v
 
 
 def _as_string_array(values: Any) -> pa.Array:

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 from curation.errors import ConfigError
+from curation.settings import setting, validate
 
 #: Keyframes lie on this grid of ``timestamp_us`` (2 Hz, SPEC §2); fixed by the contract.
 GRID_STEP_US = 500_000
@@ -16,28 +16,23 @@ PAST_STEPS = 4  # -2.0 … -0.5 s
 
 @dataclass(frozen=True)
 class StatesConfig:
-    """How raw poses become trajectory-states.
+    """How raw poses become trajectory-states (validated on construction)."""
 
-    max_gap_s: longest stretch between two consecutive samples that may be interpolated across;
-        a keyframe whose 8-s window contains a longer gap is dropped (never invented).
-    jump_m: a position jump (teleport) is a displacement this much larger than the motion of the
-        surrounding samples explains; no keyframe window may span one.
-    max_speed_mps: plausible top speed, used where no local motion estimate exists.
-    ts_min_us / ts_max_us: plausible timestamp range (catches seconds, ms or ns mistaken for µs).
-    """
+    SECTION: ClassVar[str] = "states"  # its name in the nightly job's TOML and in error messages
 
-    max_gap_s: float = 0.5
-    jump_m: float = 2.0
-    max_speed_mps: float = 70.0
-    ts_min_us: int = 946_684_800_000_000  # 2000-01-01T00:00:00Z
-    ts_max_us: int = 4_102_444_800_000_000  # 2100-01-01T00:00:00Z
+    max_gap_s: float = setting(0.5, "longest stretch between two samples that is interpolated across; a keyframe "
+                                    "whose 8-s window holds a longer gap is dropped, never invented", gt=0)
+    jump_m: float = setting(2.0, "a position jump (teleport) is a displacement this much larger than the motion "
+                                 "of the surrounding samples explains; no keyframe window spans one", gt=0)
+    max_speed_mps: float = setting(70.0, "plausible top speed, used where no local motion estimate exists", gt=0)
+    ts_min_us: int = setting(946_684_800_000_000, "earliest plausible timestamp (2000-01-01; catches s, ms or ns "
+                                                  "mistaken for µs)")
+    ts_max_us: int = setting(4_102_444_800_000_000, "latest plausible timestamp (2100-01-01)")
 
     def __post_init__(self) -> None:
-        _positive("max_gap_s", self.max_gap_s)
-        _positive("jump_m", self.jump_m)
-        _positive("max_speed_mps", self.max_speed_mps)
+        validate(self)
         if self.ts_min_us >= self.ts_max_us:
-            raise ConfigError(f"ts_min_us={self.ts_min_us} must be below ts_max_us={self.ts_max_us}")
+            raise ConfigError(f"states.ts_min_us={self.ts_min_us} must be below states.ts_max_us={self.ts_max_us}")
 
     @property
     def max_gap_us(self) -> int:
@@ -57,7 +52,3 @@ class StatesConfig:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
-
-def _positive(name: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-        raise ConfigError(f"StatesConfig.{name} must be a positive number, got {value!r}")
