@@ -129,12 +129,14 @@ def tagged_lake(tagged_lake_src: Path, tmp_path: Path) -> Path:
 
 
 # ---- markers and the fast suite's duration budget ----------------------------------------------
-#: A test that touches a lake on disk (any of these fixtures) or runs a whole stage or job is an
-#: integration test; every other test is a unit test (in memory, no files). ``-m unit`` runs the
+#: A test that touches a lake on disk (any of these fixtures), runs a whole stage or job, or starts
+#: the command in a new process is an integration test; every other test is a unit test (in memory, no files). ``-m unit`` runs the
 #: unit tests alone.
 LAKE_FIXTURES = frozenset({"lake", "sim_lake", "tagged_lake", "tagged_lake_src", "ray_runtime", "tmp_path",
                            "tmp_path_factory", "s3_server"})
 INTEGRATION_DIRS = frozenset({"objectstore", "nightly", "experiment", "importers"})
+#: modules whose tests start the ``curation`` command in a new process
+INTEGRATION_FILES = frozenset({"test_packaging.py", "test_runtime.py", "test_cli.py", "test_docs.py"})
 #: Budget of one unit test (seconds, call phase). Over it, the test is named at the end of the run;
 #: with CURATION_TEST_BUDGET=strict the run fails.
 UNIT_BUDGET_S = 5.0
@@ -143,9 +145,9 @@ _over_budget: list[tuple[str, float]] = []
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     for item in items:
-        folder = Path(str(item.fspath)).parent.name
+        path = Path(str(item.fspath))
         uses_lake = bool(LAKE_FIXTURES.intersection(getattr(item, "fixturenames", ())))
-        if uses_lake or folder in INTEGRATION_DIRS:
+        if uses_lake or path.parent.name in INTEGRATION_DIRS or path.name in INTEGRATION_FILES:
             item.add_marker(pytest.mark.integration)
         else:
             item.add_marker(pytest.mark.unit)

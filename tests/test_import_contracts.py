@@ -23,13 +23,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1] / "curation"
 
 PENDING: dict[str, set[tuple[str, ...]]] = {
-    # clustering commits clusters and tags in one step through curation.tag, which reads the
-    # cluster kernels: the orchestration of the two is being moved out of curation/cluster
-    "module_cycles": {("curation.cluster.stage", "curation.tag"),
-                      # the experiment's runner and its report are being separated by a context object
-                      ("curation.experiment.report", "curation.experiment.run")},
-    "package_cycles": {("curation.cluster", "curation.tag")},
-    "private_imports": {("curation.tag", "curation.cluster._kernels", "nearest_by_group_nb")},
+    # the experiment's runner and its report are being separated by a context object
+    "module_cycles": {("curation.experiment.report", "curation.experiment.run")},
+    "package_cycles": set(),
+    "private_imports": set(),
 }
 
 

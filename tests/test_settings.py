@@ -66,7 +66,7 @@ def test_help_shows_help_bounds_and_default() -> None:
     (StatesConfig, {"ts_min_us": 10, "ts_max_us": 5}, r"must be below"),
     (SelectConfig, {"alpha": 1.5}, r"select.alpha must be <= 1, got 1.5"),
     (SelectConfig, {"budget": True}, r"select.budget must be an integer, got True"),
-    (ClusterSection, {"scale_max_pairs": 0}, r"cluster.scale_max_pairs must be > 0"),
+    (ClusterSection, {"resolution": 0.6}, r"cluster.resolution must be <= 0.5"),
     (ClusterSection, {"k_a": float("nan")}, r"cluster.k_a must be a finite number"),
     (RunSection, {"backend": "spark"}, r"run.backend must be one of 'local', 'ray', got 'spark'"),
     (Stream, {"resolution": "x"}, r"Stream.resolution must be a finite number"),

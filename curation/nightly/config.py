@@ -7,6 +7,7 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar
 
+from curation.cluster.config import StreamConfig
 from curation.errors import ConfigError
 from curation.select.algorithm import SelectConfig
 from curation.settings import from_mapping, setting, validate
@@ -20,7 +21,8 @@ SelectSection = SelectConfig
 
 @dataclass(frozen=True)
 class ClusterSection:
-    """The clustering settings of the nightly job (validated on construction)."""
+    """The clustering settings of the nightly job (validated on construction); the summary's
+    settings are handed to the stage as :class:`curation.cluster.config.StreamConfig`."""
 
     SECTION: ClassVar[str] = "cluster"
 
@@ -28,15 +30,27 @@ class ClusterSection:
     k_a: float = setting(1.0 / 20.0, "distance weight of |Δ acceleration|", ge=0)
     k_v: float = setting(1.0 / 40.0, "distance weight of |Δ speed|", ge=0)
     k_h: float = setting(1.0, "distance weight of |Δ heading-change rate|", ge=0)
-    exact_max_pairs: float = setting(20e6, "exact UPGMA holding every τ-pair while the lake has at most this many "
-                                           "(about 45 bytes each; 0 = exact only up to 50,000 states)", ge=0)
-    levels_max_pairs: float = setting(2e9, "above exact_max_pairs, exact by levels while the lake has at most this "
-                                           "many τ-pairs (time grows with them; 0 = never)", ge=0)
-    scale_max_pairs: float = setting(20e6, "node pairs held per level; beyond levels_max_pairs, micro-clusters are "
-                                           "coarsened to about this many τ-pairs (scale mode)", gt=0)
+    exact_max_states: int = setting(50_000, "the clustering summary stays exact up to this many distinct states",
+                                    ge=0)
+    exact_max_pairs: float = setting(20e6, "... or beyond them while the estimated τ-pairs between them are at most "
+                                           "this many (about 45 bytes each)", ge=0)
+    resolution: float = setting(0.1, "micro-cluster d-radius of the approximate summary, as a share of τ",
+                                gt=0, le=0.5)
+    absorb_cap: float = setting(2.0, "a micro-cluster stops absorbing once its members may lie farther than "
+                                     "absorb_cap · radius", ge=1)
+    max_pairs: float = setting(80e6, "pair budget of one run's average linkage; above it the run groups "
+                                     "micro-clusters once more (a coarser resolution, reported in the run)", ge=0)
 
     def __post_init__(self) -> None:
         validate(self)
+        try:
+            self.stream_config()
+        except ConfigError as e:
+            raise ConfigError(f"[cluster]: {e}") from None
+
+    def stream_config(self) -> StreamConfig:
+        return StreamConfig(tau=self.tau, exact_max_states=self.exact_max_states, exact_max_pairs=self.exact_max_pairs,
+                            resolution=self.resolution, absorb_cap=self.absorb_cap, max_pairs=self.max_pairs)
 
 
 @dataclass(frozen=True)

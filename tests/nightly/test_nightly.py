@@ -121,20 +121,20 @@ def test_config_validation(tmp_path: Path) -> None:
         load_config(p)
     p.write_text("[cluster]\ntau = 8.0\n")
     assert load_config(p).cluster.tau == 8.0
-    # the memory knobs of the clustering
-    p.write_text("[cluster]\nexact_max_pairs = 0\nscale_max_pairs = 5e6\nlevels_max_pairs = 0\n")
+    # the knobs of the clustering summary
+    p.write_text("[cluster]\nexact_max_pairs = 0\nresolution = 0.2\nmax_pairs = 5e6\n")
     c = load_config(p).cluster
-    assert c.exact_max_pairs == 0 and c.scale_max_pairs == 5e6 and c.levels_max_pairs == 0
-    for bad in ("exact_max_pairs = -1", "scale_max_pairs = 0", "scale_max_pairs = nan", "levels_max_pairs = -2"):
+    assert c.exact_max_pairs == 0 and c.resolution == 0.2 and c.max_pairs == 5e6
+    assert c.stream_config().radius == pytest.approx(2.0)
+    for bad in ("exact_max_pairs = -1", "resolution = 0", "resolution = nan", "absorb_cap = 0.5", "max_pairs = -2"):
         p.write_text(f"[cluster]\n{bad}\n")
         with pytest.raises(ConfigError, match=bad.split()[0]):
             load_config(p)
-    # the example in the repository loads, with the engine's defaults
-    from curation.cluster import ClusterConfig
+    # the example in the repository loads, with the stage's defaults
+    from curation.cluster.config import StreamConfig
 
     ex = load_config(Path(__file__).resolve().parents[2] / "jobs" / "nightly.toml").cluster
-    assert ex.exact_max_pairs == ClusterConfig().exact_max_edges and ex.scale_max_pairs == ClusterConfig().max_edges
-    assert ex.levels_max_pairs == ClusterConfig().levels_max_pairs
+    assert ex.stream_config() == StreamConfig()
 
 
 @pytest.mark.parametrize("point", ["states.committed", "cluster.tags_committed", "nightly.before_select",
