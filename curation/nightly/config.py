@@ -38,7 +38,7 @@ class ClusterSection:
                                 gt=0, le=0.5)
     absorb_cap: float = setting(2.0, "a micro-cluster stops absorbing once its members may lie farther than "
                                      "absorb_cap · radius", ge=1)
-    max_pairs: float = setting(80e6, "pair budget of one run's average linkage; above it the run groups "
+    max_pairs: float = setting(30e6, "pair budget of one run's average linkage; above it the run groups "
                                      "micro-clusters once more (a coarser resolution, reported in the run)", ge=0)
 
     def __post_init__(self) -> None:
