@@ -2,35 +2,51 @@
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 from curation.cluster.config import StreamConfig
 from curation.errors import ConfigError
+from curation.select.algorithm import SelectConfig
+from curation.settings import from_mapping, setting, validate
+from curation.states.config import StatesConfig
 
 
-@dataclass(frozen=True)
-class StatesSection:
-    max_gap_s: float = 0.5
+#: The states section is the stage's own configuration, the select section the selection's.
+StatesSection = StatesConfig
+SelectSection = SelectConfig
 
 
 @dataclass(frozen=True)
 class ClusterSection:
-    tau: float = 10.0
-    k_a: float = 1.0 / 20.0
-    k_v: float = 1.0 / 40.0
-    k_h: float = 1.0
-    # the clustering summary (curation.cluster.config.StreamConfig, which validates them): exact up
-    # to exact_max_states distinct states or exact_max_pairs tau-pairs, then micro-clusters of
-    # d-radius resolution * tau; max_pairs bounds one run's average linkage
-    exact_max_states: int = 50_000
-    exact_max_pairs: float = 20e6
-    resolution: float = 0.1
-    absorb_cap: float = 2.0
-    max_pairs: float = 30e6
+    """The clustering settings of the nightly job (validated on construction); the summary's
+    settings are handed to the stage as :class:`curation.cluster.config.StreamConfig`."""
+
+    SECTION: ClassVar[str] = "cluster"
+
+    tau: float = setting(10.0, "cophenetic cut of the UPGMA dendrogram: states closer than τ share a cluster", gt=0)
+    k_a: float = setting(1.0 / 20.0, "distance weight of |Δ acceleration|", ge=0)
+    k_v: float = setting(1.0 / 40.0, "distance weight of |Δ speed|", ge=0)
+    k_h: float = setting(1.0, "distance weight of |Δ heading-change rate|", ge=0)
+    exact_max_states: int = setting(50_000, "the clustering summary stays exact up to this many distinct states",
+                                    ge=0)
+    exact_max_pairs: float = setting(20e6, "... or beyond them while the estimated τ-pairs between them are at most "
+                                           "this many (about 45 bytes each)", ge=0)
+    resolution: float = setting(0.1, "micro-cluster d-radius of the approximate summary, as a share of τ",
+                                gt=0, le=0.5)
+    absorb_cap: float = setting(2.0, "a micro-cluster stops absorbing once its members may lie farther than "
+                                     "absorb_cap · radius", ge=1)
+    max_pairs: float = setting(30e6, "pair budget of one run's average linkage; above it the run groups "
+                                     "micro-clusters once more (a coarser resolution, reported in the run)", ge=0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        try:
+            self.stream_config()
+        except ConfigError as e:
+            raise ConfigError(f"[cluster]: {e}") from None
 
     def stream_config(self) -> StreamConfig:
         return StreamConfig(tau=self.tau, exact_max_states=self.exact_max_states, exact_max_pairs=self.exact_max_pairs,
@@ -38,52 +54,34 @@ class ClusterSection:
 
 
 @dataclass(frozen=True)
-class SelectSection:
-    budget: int = 1000
-    alpha: float = 0.5
-    beta: float = 0.4
-    seed: int = 0
-
-
-@dataclass(frozen=True)
 class RunSection:
-    backend: str = "local"  # 'local' (threads) or 'ray' (states and clustering as Ray tasks; RAY_ADDRESS selects the cluster)
-    stale_lock_hours: float = 12.0
+    """How the nightly job runs (validated on construction)."""
+
+    SECTION: ClassVar[str] = "run"
+
+    backend: str = setting("local", "local (threads) or ray (states and clustering as Ray tasks; RAY_ADDRESS "
+                                    "selects the cluster)", choices=("local", "ray"))
+    stale_lock_hours: float = setting(12.0, "a lock older than this, or whose process is gone, is taken over", gt=0)
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 @dataclass(frozen=True)
 class NightlyConfig:
-    states: StatesSection = field(default_factory=StatesSection)
+    states: StatesConfig = field(default_factory=StatesConfig)
     cluster: ClusterSection = field(default_factory=ClusterSection)
-    select: SelectSection = field(default_factory=SelectSection)
+    select: SelectConfig = field(default_factory=SelectConfig)
     run: RunSection = field(default_factory=RunSection)
     # storage options of an object-store lake (deltalake spelling: AWS_ENDPOINT_URL = "...", ...);
     # credentials are better left to the environment
     storage: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        c, s = self.cluster, self.select
-        for name, v in (("cluster.tau", c.tau), ("states.max_gap_s", self.states.max_gap_s),
-                        ("run.stale_lock_hours", self.run.stale_lock_hours)):
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise ConfigError(f"{name} must be a positive number, got {v!r}")
-        for name, v in (("cluster.k_a", c.k_a), ("cluster.k_v", c.k_v), ("cluster.k_h", c.k_h)):
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-                raise ConfigError(f"{name} must be a number >= 0, got {v!r}")
-        try:
-            c.stream_config()
-        except ConfigError as e:
-            raise ConfigError(f"[cluster]: {e}") from None
-        if not isinstance(s.budget, int) or s.budget < 0:
-            raise ConfigError(f"select.budget must be an integer >= 0, got {s.budget!r}")
-        if not isinstance(s.alpha, (int, float)) or not 0 <= s.alpha <= 1:
-            raise ConfigError(f"select.alpha must be in [0, 1], got {s.alpha!r}")
-        if not isinstance(s.beta, (int, float)) or not 0 < s.beta <= 1:
-            raise ConfigError(f"select.beta must be in (0, 1], got {s.beta!r}")
-        if not isinstance(s.seed, int):
-            raise ConfigError(f"select.seed must be an integer, got {s.seed!r}")
-        if self.run.backend not in ("local", "ray"):
-            raise ConfigError(f"run.backend must be 'local' or 'ray', got {self.run.backend!r}")
+        for f in fields(self):
+            if f.name != "storage" and not isinstance(getattr(self, f.name), SECTIONS[f.name]):
+                raise ConfigError(f"NightlyConfig.{f.name} must be a {SECTIONS[f.name].__name__}, "
+                                  f"got {getattr(self, f.name)!r}")
 
     def to_dict(self) -> dict[str, Any]:
         """The configuration as recorded in ``runs.params`` (storage option names only, no values)."""
@@ -92,7 +90,10 @@ class NightlyConfig:
         return out
 
 
-_SECTIONS = {"states": StatesSection, "cluster": ClusterSection, "select": SelectSection, "run": RunSection}
+#: The sections of the TOML file, each a settings class (curation.settings).
+SECTIONS: dict[str, type[Any]] = {"states": StatesConfig, "cluster": ClusterSection, "select": SelectConfig,
+                                  "run": RunSection}
+
 
 
 def load_config(path: str | Path | None) -> NightlyConfig:
@@ -113,13 +114,9 @@ def load_config(path: str | Path | None) -> NightlyConfig:
                 raise ConfigError(f"{p}: [storage] must be a table of KEY = \"value\" storage options")
             parts["storage"] = {k.upper(): (str(v).lower() if isinstance(v, bool) else str(v)) for k, v in values.items()}
             continue
-        if section not in _SECTIONS:
-            raise ConfigError(f"{p}: unknown section [{section}] (known: {', '.join(_SECTIONS)}, storage)")
+        if section not in SECTIONS:
+            raise ConfigError(f"{p}: unknown section [{section}] (known: {', '.join(SECTIONS)}, storage)")
         if not isinstance(values, dict):
             raise ConfigError(f"{p}: [{section}] must be a table")
-        known = {f.name for f in fields(_SECTIONS[section])}
-        for key in values:
-            if key not in known:
-                raise ConfigError(f"{p}: unknown key {section}.{key} (known: {', '.join(sorted(known))})")
-        parts[section] = _SECTIONS[section](**values)
+        parts[section] = from_mapping(SECTIONS[section], values, str(p))
     return NightlyConfig(**parts)
