@@ -24,12 +24,10 @@ check: lint typecheck
 	$(BIN)/python -m curation --help > /dev/null
 	$(BIN)/python -c "import importlib.metadata as m, curation; assert curation.__version__ == m.version('curation')"
 
-# The clustering and tagging packages are being rewritten; their findings are not gated until then
-# (delete LINT_PENDING once they are clean).
-LINT_PENDING := --extend-exclude curation/cluster --extend-exclude curation/tag --extend-exclude curation/tagged.py
+
 
 lint: $(STAMP)
-	$(BIN)/ruff check $(LINT_PENDING) .
+	$(BIN)/ruff check .
 
 typecheck: $(STAMP)
 	$(BIN)/mypy

@@ -204,7 +204,7 @@ def _batches(sizes: np.ndarray, pieces: int) -> list[np.ndarray]:
         return []
     cuts = np.searchsorted(work, work[-1] * np.arange(1, pieces) / pieces, side="right")
     bounds = np.unique(np.concatenate([[0], cuts, [len(sizes)]]))
-    return [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+    return [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
 
 
 def _sparse_on_ray(P, V, w, li, lj, ld, tau, comp, backend):
@@ -227,7 +227,7 @@ def _sparse_on_ray(P, V, w, li, lj, ld, tau, comp, backend):
     root = np.empty(len(P), np.int64)
     nmerge = nres = 0
     rpairs = 0.0
-    for mem, (r, a, b, c) in zip(members, parts):
+    for mem, (r, a, b, c) in zip(members, parts, strict=True):
         root[mem] = mem[r]
         nmerge += int(a); nres += int(b); rpairs += float(c)
     return root, nmerge, nres, rpairs
@@ -447,8 +447,8 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
         batches = _batches(comp_states[multi], _ray_pieces(backend))
         parts = map_pieces(_exact_piece, [[comps[q] for q in b] for b in batches],
                            {"z": z, "tau": tau, "memory_limit": cfg.memory_limit}, backend)
-        for b, labs in zip(batches, parts):
-            for q, lab in zip(b, labs):
+        for b, labs in zip(batches, parts, strict=True):
+            for q, lab in zip(b, labs, strict=True):
                 labels[comps[q]] = lab + next_label
                 next_label += int(lab.max()) + 1
     for q, c in enumerate(multi if backend != "ray" else ()):

@@ -255,7 +255,7 @@ def pairs_c_nb(z, V, ii, jj, out):
 # ----------------------------------------------------------------------------------------
 # one bisection tree, cut at any radius (density control without rebuilding)
 @nb.njit(**_opts)
-def snap_tree_full(P, w, eps_min, noise_var, scal_eps, noise_rad):
+def snap_tree_full(P, w, eps_min, noise_var, scal_eps, noise_rad):  # noqa: C901 — one numba loop over the tree; helpers would be calls inside a JIT hot loop
     """Bisection tree down to terminal nodes (one row, max d-radius <= eps_min, or a pure
     noise group). Returns perm, node arrays (start, end, rad, terminal, left, right)."""
     n = P.shape[0]

@@ -331,7 +331,7 @@ class Grid:
         work = np.cumsum((cell_end - np.arange(m)).astype(np.float64))
         cuts = np.searchsorted(work, work[-1] * np.arange(1, pieces) / pieces)
         bounds = np.unique(np.concatenate([[0], cuts, [m]]))
-        return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
 
 
 def radius_pairs_d(P: np.ndarray, thr: float, rad: np.ndarray | None = None):

@@ -224,7 +224,7 @@ def sparse_upgma_members(C, W, ei, ej, sums, U, wU, ss, tau, rows=None):
 
 
 @nb.njit(**_opts)
-def _upgma(P, w, ei, ej, sval, U, VU, wU, ss, spread, tau, pstart, pcap, plen, pn, ps):
+def _upgma(P, w, ei, ej, sval, U, VU, wU, ss, spread, tau, pstart, pcap, plen, pn, ps):  # noqa: C901 — the numba merge loop (nearest pair, merge, row update) stays one compiled loop
     m = P.shape[0]
     D = P.shape[1]
     E = len(ei)

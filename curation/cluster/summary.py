@@ -194,7 +194,7 @@ def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, 
             from curation.backends import map_pieces, ray_workers
 
             bounds = np.linspace(0, n, 2 * ray_workers() + 1).astype(np.int64)
-            parts = map_pieces(_assign_piece, [z[a:b] for a, b in zip(bounds[:-1], bounds[1:]) if b > a],
+            parts = map_pieces(_assign_piece, [z[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a],
                                {"C": C, "radius": s.radius}, backend)
             cand = np.concatenate(parts)
         else:
@@ -337,7 +337,7 @@ def _linkage_on_ray(C: np.ndarray, V: np.ndarray, W: np.ndarray, ii: np.ndarray,
         pieces.append((np.ascontiguousarray(C[mem]), np.ascontiguousarray(V[mem]), W[mem], loc[ii[e]], loc[jj[e]], dd[e]))
         keep.append(mem)
     root = np.empty(m, np.int64)
-    for mem, r in zip(keep, map_pieces(_sparse_piece, pieces, {"tau": tau}, backend)):
+    for mem, r in zip(keep, map_pieces(_sparse_piece, pieces, {"tau": tau}, backend), strict=True):
         root[mem] = mem[r]
     return root
 

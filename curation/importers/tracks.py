@@ -164,7 +164,7 @@ _NUMERIC = ("TINYINT", "SMALLINT", "INTEGER", "BIGINT", "HUGEINT", "UTINYINT", "
             "UBIGINT", "FLOAT", "DOUBLE", "DECIMAL")
 
 
-def _file_query(con: duckdb.DuckDBPyConnection, path: Path, m: TrackMapping, summary: ImportSummary,
+def _file_query(con: duckdb.DuckDBPyConnection, path: Path, m: TrackMapping, summary: ImportSummary,  # noqa: C901 — one SQL projection built from the mapping, a branch per optional column or unit
                 origin_holder: list[tuple[float, float]], problems: list[dict[str, Any]]) -> Query | None:
     try:
         cols = _columns(con, path)
