@@ -39,7 +39,8 @@ import numpy as np
 from curation.experiment.knn import KnnPredictor
 from curation.lake import Lake
 from curation.retrain.baseline import constant_velocity
-from curation.retrain.data import DEFAULT_TEST_SHARE, StateArrays, load_states, log_hash_unit
+from curation.retrain.data import StateArrays, load_states
+from curation.splits import DEFAULT_TEST_SHARE, DEFAULT_VAL_SHARE, split_masks
 from curation.retrain.metrics import compute_metrics, per_agent
 from curation.retrain.model import ModelConfig
 from curation.retrain.training import TrainConfig, train_reference
@@ -53,7 +54,6 @@ POOL_SHARES = (0.1, 0.2, 0.3, 0.4, 0.5)
 QUICK_ALPHAS = (0.0, 0.5, 1.0)
 QUICK_BETAS = (0.4, 1.0)
 QUICK_POOL_SHARES = (0.1, 0.2)
-DEFAULT_VAL_SHARE = 0.1
 MODELS = ("mlp", "knn")
 RANDOM, ACTIVE, SCHEDULE_SHARE, SCHEDULE_VAL = "random", "active", "schedule-share", "schedule-val"
 SCHEDULES = (SCHEDULE_SHARE, SCHEDULE_VAL)
@@ -110,22 +110,6 @@ def scheduled_alpha(pool_share: float, slope: float = 2.0) -> float:
     """The pool-share schedule: α = min(1, slope · pool share after the round) — typical data first,
     novel data as the pool grows (0.2, 0.4, … 1.0 at 10 … 50 % with the default slope 2)."""
     return float(min(1.0, max(0.0, slope * pool_share)))
-
-
-def split_masks(log_ids: Sequence[str] | np.ndarray, test_share: float = DEFAULT_TEST_SHARE,
-                val_share: float = DEFAULT_VAL_SHARE) -> tuple[np.ndarray, np.ndarray]:
-    """(test, val): two disjoint (n,) bool masks by the sha256 hash unit u of each row's log
-    (:func:`curation.retrain.data.log_hash_unit`): test ⇔ u < test_share (the SPEC §9 split, as
-    :func:`curation.retrain.data.test_split_mask`), val ⇔ test_share ≤ u < test_share + val_share."""
-    if not 0.0 <= test_share < 1.0:
-        raise ValueError(f"test_share must be in [0, 1), got {test_share!r}")
-    if not 0.0 <= val_share < 1.0 - test_share:
-        raise ValueError(f"val_share must be in [0, 1 − test_share), got {val_share!r}")
-    ids = np.asarray(log_ids, dtype=object)
-    uniq, inv = np.unique(ids, return_inverse=True)
-    u = np.array([log_hash_unit(str(s)) for s in uniq], np.float64)[inv.reshape(-1)]
-    test = u < test_share
-    return test, ~test & (u < test_share + val_share)
 
 
 @dataclass(frozen=True)

@@ -111,7 +111,8 @@ def build_report(lake: Lake | str, run_id: str | None = None, out: Path | str | 
             idx = rng.choice(novel_single.num_rows, size=min(20, novel_single.num_rows), replace=False)
             sub = novel_single.take(pa.array(np.sort(idx)))
             fut = _fut(sub)
-            groups = [(f"{sid.split('@')[0]}\n@{int(sid.split('@')[1]) // 1_000_000}", fut[i : i + 1])
+            # state ids are "{log_id}@{timestamp_us}" and a log id may contain '@': split on the last one
+            groups = [(f"{sid.rpartition('@')[0]}\n@{int(sid.rpartition('@')[2]) // 1_000_000}", fut[i : i + 1])
                       for i, sid in enumerate(sub.column("state_id").to_pylist())]
             sections.append(f'<h2>20 random novel singletons</h2><img src="{_paths_grid(groups, 5, "tab:red")}">')
 

@@ -1,16 +1,14 @@
 """Trajectory-states as arrays for training and evaluation, and the fixed test split (SPEC §9).
 
-The test split is whole logs, chosen by a stable hash of ``log_id``: a log is a test log when the
-first 8 bytes of sha256(log_id), read big-endian as an unsigned integer, divided by 2⁶⁴ fall below
-``test_share`` (default 0.2). The split depends on nothing but the log id, so it is the same on every
-run and machine, and a log never moves between train and test as the lake grows. Selection must
+The test split is whole logs, chosen by a stable hash of ``log_id`` (``curation.splits``, which
+owns the rule; re-exported here): a log is a test log when the first 8 bytes of sha256(log_id),
+read big-endian as an unsigned integer, divided by 2⁶⁴ fall below ``test_share`` (default 0.2). The split depends on nothing but the log id, so it is the same on
+every run and machine, and a log never moves between train and test as the lake grows. Selection must
 never pick test states (``test_split_mask``), otherwise the evaluation leaks.
 """
 
 from __future__ import annotations
 
-import hashlib
-from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
@@ -18,40 +16,15 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from curation.lake import Lake
+from curation.splits import DEFAULT_TEST_SHARE, is_test_log, log_hash_unit, test_split_mask
 
-DEFAULT_TEST_SHARE = 0.2
+__all__ = ["COLUMNS", "DEFAULT_TEST_SHARE", "StateArrays", "arrays_from_table", "is_test_log", "load_states",
+           "log_hash_unit", "test_split_mask"]
+
 PAST_STEPS = 4
 FUTURE_STEPS = 12
 
 COLUMNS = ["state_id", "log_id", "past_xy", "v", "a", "h", "fut_xy", "cluster_id", "is_singleton"]
-
-
-def log_hash_unit(log_id: str) -> float:
-    """sha256(log_id) → first 8 bytes (big-endian) / 2⁶⁴, a stable number in [0, 1)."""
-    return int.from_bytes(hashlib.sha256(log_id.encode("utf-8")).digest()[:8], "big") / 2.0**64
-
-
-def is_test_log(log_id: str, test_share: float = DEFAULT_TEST_SHARE) -> bool:
-    """Whether ``log_id`` belongs to the fixed test split."""
-    if not 0.0 <= test_share < 1.0:
-        raise ValueError(f"test_share must be in [0, 1), got {test_share!r}")
-    return log_hash_unit(log_id) < test_share
-
-
-def test_split_mask(log_ids: Iterable[str] | pa.Array | pa.ChunkedArray, test_share: float = DEFAULT_TEST_SHARE) -> np.ndarray:
-    """(n,) bool: which rows (by their ``log_id``) are in the test split. Hashes each distinct log once."""
-    if isinstance(log_ids, (pa.Array, pa.ChunkedArray)):
-        arr = log_ids.combine_chunks() if isinstance(log_ids, pa.ChunkedArray) else log_ids
-        uniq = pc.unique(arr)
-        test = pa.array([is_test_log(s, test_share) for s in uniq.to_pylist()], pa.bool_())
-        idx = pc.index_in(arr, value_set=uniq)
-        return np.asarray(pc.take(test, idx).to_numpy(zero_copy_only=False), bool)
-    ids = list(log_ids)
-    memo: dict[str, bool] = {}
-    return np.fromiter((memo.setdefault(s, is_test_log(s, test_share)) for s in ids), bool, len(ids))
-
-
-test_split_mask.__test__ = False  # type: ignore[attr-defined]  # not a pytest test despite its name
 
 
 @dataclass

@@ -111,11 +111,11 @@ def run_select(
     """Select ``budget`` states for annotation (SPEC §6) and write the manifest (SPEC §7).
 
     States of the fixed test split of the retraining job (whole logs, by a stable hash of log_id;
-    ``test_share`` of them, default ``curation.retrain.data.DEFAULT_TEST_SHARE``; 0 disables) are
+    ``test_share`` of them, default ``curation.splits.DEFAULT_TEST_SHARE``; 0 disables) are
     never selected: they are left out before the algorithm runs, and cluster sizes (hence
     singletons and depth caps) count the selectable states only.
     """
-    from curation.retrain.data import DEFAULT_TEST_SHARE, test_split_mask
+    from curation.splits import DEFAULT_TEST_SHARE, test_split_mask
 
     test_share = DEFAULT_TEST_SHARE if test_share is None else float(test_share)
     cfg = SelectConfig(budget=budget, alpha=alpha, beta=beta, seed=seed)
