@@ -475,11 +475,31 @@ def cmd_nightly(args: argparse.Namespace) -> dict[str, Any]:
     else:
         if "states" in st:
             _say(args, f"states: {st['states']['states']:,} built from {len(st['states']['dates'])} partition(s)")
-        if "cluster" in st:
+            _say_bad_input(args, st["states"])
+        if st.get("cluster", {}).get("mode") == "no_states":
+            _say(args, "cluster, select: skipped, the lake has no trajectory-states yet (see the quarantine table)")
+        elif "cluster" in st:
             _say(args, f"cluster ({st['cluster']['mode']}): {st['cluster']['clusters']:,} clusters")
         if "select" in st:
             _say(args, f"select: {st['select']['selected']:,} states -> {st['select']['manifest']}")
     return s.to_dict() | {"_exit_code": s.exit_code}
+
+
+def _say_bad_input(args: argparse.Namespace, st: dict[str, Any]) -> None:
+    """The quarantine and data-loss counts of a states run, one line each (nothing when clean)."""
+    q = st.get("quarantined") or {}
+    f = st.get("files_skipped") or {}
+    if q or f:
+        _say(args, "quarantined: " + ", ".join(f"{k}={v}" for k, v in {**q, **{f'file:{k}': v for k, v in f.items()}}.items())
+             + "  (see the quarantine table)")
+    for key, text in (("states_kept_without_input", "states kept whose input files are gone (curation states --prune "
+                       "removes them)"), ("states_removed", "states removed (their log was rebuilt without them)"),
+                      ("states_pruned", "states pruned (input gone, --prune)"),
+                      ("labels_orphaned", "labels now point at no state")):
+        if st.get(key):
+            _say(args, f"{text}: {st[key]:,}")
+    for w in st.get("warnings") or []:
+        _say(args, f"warning: {w}")
 
 
 def cmd_retrain(args: argparse.Namespace) -> dict[str, Any]:

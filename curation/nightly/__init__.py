@@ -69,6 +69,11 @@ def _last_selection(lake: Lake) -> str | None:
     return max(x for x in (last, ok) if x is not None) if (last or ok) else None
 
 
+def _state_count(lake: Lake) -> int:
+    t = lake.delta("trajectory_states")
+    return 0 if t is None else int(t.to_pyarrow_dataset().count_rows())
+
+
 def _newest_states_run(lake: Lake) -> str | None:
     if not lake.has_table("trajectory_states"):
         return None
@@ -117,7 +122,13 @@ def run_nightly(
                                        "files_skipped": st.counts.get("files_skipped", {})}
             did = bool(st.dates)
 
-            if lake.has_table("trajectory_states"):
+            if lake.has_table("trajectory_states") and _state_count(lake) == 0:
+                # every row so far was quarantined (or no log was long enough): nothing to cluster
+                # or select; the night still ends with its counts
+                log.warning("no trajectory-states in the lake yet: clustering and selection skipped "
+                            "(quarantined: %s)", st.counts.get("rows_quarantined", {}))
+                summary.steps["cluster"] = {"mode": "no_states", "clusters": 0, "new_states": 0, "exact_states": 0}
+            elif lake.has_table("trajectory_states"):
                 t0 = time.perf_counter()
                 c = cfg.cluster
                 cl = run_cluster(lake, tau=c.tau, weights=DistanceWeights(c.k_a, c.k_v, c.k_h),

@@ -11,6 +11,14 @@ from typing import Any
 from curation.errors import ConfigError
 
 
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _integer(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
 @dataclass(frozen=True)
 class StatesSection:
     max_gap_s: float = 0.5
@@ -59,23 +67,23 @@ class NightlyConfig:
         c, s = self.cluster, self.select
         for name, v in (("cluster.tau", c.tau), ("states.max_gap_s", self.states.max_gap_s),
                         ("run.stale_lock_hours", self.run.stale_lock_hours)):
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            if not _number(v) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"{name} must be a positive number, got {v!r}")
-        if not isinstance(c.scale_max_pairs, (int, float)) or not math.isfinite(c.scale_max_pairs) \
+        if not _number(c.scale_max_pairs) or not math.isfinite(c.scale_max_pairs) \
                 or c.scale_max_pairs <= 0:
             raise ConfigError(f"cluster.scale_max_pairs must be a positive number, got {c.scale_max_pairs!r}")
         for name, v in (("cluster.k_a", c.k_a), ("cluster.k_v", c.k_v), ("cluster.k_h", c.k_h),
                         ("cluster.exact_max_pairs", c.exact_max_pairs),
                         ("cluster.levels_max_pairs", c.levels_max_pairs)):
-            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            if not _number(v) or not math.isfinite(v) or v < 0:
                 raise ConfigError(f"{name} must be a number >= 0, got {v!r}")
-        if not isinstance(s.budget, int) or s.budget < 0:
+        if not _integer(s.budget) or s.budget < 0:
             raise ConfigError(f"select.budget must be an integer >= 0, got {s.budget!r}")
-        if not isinstance(s.alpha, (int, float)) or not 0 <= s.alpha <= 1:
+        if not _number(s.alpha) or not 0 <= s.alpha <= 1:
             raise ConfigError(f"select.alpha must be in [0, 1], got {s.alpha!r}")
-        if not isinstance(s.beta, (int, float)) or not 0 < s.beta <= 1:
+        if not _number(s.beta) or not 0 < s.beta <= 1:
             raise ConfigError(f"select.beta must be in (0, 1], got {s.beta!r}")
-        if not isinstance(s.seed, int):
+        if not _integer(s.seed):
             raise ConfigError(f"select.seed must be an integer, got {s.seed!r}")
         if self.run.backend not in ("local", "ray"):
             raise ConfigError(f"run.backend must be 'local' or 'ray', got {self.run.backend!r}")
@@ -112,9 +120,39 @@ def load_config(path: str | Path | None) -> NightlyConfig:
             raise ConfigError(f"{p}: unknown section [{section}] (known: {', '.join(_SECTIONS)}, storage)")
         if not isinstance(values, dict):
             raise ConfigError(f"{p}: [{section}] must be a table")
-        known = {f.name for f in fields(_SECTIONS[section])}
-        for key in values:
+        known = {f.name: f for f in fields(_SECTIONS[section])}
+        for key, value in values.items():
             if key not in known:
                 raise ConfigError(f"{p}: unknown key {section}.{key} (known: {', '.join(sorted(known))})")
+            _check_type(p, f"{section}.{key}", value, _SECTIONS[section]().__getattribute__(key))
         parts[section] = _SECTIONS[section](**values)
     return NightlyConfig(**parts)
+
+
+_TYPE_NAMES = {bool: "a boolean (true/false)", int: "an integer", float: "a number", str: "a string"}
+
+
+def _type_name(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, dict):
+        return "a table"
+    if isinstance(value, list):
+        return "an array"
+    return _TYPE_NAMES.get(type(value), type(value).__name__)
+
+
+def _check_type(path: Path, key: str, value: Any, default: Any) -> None:
+    """A TOML value must have the type of the key's default (TOML's ``true`` is not a number, ``"5"``
+    is not an integer); an integer is accepted where a number is expected. Checked for every key
+    before any stage runs, so a typo'd type cannot fail the night halfway."""
+    want = type(default)
+    if want is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif want is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, want)
+    if not ok:
+        raise ConfigError(f"{path}: {key} must be {_TYPE_NAMES.get(want, want.__name__)}, got {value!r} "
+                          f"({_type_name(value)})")

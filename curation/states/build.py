@@ -24,9 +24,10 @@ from __future__ import annotations
 
 import logging
 import os
+import tempfile
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,12 +35,13 @@ import duckdb
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.parquet as pq
 
 from curation import sqlfiles
 from curation.errors import ConfigError
-from curation.lake import register_filesystems
+from curation.lake import filesystem_for, is_url, register_filesystems
 from curation.progress import ProgressFn, null_progress
-from curation.states import _kernels
+from curation.states import _kernels, columns
 from curation.states.config import FUTURE_STEPS, GRID_STEP_US, PAST_STEPS, StatesConfig
 from curation.states.discover import OPTIONAL, REQUIRED, DriveFile, FileProblem, shard_files
 
@@ -90,11 +92,17 @@ def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table, dict[str
     different partition depths can be read together (identifiers quoted; no value is put into the
     text).
     """
+    # contract columns present in some file; extras: key (lower case) -> (key, scan name)
     file_cols: dict[str, None] = {}
+    extra_cols: dict[str, tuple[str, str]] = {}
     keys: dict[str, None] = {}
     for f in files:
-        for c in f.columns:
-            file_cols.setdefault(c, None)
+        p = columns.plan(f.columns)
+        for c, scan, key in zip(p.original, p.scan, p.keys, strict=True):
+            if key is None:
+                file_cols.setdefault(c, None)
+            else:
+                extra_cols.setdefault(key.lower(), (key, scan))
         for k, _ in f.partition_keys:
             if k != "date":
                 keys.setdefault(k, None)
@@ -129,9 +137,15 @@ def _drive_rows_sql(files: Sequence[DriveFile]) -> tuple[str, pa.Table, dict[str
             cols.append(f"{sources[0]} AS {q(c)}")
         else:  # the partition path wins over a column of the same name
             cols.append(f"coalesce(CAST({sources[0]} AS VARCHAR), CAST({sources[1]} AS VARCHAR)) AS {q(c)}")
-    reserved = {"date", "filename", "file_row_number", "file_index", *REQUIRED, *OPTIONAL}
-    extras = [f"{q(c)} := r.{q(c)}" for c in file_cols if c not in reserved]
-    extras += [f"{q(k)} := {per_file(part_var[k])}" for k in keys if k not in reserved and k not in file_cols]
+    # extras: the file's own columns under their scan names (never a name the reader adds), then
+    # partition keys other than date and vehicle_id that no file column of that name overrides
+    extras = [f"{q(key)} := r.{q(scan)}" for key, scan in extra_cols.values()]
+    for k in keys:
+        key = columns.extra_key(k)
+        if k in OPTIONAL or k in REQUIRED or key.lower() in extra_cols:
+            continue
+        extra_cols[key.lower()] = (key, "")
+        extras.append(f"{q(key)} := {per_file(part_var[k])}")
     cols.append(("struct_pack(" + ", ".join(extras) + ")") if extras else "NULL")
     cols[-1] += " AS extra"
     cols += [f"{per_file('file_names')} AS filename", f"{per_file('file_ranks', 'INTEGER')} AS file_rank",
@@ -149,7 +163,7 @@ def register_drive_rows(con: duckdb.DuckDBPyConnection, files: Sequence[DriveFil
     """Create the ``drive_rows`` and ``typed_rows`` views of ``files`` in ``con`` (with the
     variables they read, ``files`` included); returns the partitions table."""
     sql, partitions, variables = _drive_rows_sql(files)
-    _set_variables(con, {"files": [f.path for f in files], **variables})
+    _set_variables(con, {"files": [f.read_path for f in files], **variables})
     con.execute("CREATE TEMP VIEW drive_rows AS " + sql)
     con.execute("CREATE TEMP VIEW typed_rows AS " + sqlfiles.load("states/typed_rows"))
     return partitions
@@ -180,12 +194,12 @@ def _probe_files(con: duckdb.DuckDBPyConnection, files: Sequence[DriveFile], err
     """Find the file whose data pages fail to decode (the footer was fine)."""
     msg = str(err)
     for f in files:
-        if f.path in msg:
+        if f.read_path in msg:
             return FileProblem(f.rel, f.date, "corrupt_file", msg.splitlines()[0][:500], f.num_rows)
     for f in files:
         try:
             con.execute(
-                "SELECT sum(hash(log_id, timestamp_us, x, y, yaw)) FROM read_parquet(?)", [f.path]
+                "SELECT sum(hash(log_id, timestamp_us, x, y, yaw)) FROM read_parquet(?)", [f.read_path]
             ).fetchall()
         except duckdb.Error as exc:
             return FileProblem(f.rel, f.date, "corrupt_file", str(exc).splitlines()[0][:500], f.num_rows)
@@ -341,6 +355,42 @@ def _build(
     progress: ProgressFn,
     engine: str = "kernels",
 ) -> BuildResult:
+    """:func:`_build_files`, with the files whose column names the reader cannot scan as they are
+    (``curation.states.columns``) read from renamed local copies that live as long as the build."""
+    if not any(columns.plan(f.columns).renamed for f in files):
+        return _build_files(files, config, existing_states, threads, progress, engine)
+    with tempfile.TemporaryDirectory(prefix="curation-scan-") as tmp:
+        scanned = [_scan_copy(f, Path(tmp) / f"{i}.parquet") for i, f in enumerate(files)]
+        return _build_files(scanned, config, existing_states, threads, progress, engine)
+
+
+def _scan_copy(f: DriveFile, target: Path) -> DriveFile:
+    """``f`` itself, or (when a column name is unsafe to scan) ``f`` read from a copy at ``target``
+    whose columns carry their scan names; the rows and their order are those of the file."""
+    p = columns.plan(f.columns)
+    if not p.renamed:
+        return f
+    try:
+        if is_url(f.path):
+            with filesystem_for(f.path).open(f.path, "rb") as src:
+                table = pq.read_table(src)
+        else:
+            table = pq.read_table(f.path)
+    except Exception as exc:  # noqa: BLE001 - a file whose pages do not decode is quarantined
+        raise _CorruptFile(FileProblem(f.rel, f.date, "corrupt_file", f"{type(exc).__name__}: {exc}"[:500],
+                                       f.num_rows)) from exc
+    pq.write_table(table.rename_columns(list(p.scan)), target)
+    return replace(f, scan_path=str(target))
+
+
+def _build_files(
+    files: list[DriveFile],
+    config: StatesConfig,
+    existing_states: pa.Table | None,
+    threads: int | None,
+    progress: ProgressFn,
+    engine: str = "kernels",
+) -> BuildResult:
     timings: dict[str, float] = {}
     counts: dict[str, Any] = {"files": len(files)}
     empty_q = pa.table({c: pa.array([], pa.string()) for c in _QUARANTINE_COLS})
@@ -361,6 +411,9 @@ def _build(
     # audits
     t0 = time.perf_counter()
     parts = []
+    states, implausible = _drop_implausible(states, config)
+    if implausible.num_rows:
+        parts.append(implausible)
     if n_bad:
         parts.append(con.sql(sqlfiles.load("checks/bad_rows")).to_arrow_table())
     if dirty.size:
@@ -585,6 +638,60 @@ def _states_kernels(
     timings["keyframes_s"] = time.perf_counter() - t0
     progress(3, total_steps, "states")
     return states, n_bad, dirty
+
+
+def _drop_implausible(states: pa.Table, config: StatesConfig) -> tuple[pa.Table, pa.Table]:
+    """(the states whose every number is finite and plausible, quarantine records of the others).
+
+    The output check of the stage: ``v``, ``a``, ``h`` within the configured bounds, the pose
+    within the pose bounds, and every future / past point within ``speed_max_mps`` times its
+    horizon (8 s covers both). Rows with absurd values are quarantined before states are built, so
+    this catches what finite differences make of absurd but smooth motion; nothing finite but
+    absurd reaches the clustering (whose grids and sums assume plausible values)."""
+    empty = pa.table({c: pa.array([], pa.string()) for c in _QUARANTINE_COLS})
+    n = states.num_rows
+    if n == 0 or "v" not in states.column_names:
+        return states, empty
+
+    def num(name: str) -> np.ndarray:
+        return np.asarray(states.column(name).to_numpy(zero_copy_only=False), dtype=np.float64)
+
+    def flat(name: str, width: int) -> np.ndarray:
+        col = states.column(name).combine_chunks()
+        vals = col.flatten().flatten() if len(col) else pa.array([], pa.float64())
+        out = np.asarray(vals.to_numpy(zero_copy_only=False), dtype=np.float64)
+        return out.reshape(n, width) if out.size == n * width else np.full((n, width), np.nan)
+
+    bounds = {"v": config.speed_max_mps, "a": config.accel_max_mps2, "h": config.yaw_rate_max_rps,
+              "x": config.xy_max_m, "y": config.xy_max_m, "yaw": config.yaw_max_rad}
+    bad = np.zeros(n, dtype=bool)
+    which: list[tuple[str, np.ndarray]] = []
+    for name, bound in bounds.items():
+        b = ~(np.abs(num(name)) <= bound)  # NaN is not <= anything
+        bad |= b
+        which.append((name, b))
+    reach = config.speed_max_mps * 8.0
+    for name, width in (("fut_xy", 2 * FUTURE_STEPS), ("past_xy", 2 * PAST_STEPS)):
+        b = ~(np.abs(flat(name, width)) <= reach).all(axis=1)
+        bad |= b
+        which.append((name, b))
+    if not bad.any():
+        return states, empty
+    idx = np.flatnonzero(bad)
+    sub = states.take(pa.array(idx))
+    v, a, h = (num(c)[idx] for c in ("v", "a", "h"))
+    detail = [f"non-finite or implausible {', '.join(name for name, b in which if b[i])} "
+              f"(v={vv:.6g} m/s, a={aa:.6g} m/s², h={hh:.6g} rad/s)"
+              for i, vv, aa, hh in zip(idx, v, a, h, strict=True)]
+    q = pa.table({
+        "date": sub.column("date"),
+        "source_file": pa.nulls(len(idx), pa.string()),
+        "log_id": sub.column("log_id"),
+        "timestamp_us": sub.column("timestamp_us"),
+        "reason": pa.array(["implausible_state"] * len(idx), pa.string()),
+        "detail": pa.array(detail, pa.string()),
+    })
+    return states.filter(pa.array(~bad)), q
 
 
 def _absent_columns(files: Sequence[DriveFile]) -> list[str]:

@@ -24,6 +24,13 @@ class StatesConfig:
         surrounding samples explains; no keyframe window may span one.
     max_speed_mps: plausible top speed, used where no local motion estimate exists.
     ts_min_us / ts_max_us: plausible timestamp range (catches seconds, ms or ns mistaken for µs).
+    xy_max_m / yaw_max_rad: plausible pose: a row beyond them is quarantined (``pose_out_of_range``).
+    speed_max_mps / accel_max_mps2 / yaw_rate_max_rps: plausible optional values (``speed``,
+        ``accel``, ``yaw_rate``): a value beyond them (a float32-max sentinel, a unit mistake) is
+        nulled and counted (``optional_values_nulled``), as NaN is. The same bounds hold for the
+        built states (``v``, ``a``, ``h``, and the future and past paths within ``speed_max_mps``
+        times their horizon): a state beyond them is quarantined (``implausible_state``), so no
+        finite but absurd value reaches the clustering.
     """
 
     max_gap_s: float = 0.5
@@ -31,11 +38,18 @@ class StatesConfig:
     max_speed_mps: float = 70.0
     ts_min_us: int = 946_684_800_000_000  # 2000-01-01T00:00:00Z
     ts_max_us: int = 4_102_444_800_000_000  # 2100-01-01T00:00:00Z
+    xy_max_m: float = 1e8
+    yaw_max_rad: float = 1e3
+    speed_max_mps: float = 100.0
+    accel_max_mps2: float = 50.0
+    yaw_rate_max_rps: float = 10.0
 
     def __post_init__(self) -> None:
         _positive("max_gap_s", self.max_gap_s)
         _positive("jump_m", self.jump_m)
         _positive("max_speed_mps", self.max_speed_mps)
+        for name in ("xy_max_m", "yaw_max_rad", "speed_max_mps", "accel_max_mps2", "yaw_rate_max_rps"):
+            _positive(name, getattr(self, name))
         if self.ts_min_us >= self.ts_max_us:
             raise ConfigError(f"ts_min_us={self.ts_min_us} must be below ts_max_us={self.ts_max_us}")
 
@@ -52,6 +66,11 @@ class StatesConfig:
             "max_speed_mps": float(self.max_speed_mps),
             "ts_min_us": int(self.ts_min_us),
             "ts_max_us": int(self.ts_max_us),
+            "xy_max_m": float(self.xy_max_m),
+            "yaw_max_rad": float(self.yaw_max_rad),
+            "speed_max_mps": float(self.speed_max_mps),
+            "accel_max_mps2": float(self.accel_max_mps2),
+            "yaw_rate_max_rps": float(self.yaw_rate_max_rps),
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -59,5 +78,5 @@ class StatesConfig:
 
 
 def _positive(name: str, value: float) -> None:
-    if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
         raise ConfigError(f"StatesConfig.{name} must be a positive number, got {value!r}")

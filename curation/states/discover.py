@@ -42,6 +42,14 @@ class DriveFile:
     log_max: str | None = None
     # the object store's version of the content (ETag, generation); None on a local disk
     version: str | None = None
+    # where the reader scans the rows when that is not ``path``: a local copy whose columns carry
+    # the scan names of ``curation.states.columns`` (a file with a column named like one the reader
+    # adds, an empty or duplicate name); quarantine records still name ``rel``
+    scan_path: str | None = None
+
+    @property
+    def read_path(self) -> str:
+        return self.scan_path or self.path
 
 
 @dataclass(frozen=True)
@@ -201,6 +209,13 @@ def inspect_file(f: DriveFile) -> DriveFile | FileProblem:
     if meta.num_rows == 0:
         return FileProblem(f.rel, f.date, "empty_file", "no rows")
     names = set(schema.names)
+    from curation.states.columns import contract_duplicates
+
+    dups = contract_duplicates(schema.names)
+    if dups:
+        return FileProblem(f.rel, f.date, "duplicate_columns",
+                           f"contract column(s) {dups} appear more than once (names compare without case)",
+                           rows=meta.num_rows)
     missing = [c for c in REQUIRED if c not in names]
     if missing:
         return FileProblem(f.rel, f.date, "missing_columns", f"missing {missing}", rows=meta.num_rows)
