@@ -134,6 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parallel pipelines (default: all cores, or the Ray cluster's CPUs)")
     s.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="run the pipelines in threads (local) or as Ray tasks (ray; RAY_ADDRESS selects the cluster)")
+    s.add_argument("--prune", action="store_true",
+                   help="remove curated states whose drive-log input is gone (default: keep and count them)")
     s.set_defaults(handler=cmd_states)
 
     s = sub.add_parser("cluster", parents=[common], help="cluster the trajectory-states (UPGMA cut at tau)")
@@ -316,7 +318,7 @@ def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
         from curation.backends import check_backend
 
         s = run_states(args.lake, args.dates, cfg, threads=args.threads, progress=progress,
-                       backend=check_backend(args.backend))
+                       backend=check_backend(args.backend), prune=args.prune)
     d = s.to_dict()
     if s.nothing_new:
         _say(args, f"nothing new: {len(s.skipped_dates)} partition(s) already consumed")
@@ -324,14 +326,12 @@ def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
         c = s.counts
         _say(args, f"built {c.get('states', 0):,} trajectory-states from {c.get('rows_read', 0):,} rows "
                    f"({c.get('logs', 0)} logs, {len(s.dates)} date(s)) in {s.timings['total_s']:.1f} s")
-        q = c.get("rows_quarantined", {})
-        f = c.get("files_skipped", {})
-        if q or f:
-            _say(args, "quarantined: " + ", ".join(f"{k}={v}" for k, v in {**q, **{f'file:{k}': v for k, v in f.items()}}.items())
-                 + "  (see the quarantine table)")
+        _say_bad_input(args, c.get("rows_quarantined", {}), c.get("files_skipped", {}))
         if c.get("gaps"):
             _say(args, f"{c['gaps']} gap(s) longer than {cfg.max_gap_s} s ({c['gap_seconds']:.0f} s of log) not bridged")
         _say(args, f"table: {args.lake.table_path('trajectory_states')} (version {s.table_version})")
+    for w in s.warnings:
+        _say(args, f"warning: {w}")
     return d
 
 
@@ -475,7 +475,8 @@ def cmd_nightly(args: argparse.Namespace) -> dict[str, Any]:
     else:
         if "states" in st:
             _say(args, f"states: {st['states']['states']:,} built from {len(st['states']['dates'])} partition(s)")
-            _say_bad_input(args, st["states"])
+            _say_bad_input(args, st["states"]["quarantined"], st["states"]["files_skipped"],
+                           st["states"].get("warnings", ()))
         if st.get("cluster", {}).get("mode") == "no_states":
             _say(args, "cluster, select: skipped, the lake has no trajectory-states yet (see the quarantine table)")
         elif "cluster" in st:
@@ -485,20 +486,14 @@ def cmd_nightly(args: argparse.Namespace) -> dict[str, Any]:
     return s.to_dict() | {"_exit_code": s.exit_code}
 
 
-def _say_bad_input(args: argparse.Namespace, st: dict[str, Any]) -> None:
-    """The quarantine and data-loss counts of a states run, one line each (nothing when clean)."""
-    q = st.get("quarantined") or {}
-    f = st.get("files_skipped") or {}
-    if q or f:
-        _say(args, "quarantined: " + ", ".join(f"{k}={v}" for k, v in {**q, **{f'file:{k}': v for k, v in f.items()}}.items())
-             + "  (see the quarantine table)")
-    for key, text in (("states_kept_without_input", "states kept whose input files are gone (curation states --prune "
-                       "removes them)"), ("states_removed", "states removed (their log was rebuilt without them)"),
-                      ("states_pruned", "states pruned (input gone, --prune)"),
-                      ("labels_orphaned", "labels now point at no state")):
-        if st.get(key):
-            _say(args, f"{text}: {st[key]:,}")
-    for w in st.get("warnings") or []:
+def _say_bad_input(args: argparse.Namespace, quarantined: dict[str, int], files_skipped: dict[str, int],
+                   warnings: Sequence[str] = ()) -> None:
+    """The quarantine counts of a states run on one line (nothing when clean), then its warnings
+    (curated states kept or pruned because their input is gone, orphaned labels)."""
+    if quarantined or files_skipped:
+        both = {**quarantined, **{f"file:{k}": v for k, v in files_skipped.items()}}
+        _say(args, "quarantined: " + ", ".join(f"{k}={v}" for k, v in both.items()) + "  (see the quarantine table)")
+    for w in warnings:
         _say(args, f"warning: {w}")
 
 

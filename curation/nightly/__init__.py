@@ -69,6 +69,10 @@ def _last_selection(lake: Lake) -> str | None:
     return max(x for x in (last, ok) if x is not None) if (last or ok) else None
 
 
+# what a night says about curated states whose input is gone (see curation.states.run_states)
+_KEPT_COUNTS = ("states_kept_without_input", "dates_without_input", "states_pruned", "labels_orphaned")
+
+
 def _state_count(lake: Lake) -> int:
     t = lake.delta("trajectory_states")
     return 0 if t is None else int(t.to_pyarrow_dataset().count_rows())
@@ -120,6 +124,9 @@ def run_nightly(
             summary.steps["states"] = {"dates": [d.isoformat() for d in st.dates], "states": st.counts.get("states", 0),
                                        "quarantined": st.counts.get("rows_quarantined", {}),
                                        "files_skipped": st.counts.get("files_skipped", {})}
+            summary.steps["states"] |= {k: st.counts[k] for k in _KEPT_COUNTS if st.counts.get(k)}
+            if st.warnings:
+                summary.steps["states"]["warnings"] = st.warnings
             did = bool(st.dates)
 
             if lake.has_table("trajectory_states") and _state_count(lake) == 0:

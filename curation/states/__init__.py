@@ -9,6 +9,7 @@ Delta commit.
 from __future__ import annotations
 
 import datetime as dt
+import json
 import logging
 import time
 from collections.abc import Iterable
@@ -25,7 +26,7 @@ from curation.states.build import BuildResult, build_states
 from curation.states.config import StatesConfig
 from curation.states.discover import DriveFile, FileProblem, discover, fingerprint, inspect_file
 
-__all__ = ["StatesConfig", "StatesSummary", "build_states", "consumed_partitions", "run_states"]
+__all__ = ["StatesConfig", "StatesSummary", "build_states", "consumed_partitions", "run_states", "states_warnings"]
 
 log = logging.getLogger(__name__)
 
@@ -45,6 +46,11 @@ class StatesSummary:
     @property
     def nothing_new(self) -> bool:
         return not self.dates
+
+    @property
+    def warnings(self) -> list[str]:
+        """One line per curated state kept or pruned because its input is gone, or label orphaned."""
+        return states_warnings(self.counts)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -82,11 +88,19 @@ def run_states(
     run_id: str | None = None,
     force: bool = True,
     backend: str = "local",
+    prune: bool = False,
 ) -> StatesSummary:
     """Build the states of new or rewritten partitions (or exactly ``dates``) and commit them.
 
     Rerunning a date replaces its states (and its quarantine records); it never duplicates them.
     With ``dates`` and ``force=False`` only those of ``dates`` that are new or rewritten are built.
+
+    Curated states are never dropped because their input vanished: a state of a rebuilt date that
+    the rebuild does not produce again (its file was removed, truncated, replaced or turned
+    unreadable) is kept and counted (``states_kept_without_input``), and a date whose files are all
+    gone keeps its states (``dates_without_input``). ``prune=True`` removes both instead
+    (``states_pruned``, rebuilding the dates where earlier runs kept states) and counts the labels
+    left pointing at no state (``labels_orphaned``).
     """
     lake = lake if isinstance(lake, Lake) else Lake(lake)
     lake.require_drive_logs()
@@ -105,7 +119,8 @@ def run_states(
         skipped: list[dt.date] = []
     else:
         seen = consumed_partitions(lake)
-        todo = sorted(d for d, fp in fingerprints.items() if seen.get(d) != fp)
+        kept_before = _dates_with_kept_states(lake) if prune else set()
+        todo = sorted(d for d, fp in fingerprints.items() if seen.get(d) != fp or d in kept_before)
         skipped = sorted(d for d in fingerprints if d not in todo)
         missing = [d for d in requested if d not in found.files] if requested is not None else []
 
@@ -124,8 +139,9 @@ def run_states(
 
     # states outside the dates being built (empty on a first run: the check still runs, so a log
     # copied under two dates of this run is caught too)
-    existing = lake.read("trajectory_states", columns=["state_id", "date"])
-    existing = existing.filter(pc.invert(pc.is_in(existing.column("date"), pa.array(todo, pa.date32()))))
+    all_states = lake.read("trajectory_states", columns=["state_id", "date", "log_id"])
+    in_todo = pc.is_in(all_states.column("date"), pa.array(todo, pa.date32()))
+    existing = all_states.filter(pc.invert(in_todo)).select(["state_id", "date"])
     result = build_states(
         good, config, lake_root=lake.root, existing_states=existing, threads=threads, progress=progress,
         backend=backend,
@@ -141,19 +157,28 @@ def run_states(
         counts["dates_without_files"] = [d.isoformat() for d in missing]
     timings = dict(result.timings)
 
+    scope = set(requested) if requested is not None else None
+    keep = _vanished(all_states, todo, result.states, found.files, scope, prune)
+    counts.update(keep.counts())
+
     summary = StatesSummary(run_id, str(lake.root), todo, skipped, counts, timings)
-    if todo:
+    if todo or keep.pruned_ids:
         t0 = time.perf_counter()
-        summary.table_version = _commit(lake, run_id, todo, result, problems)
+        summary.table_version = _commit(lake, run_id, todo, result, problems, keep)
         timings["commit_s"] = time.perf_counter() - t0
+    if keep.pruned_ids:
+        counts.update(_orphaned_labels(lake, keep.pruned_ids))
+    for w in states_warnings(counts):
+        log.warning("%s", w)
     timings["total_s"] = time.perf_counter() - t_start
     _record_run(lake, summary, config, started, fingerprints, {d: found.files[d] for d in todo})
     log.info("states run %s: %d dates, %d states", run_id, len(todo), counts.get("states", 0))
     return summary
 
 
-def _commit(lake: Lake, run_id: str, todo: list[dt.date], result: BuildResult, problems: list[FileProblem]) -> int:
-    in_dates = "date IN (" + ", ".join(f"'{d.isoformat()}'" for d in todo) + ")"
+def _commit(lake: Lake, run_id: str, todo: list[dt.date], result: BuildResult, problems: list[FileProblem],
+            keep: Vanished) -> int:
+    in_dates = _in_dates(todo)
     states = result.states
     if states.num_rows == 0:
         states = pa.table({"date": pa.array([], pa.date32())})
@@ -163,10 +188,12 @@ def _commit(lake: Lake, run_id: str, todo: list[dt.date], result: BuildResult, p
         "trajectory_states",
         states,
         mode="overwrite" if exists else "append",
-        predicate=in_dates if exists else None,
+        predicate=keep.predicate(todo) if exists else None,
         description="trajectory-states (SPEC §2)",
     )
     failpoint("states.committed")
+    if not todo:  # only states of dates without files were pruned
+        return version
     q = result.quarantine
     file_rows = pa.table(
         {
@@ -190,6 +217,136 @@ def _commit(lake: Lake, run_id: str, todo: list[dt.date], result: BuildResult, p
         predicate=f"stage = 'states' AND ({in_dates} OR date IS NULL)" if exists else None,
     )
     return version
+
+
+def _sql_text(value: str) -> str:
+    return "'" + value.replace("'", "''") + "'"
+
+
+def _in_dates(dates: Iterable[dt.date]) -> str:
+    return "date IN (" + ", ".join(f"'{d.isoformat()}'" for d in dates) + ")"
+
+
+@dataclass
+class Vanished:
+    """What a rebuild does with curated states whose input is gone (see :func:`run_states`)."""
+
+    prune: bool
+    kept_ids: dict[dt.date, list[str]] = field(default_factory=dict)  # kept, partly-vanished logs
+    kept_logs: dict[dt.date, list[str]] = field(default_factory=dict)  # kept, wholly-vanished logs
+    kept_by_date: dict[dt.date, int] = field(default_factory=dict)
+    gone_dates: dict[dt.date, int] = field(default_factory=dict)  # dates without files: their states
+    pruned_ids: list[str] = field(default_factory=list)
+
+    def counts(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        kept = sum(self.kept_by_date.values())
+        if kept:
+            out["states_kept_without_input"] = kept
+            out["states_kept_by_date"] = {d.isoformat(): n for d, n in sorted(self.kept_by_date.items())}
+        if self.gone_dates and not self.prune:
+            out["dates_without_input"] = {d.isoformat(): n for d, n in sorted(self.gone_dates.items())}
+        if self.pruned_ids:
+            out["states_pruned"] = len(self.pruned_ids)
+        return out
+
+    def predicate(self, todo: list[dt.date]) -> str:
+        """The rows the commit replaces: the rebuilt dates but their kept states; with prune the
+        dates without files too."""
+        parts = []
+        for d in todo:
+            keep = []
+            if self.kept_logs.get(d):
+                keep.append("log_id IN (" + ", ".join(map(_sql_text, self.kept_logs[d])) + ")")
+            if self.kept_ids.get(d):
+                keep.append("state_id IN (" + ", ".join(map(_sql_text, self.kept_ids[d])) + ")")
+            day = f"date = '{d.isoformat()}'"
+            parts.append(f"({day} AND NOT ({' OR '.join(keep)}))" if keep else f"({day})")
+        if self.prune and self.gone_dates:
+            parts.append(_in_dates(self.gone_dates))
+        return " OR ".join(parts) if parts else "false"
+
+
+def states_warnings(counts: dict[str, Any]) -> list[str]:
+    """The warning lines of a states run's counts: curated states kept or pruned because their input
+    is gone, labels left pointing at no state."""
+    out = []
+    if counts.get("states_kept_without_input"):
+        out.append(f"{counts['states_kept_without_input']:,} curated states kept whose input files are gone "
+                   "or no longer yield them (curation states --prune removes them)")
+    if counts.get("dates_without_input"):
+        n = sum(counts["dates_without_input"].values())
+        out.append(f"{n:,} curated states kept in {len(counts['dates_without_input'])} date partition(s) whose "
+                   "drive-log files are all gone (curation states --prune removes them)")
+    if counts.get("states_pruned"):
+        out.append(f"{counts['states_pruned']:,} states pruned: their input is gone")
+    if counts.get("labels_orphaned"):
+        out.append(f"{counts['labels_orphaned']:,} labels now point at no state, e.g. "
+                   f"{', '.join(counts['labels_orphaned_examples'])}")
+    return out
+
+
+def _vanished(all_states: pa.Table, todo: list[dt.date], new_states: pa.Table,
+              files: dict[dt.date, list[DriveFile]], scope: set[dt.date] | None, prune: bool) -> Vanished:
+    """Which curated states the rebuild of ``todo`` would lose, and the dates whose files are gone
+    (within ``scope``, the requested dates, or everywhere)."""
+    out = Vanished(prune)
+    if all_states.num_rows == 0:
+        return out
+    dates = all_states.column("date")
+    gone = sorted(d for d in pc.unique(dates).to_pylist()
+                  if d not in files and d not in todo and (scope is None or d in scope))
+    if gone:
+        g = all_states.filter(pc.is_in(dates, pa.array(gone, pa.date32())))
+        out.gone_dates = dict(zip(*(c.to_pylist() for c in pc.value_counts(g.column("date")).flatten()),
+                                  strict=True))
+        if prune:
+            out.pruned_ids += g.column("state_id").to_pylist()
+    old = all_states.filter(pc.is_in(dates, pa.array(todo, pa.date32())))
+    if old.num_rows == 0:
+        return out
+    new_ids = new_states.column("state_id") if new_states.num_rows else pa.array([], pa.string())
+    again = pc.is_in(old.column("state_id"), new_ids)
+    reproduced = {(d, lg) for d, lg in zip(*(old.filter(again).column(c).to_pylist() for c in ("date", "log_id")),
+                                          strict=True)}
+    lost = old.filter(pc.invert(again))
+    by_date: dict[dt.date, dict[str, list[str]]] = {}
+    for sid, day, log_id in zip(*(lost.column(c).to_pylist() for c in ("state_id", "date", "log_id")), strict=True):
+        by_date.setdefault(day, {}).setdefault(log_id, []).append(sid)
+    for day, logs in sorted(by_date.items()):
+        if prune:
+            out.pruned_ids += [sid for ids in logs.values() for sid in ids]
+            continue
+        out.kept_by_date[day] = sum(len(ids) for ids in logs.values())
+        out.kept_logs[day] = sorted(lg for lg in logs if (day, lg) not in reproduced)
+        out.kept_ids[day] = sorted(sid for lg, ids in logs.items() if (day, lg) in reproduced for sid in ids)
+    return out
+
+
+def _dates_with_kept_states(lake: Lake) -> set[dt.date]:
+    """Dates where the latest states run that built them kept states whose input was gone."""
+    runs = lake.read("runs", columns=["command", "status", "finished_at", "partitions", "counts"])
+    latest: dict[dt.date, tuple[Any, bool]] = {}
+    for row in runs.to_pylist():
+        if row["command"] != "states" or row["status"] != "success":
+            continue
+        kept = json.loads(row["counts"] or "{}").get("states_kept_by_date", {})
+        for p in row["partitions"] or []:
+            prev = latest.get(p["date"])
+            if prev is None or row["finished_at"] >= prev[0]:
+                latest[p["date"]] = (row["finished_at"], bool(kept.get(p["date"].isoformat())))
+    return {d for d, (_, k) in latest.items() if k}
+
+
+def _orphaned_labels(lake: Lake, removed: list[str]) -> dict[str, Any]:
+    """Labels whose state was just removed."""
+    if not lake.has_table("labels"):
+        return {}
+    ids = lake.read("labels", columns=["state_id"]).column("state_id")
+    hit = pc.unique(ids.filter(pc.is_in(ids, pa.array(removed, pa.string()))))
+    if len(hit) == 0:
+        return {}
+    return {"labels_orphaned": len(hit), "labels_orphaned_examples": sorted(hit.to_pylist())[:5]}
 
 
 def _record_run(
