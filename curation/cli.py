@@ -447,7 +447,10 @@ def cmd_labels_add(args: argparse.Namespace) -> dict[str, Any]:
     from curation.labels import add_labels
 
     s = add_labels(args.lake, args.manifest, state_ids=args.states)
-    _say(args, f"labeled {s.added:,} states from {s.path} ({s.already_labeled:,} already labeled)")
+    msg = f"labeled {s.added:,} states from {s.path} ({s.already_labeled:,} already labeled"
+    if s.unknown:
+        msg += f"; {s.unknown:,} not in the lake, not recorded, e.g. {', '.join(s.unknown_examples[:3])}"
+    _say(args, msg + ")")
     return _retag(args, s.to_dict())
 
 

@@ -123,6 +123,7 @@ def add_labels(
     summary = LabelsSummary(run_id, str(lake.root), "labels add", "manifest", str(mdir), manifest_run_id,
                             counts={"manifest_states": manifest.num_rows,
                                     "partial": given is not None and rows.num_rows < manifest.num_rows})
+    rows = _known_states(lake, rows, summary, mdir, manifest_run_id)
     _commit(lake, summary, rows, started, t0)
     return summary
 
@@ -235,6 +236,29 @@ def _read_manifest(lake: Lake, path: PathLike) -> tuple[Location, pa.Table]:
         raise LabelsError(f"no manifest at {p} (expected a folder written by `curation select`, or its "
                           "manifest.parquet)", path=str(p))
     return mdir, lake.read_parquet(f)
+
+
+def _known_states(lake: Lake, rows: pa.Table, s: LabelsSummary, mdir: Location, manifest_run_id: str) -> pa.Table:
+    """The manifest rows whose state is in this lake. None of them: the manifest comes from another
+    lake (or its states were all pruned), an error and nothing recorded. Some of them: the others
+    (states pruned since the selection) are counted as unknown and warned about, not recorded."""
+    if rows.num_rows == 0:
+        return rows
+    states = lake.read("trajectory_states", columns=["state_id"]).column("state_id").combine_chunks()
+    known = pc.is_in(rows.column("state_id"), value_set=states)
+    n_known = int(pc.sum(known).as_py() or 0)
+    if n_known == rows.num_rows:
+        return rows
+    unknown = rows.filter(pc.invert(known)).column("state_id")
+    examples = ", ".join(unknown.slice(0, _EXAMPLES).to_pylist())
+    if n_known == 0:
+        raise LabelsError(f"none of the {rows.num_rows} states of manifest {mdir} is in the lake {lake.root} "
+                          f"(e.g. {examples}): is it another lake's manifest? nothing was recorded",
+                          path=str(mdir), run_id=manifest_run_id)
+    s.unknown, s.unknown_examples = len(unknown), unknown.slice(0, _EXAMPLES).to_pylist()
+    log.warning("labels add %s: %d of %d manifest states are not in the lake (pruned since the selection?), "
+                "not recorded: e.g. %s", s.run_id, len(unknown), rows.num_rows, examples)
+    return rows.filter(known)
 
 
 def _manifest_run_id(lake: Lake, mdir: Location) -> str:

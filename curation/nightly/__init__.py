@@ -70,7 +70,8 @@ def _last_selection(lake: Lake) -> str | None:
 
 
 # what a night says about curated states whose input is gone (see curation.states.run_states)
-_KEPT_COUNTS = ("states_kept_without_input", "dates_without_input", "states_pruned", "labels_orphaned")
+_KEPT_COUNTS = ("states_kept_without_input", "dates_without_input", "states_pruned", "labels_orphaned",
+                "logs_under_several_vehicles")
 
 
 def _state_count(lake: Lake) -> int:

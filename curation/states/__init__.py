@@ -157,6 +157,7 @@ def run_states(
         counts["dates_without_files"] = [d.isoformat() for d in missing]
     timings = dict(result.timings)
 
+    counts.update(_several_vehicles(result.states))
     scope = set(requested) if requested is not None else None
     keep = _vanished(all_states, todo, result.states, found.files, scope, prune)
     counts.update(keep.counts())
@@ -269,7 +270,7 @@ class Vanished:
 
 def states_warnings(counts: dict[str, Any]) -> list[str]:
     """The warning lines of a states run's counts: curated states kept or pruned because their input
-    is gone, labels left pointing at no state."""
+    is gone, logs under several vehicles, labels left pointing at no state."""
     out = []
     if counts.get("states_kept_without_input"):
         out.append(f"{counts['states_kept_without_input']:,} curated states kept whose input files are gone "
@@ -280,6 +281,9 @@ def states_warnings(counts: dict[str, Any]) -> list[str]:
                    "drive-log files are all gone (curation states --prune removes them)")
     if counts.get("states_pruned"):
         out.append(f"{counts['states_pruned']:,} states pruned: their input is gone")
+    if counts.get("logs_under_several_vehicles"):
+        out.append(f"{counts['logs_under_several_vehicles']:,} log(s) appear under more than one vehicle_id, e.g. "
+                   f"{', '.join(counts['logs_under_several_vehicles_examples'])}: each state keeps its keyframe's vehicle")
     if counts.get("labels_orphaned"):
         out.append(f"{counts['labels_orphaned']:,} labels now point at no state, e.g. "
                    f"{', '.join(counts['labels_orphaned_examples'])}")
@@ -321,6 +325,18 @@ def _vanished(all_states: pa.Table, todo: list[dt.date], new_states: pa.Table,
         out.kept_logs[day] = sorted(lg for lg in logs if (day, lg) not in reproduced)
         out.kept_ids[day] = sorted(sid for lg, ids in logs.items() if (day, lg) in reproduced for sid in ids)
     return out
+
+
+def _several_vehicles(states: pa.Table) -> dict[str, Any]:
+    """Logs whose rows sit under more than one ``vehicle_id`` (folders or column): each state keeps
+    the vehicle of its keyframe row, and the log is counted (a mislabelled upload, usually)."""
+    if states.num_rows == 0 or "vehicle_id" not in states.column_names:
+        return {}
+    g = states.select(["log_id", "vehicle_id"]).group_by("log_id").aggregate([("vehicle_id", "count_distinct")])
+    many = g.filter(pc.greater(g.column("vehicle_id_count_distinct"), 1)).column("log_id")
+    if len(many) == 0:
+        return {}
+    return {"logs_under_several_vehicles": len(many), "logs_under_several_vehicles_examples": sorted(many.to_pylist())[:5]}
 
 
 def _dates_with_kept_states(lake: Lake) -> set[dt.date]:

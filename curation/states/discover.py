@@ -92,7 +92,19 @@ def discover(lake: Lake | str | os.PathLike[str], dates: Iterable[dt.date] | Non
     root = lake_root / "drive_logs"  # type: ignore[operator]
     wanted = set(dates) if dates is not None else None
     out = Discovery()
-    for dirpath, dirnames, filenames in os.walk(root):
+    # symlinked folders are followed (a date folder linked in from elsewhere is input like any
+    # other); a folder reached twice (a link loop, or two links to one folder) is read once and
+    # the second path is quarantined, so no input is skipped without a record
+    seen: dict[str, str] = {}
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
+        real = os.path.realpath(dirpath)
+        here = Path(dirpath).relative_to(lake_root).as_posix()  # type: ignore[arg-type]
+        if real in seen:
+            dirnames[:] = []
+            out.problems.append(FileProblem(here + "/", None, "linked_twice",
+                                            f"the same folder as {seen[real]}/ (a symlink): read there"))
+            continue
+        seen[real] = here
         dirnames[:] = sorted(d for d in dirnames if not d.startswith((".", "_")))
         for name in sorted(filenames):
             full = Path(dirpath) / name
@@ -131,6 +143,12 @@ def _add(out: Discovery, path: str, rel: str, wanted: set[dt.date] | None,
         tuple(part.split("=", 1)) for part in rel.split("/")[1:-1] if "=" in part
     )
     key_map = dict(keys)
+    twice = sorted({k for k, _ in keys if sum(1 for kk, _ in keys if kk == k) > 1})
+    if twice:  # date=…/date=…: which one is meant is a guess
+        out.problems.append(FileProblem(rel, None, "ambiguous_partition",
+                                        f"partition key(s) {twice} appear more than once in the path",
+                                        _row_count(path)))
+        return
     if "date" not in key_map:
         out.problems.append(FileProblem(rel, None, "no_date_partition", "file is not under date=YYYY-MM-DD/",
                                         _row_count(path)))
@@ -144,7 +162,11 @@ def _add(out: Discovery, path: str, rel: str, wanted: set[dt.date] | None,
         return
     if wanted is not None and day not in wanted:
         return
-    size, mtime_ns, version = stat()
+    try:
+        size, mtime_ns, version = stat()
+    except OSError as exc:  # a dangling symlink, a file removed while listing
+        out.problems.append(FileProblem(rel, day, "unreadable_file", f"{type(exc).__name__}: {exc}"[:500]))
+        return
     out.files.setdefault(day, []).append(
         DriveFile(path, rel, day, keys, size, mtime_ns, version=version)  # type: ignore[arg-type]
     )
