@@ -12,6 +12,7 @@ import datetime as dt
 import json
 import logging
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -192,6 +193,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("query", nargs="?", help="one SQL query; without it, an interactive session")
     s.add_argument("--format", choices=["table", "csv", "json"], default="table")
     s.add_argument("--max-rows", type=int, default=40, help="rows shown in table format")
+    s.add_argument("--allow-write", action="store_true",
+                   help="let the session read and write files anywhere (COPY … TO for exports, ATTACH); "
+                        "without it the session is read-only and reads files under the lake only")
     s.set_defaults(handler=cmd_sql)
 
     s = sub.add_parser("nightly", parents=[common], help="the nightly job: states → cluster → tags → select")
@@ -542,7 +546,7 @@ def cmd_report(args: argparse.Namespace) -> dict[str, Any]:
 def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:
     from curation.shell import connect_lake, interactive, run_query
 
-    con, names = connect_lake(args.lake)
+    con, names = connect_lake(args.lake, allow_write=args.allow_write)
     if args.query is None:
         interactive(con, names, args.lake)
         return {"tables": names}
@@ -632,6 +636,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     chatty = args.verbose or args.log_json or args.command == "nightly"
     level = logging.DEBUG if args.debug else logging.INFO if chatty else logging.WARNING
     configure(level, json_lines=args.log_json)
+    if not args.debug:
+        # deltalake's Rust core prints a backtrace with its panics and appends one to its errors when
+        # RUST_BACKTRACE is set: users get the one-line error, --debug keeps the environment's choice
+        os.environ["RUST_BACKTRACE"] = "0"
     handler: Handler = args.handler
     try:
         _open_lake(args)
@@ -645,8 +653,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         _error("interrupted")
         return EXIT_FAILURE
-    except Exception as exc:  # the single error boundary: one line, non-zero exit
-        if args.debug:
+    except BaseException as exc:  # the single error boundary: one line, non-zero exit
+        # (BaseException: a panic of a Rust extension arrives as pyo3's PanicException)
+        if args.debug or not isinstance(exc, Exception) and type(exc).__name__ != "PanicException":
             raise
         _error(f"{type(exc).__name__}: {exc} (rerun with --debug for the traceback)")
         _json_line(args, {"command": args.command, "status": "error", "error": f"{type(exc).__name__}: {exc}"})

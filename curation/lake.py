@@ -476,6 +476,20 @@ class Lake(Files):
             raise LakeError(f"unknown table {name!r}; known: {sorted(tables.SCHEMAS)}", table=name)
         return join(self.tables_dir, name)
 
+    def _table_error(self, exc: BaseException, name: str, doing: str) -> LakeError:
+        """A failure of deltalake on table ``name`` as one line naming the table (and the commit
+        file that does not parse, if that is the cause); other tables are not affected."""
+        where = f"{doing} table {name} at {self.table_path(name)}"
+        if type(exc).__name__ == "PanicException":
+            where += " (deltalake crashed; a failed commit leaves the table as it was: fix the cause, e.g. a full disk, and rerun)"
+        bad = _bad_commit_file(self, name)
+        if bad is not None:
+            where += (f": its commit file {bad} is not valid JSON (truncated or overwritten); "
+                      "see 'A damaged table' in jobs/README.md for the recovery")
+        err = _store_error(exc, where, self)
+        err.table = name
+        return err
+
     def relative(self, location: Location) -> str:
         """``location`` relative to the lake root, '/'-separated."""
         if is_url(location):
@@ -516,10 +530,10 @@ class Lake(Files):
             return DeltaTable(str(self.table_path(name)), storage_options=self.storage_options)
         except TableNotFoundError:
             return None
-        except (OSError, DeltaError) as exc:
-            if self.local:
+        except BaseException as exc:
+            if not _is_store_failure(exc):
                 raise
-            raise _store_error(exc, f"cannot read table {name} at {self.table_path(name)}", self) from exc
+            raise self._table_error(exc, name, "cannot read") from exc
 
     def has_table(self, name: str) -> bool:
         return self.delta(name) is not None
@@ -538,8 +552,13 @@ class Lake(Files):
         if t is None:
             empty = schema.empty_table()
             return empty.select(list(columns)) if columns else empty
-        ds = in_partition_order(t.to_pyarrow_dataset())
-        return ds.to_table(columns=list(columns) if columns else None, filter=filters)
+        try:
+            ds = in_partition_order(t.to_pyarrow_dataset())
+            return ds.to_table(columns=list(columns) if columns else None, filter=filters)
+        except BaseException as exc:
+            if not _is_store_failure(exc):
+                raise
+            raise self._table_error(exc, name, "cannot read") from exc
 
     def write(
         self,
@@ -572,18 +591,55 @@ class Lake(Files):
                 description=description,
                 storage_options=self.storage_options,
             )
-        except (OSError, DeltaError) as exc:
-            if self.local or isinstance(exc, CommitFailedError):
+        except BaseException as exc:
+            if isinstance(exc, CommitFailedError) or not _is_store_failure(exc):
                 raise
-            raise _store_error(exc, f"cannot write table {name} at {path}", self) from exc
+            raise self._table_error(exc, name, "cannot write") from exc
         v = self.version(name)
         assert v is not None
         return v
 
 
+def _is_store_failure(exc: BaseException) -> bool:
+    """An error of deltalake or of the storage under it: an OSError (disk full, permissions), a
+    DeltaError (a log that does not parse), or a panic of its Rust core (pyo3's PanicException, a
+    BaseException that carries no more than the panic message)."""
+    return isinstance(exc, (OSError, DeltaError)) or type(exc).__name__ == "PanicException"
+
+
+def _bad_commit_file(lake: Lake, name: str) -> str | None:
+    """The newest commit file of table ``name``'s ``_delta_log`` that is not JSON lines (truncated
+    by a full disk, overwritten by hand), lake-relative; None when every one parses."""
+    log_dir = join(lake.table_path(name), "_delta_log")
+    try:
+        listed: list[Location] = (sorted(Path(log_dir).glob("*.json")) if lake.local  # type: ignore[arg-type]
+                                  else list(lake.find(log_dir)))
+    except Exception:  # noqa: BLE001 - naming the file is a courtesy; the error is raised anyway
+        return None
+    found = [k for k in listed if str(k).endswith(".json") and name_of(k)[:-5].isdigit()]
+    for loc in sorted(found, key=lambda k: int(name_of(k)[:-5]), reverse=True):
+        try:
+            lines = [ln for ln in lake.read_text(loc).splitlines() if ln.strip()]
+            if not lines:
+                raise ValueError("empty")
+            for ln in lines:
+                if not isinstance(json.loads(ln), dict):
+                    raise ValueError("not an object")
+        except (ValueError, UnicodeDecodeError):
+            return lake.relative(loc)
+        except OSError:
+            return None
+    return None
+
+
+_RUST_BACKTRACE = re.compile(r"^(?:\s*\d+: |\s*stack backtrace:|note: run with .RUST_BACKTRACE)", re.M | re.I)
+
+
 def _store_error(exc: BaseException, what: str, lake: Lake) -> LakeError:
     """An object-store error of deltalake as one line (its causes joined, terminal colours dropped)."""
     text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    # with RUST_BACKTRACE set, deltalake appends the Rust backtrace to its messages: not for users
+    text = _RUST_BACKTRACE.split(text, maxsplit=1)[0]
     parts = [ln.strip().lstrip("↳").strip() for ln in text.splitlines()]
     detail = ": ".join(p for p in parts if p)
     return LakeError(f"{what}: {detail}"[:1000], lake=lake.url)

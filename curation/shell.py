@@ -4,12 +4,20 @@ The Delta tables are exposed through pyarrow datasets (lazy, with projection and
 so the same SQL runs on a laptop lake and a large one, local or on an object store (deltalake reads
 the tables with the lake's storage options; ``read_parquet('s3://…')`` works too, through fsspec).
 Analyst views shipped in ``sql/views/`` are created on top when present.
+
+The session is read-only unless asked otherwise (``allow_write``): DuckDB may read files under the
+lake only (``enable_external_access`` off, ``allowed_directories`` the lake, configuration locked),
+and statements that write (COPY … TO, EXPORT, ATTACH, INSTALL/LOAD, …) are refused before they run,
+so an analyst cannot damage the lake by accident. A table that cannot be read (a damaged commit
+log) does not take the session down: it is registered as a view that fails with the reason, and
+every other table and view works.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import logging
 import sys
 from pathlib import Path
 from typing import TextIO
@@ -20,13 +28,21 @@ from curation import sqlfiles, tables
 from curation.errors import CurationError, LakeError
 from curation.lake import Lake, in_partition_order
 
+log = logging.getLogger(__name__)
+
+#: what a read-only session runs: queries, and views / in-memory tables of its own
+READ_ONLY_STATEMENTS = frozenset({"SELECT", "EXPLAIN", "CREATE", "DROP"})
+
 
 class QueryError(CurationError):
     """A query of ``curation sql`` failed; the message is DuckDB's."""
 
 
-def connect_lake(lake_dir: str | Path | Lake) -> tuple[duckdb.DuckDBPyConnection, list[str]]:
-    """An in-memory DuckDB connection with the lake's tables registered under their names."""
+def connect_lake(lake_dir: str | Path | Lake, *,
+                 allow_write: bool = False) -> tuple[duckdb.DuckDBPyConnection, list[str]]:
+    """An in-memory DuckDB connection with the lake's tables registered under their names.
+
+    Read-only unless ``allow_write`` (see the module docstring); :func:`run_query` enforces it."""
     lake = lake_dir if isinstance(lake_dir, Lake) else Lake(lake_dir)
     if not lake.isdir(lake.root):
         raise LakeError(f"no lake at {lake.root}", lake=str(lake.root))
@@ -34,12 +50,16 @@ def connect_lake(lake_dir: str | Path | Lake) -> tuple[duckdb.DuckDBPyConnection
     lake.register(con)
     names = []
     for name, schema in tables.SCHEMAS.items():
-        t = lake.delta(name)
-        if t is None:
-            # a table this lake has not written yet reads as empty, so queries and views still bind
-            con.register(name, schema.empty_table())
-        else:
-            con.register(name, in_partition_order(t.to_pyarrow_dataset()))
+        try:
+            t = lake.delta(name)
+            ds = None if t is None else in_partition_order(t.to_pyarrow_dataset())
+        except LakeError as exc:
+            log.warning("%s", exc)
+            _register_unreadable(con, name, schema.empty_table(), str(exc))
+            names.append(name)
+            continue
+        # a table this lake has not written yet reads as empty, so queries and views still bind
+        con.register(name, schema.empty_table() if ds is None else ds)
         names.append(name)
     views = sqlfiles.sql_dir() / "views"
     pending = sorted(views.glob("*.sql")) if views.is_dir() else []
@@ -54,12 +74,42 @@ def connect_lake(lake_dir: str | Path | Lake) -> tuple[duckdb.DuckDBPyConnection
         if len(failed) == len(pending):
             break  # what is left cannot bind on this lake
         pending = failed
+    if not allow_write:
+        root = lake.url.rstrip("/") + "/"
+        con.execute("SET allowed_directories = $dirs", {"dirs": [root]}).fetchall()
+        con.execute("SET enable_external_access = false").fetchall()
+        con.execute("SET VARIABLE curation_read_only = true").fetchall()  # what run_query checks
+        con.execute("SET lock_configuration = true").fetchall()
     return con, names
+
+
+def _register_unreadable(con: duckdb.DuckDBPyConnection, name: str, empty: object, reason: str) -> None:
+    """``name`` as a view with the table's columns that fails with ``reason`` when it is read."""
+    hidden = f"__unreadable_{name}"
+    con.register(hidden, empty)
+    text = "'" + reason.replace("'", "''") + "'"
+    con.execute(f"CREATE TEMP VIEW {sqlfiles.quote_ident(name)} AS SELECT u.* FROM "
+                f"(SELECT 1 AS one WHERE error({text}) IS NULL) AS f, {sqlfiles.quote_ident(hidden)} AS u").fetchall()
+
+
+def _check_read_only(con: duckdb.DuckDBPyConnection, query: str) -> None:
+    if not con.execute("SELECT coalesce(getvariable('curation_read_only'), false)").fetchall()[0][0]:
+        return
+    try:
+        statements = con.extract_statements(query)
+    except duckdb.Error as exc:
+        raise QueryError(str(exc).splitlines()[0]) from exc
+    for st in statements:
+        kind = st.type.name
+        if kind not in READ_ONLY_STATEMENTS:
+            raise QueryError(f"{kind} statements are refused: curation sql is read-only "
+                             "(--allow-write lets it write files, e.g. COPY … TO for exports)")
 
 
 def run_query(con: duckdb.DuckDBPyConnection, query: str, *, fmt: str = "table", max_rows: int = 40,
               out: TextIO = sys.stdout) -> int:
     """Run one query and print its result; returns the number of rows."""
+    _check_read_only(con, query)
     try:
         rel = con.sql(query)
     except duckdb.Error as exc:
