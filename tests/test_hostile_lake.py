@@ -1,0 +1,190 @@
+"""A damaged lake and the analysts' shell: a commit file that does not parse names its table and
+file and leaves the other tables usable (the documented recovery works); deltalake panics and Rust
+backtraces never reach the user; ``curation sql`` is read-only unless ``--allow-write``."""
+
+from __future__ import annotations
+
+import datetime as dt
+import io
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+
+from curation import lake as lake_module
+from curation.cli import main
+from curation.errors import LakeError
+from curation.lake import Lake
+from curation.shell import QueryError, connect_lake, run_query
+from curation.states import run_states
+from tests.states.test_bad_input import DAY, T0, make_base, put, straight
+
+LOG = "tables/runs/_delta_log"
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small lake after two states runs: runs has versions 0 and 1."""
+    root = tmp_path_factory.mktemp("damaged") / "lake"
+    make_base(root)
+    run_states(root)
+    run_states(root)
+    assert Lake(root).version("runs") == 1
+    return root
+
+
+@pytest.fixture
+def lake(two_runs: Path, tmp_path: Path) -> Path:
+    dst = tmp_path / "lake"
+    shutil.copytree(two_runs, dst, symlinks=True)
+    return dst
+
+
+DAMAGE = {
+    "truncated": lambda b: b[: len(b) // 2],
+    "garbage": lambda b: bytes(range(256)) * 4,
+    "not_json": lambda b: b"this is not a commit\n",
+    "json_but_not_an_object": lambda b: b"[1, 2, 3]\n",
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE), ids=list(DAMAGE))
+def test_damaged_latest_commit_names_table_and_file(lake: Path, damage: str, capsys: pytest.CaptureFixture) -> None:
+    latest = lake / LOG / "00000000000000000001.json"
+    latest.write_bytes(DAMAGE[damage](latest.read_bytes()))
+    L = Lake(lake)
+    with pytest.raises(LakeError) as err:
+        L.read("runs")
+    msg = str(err.value)
+    assert err.value.table == "runs" and f"{LOG}/00000000000000000001.json" in msg, msg
+    assert "\n" not in msg and "<unknown>" not in msg  # one line, no Rust backtrace
+    # the other tables stay usable, in Python and in the shell
+    n_states = L.read("trajectory_states").num_rows
+    assert n_states > 0
+    con, names = connect_lake(lake)
+    assert "runs" in names
+    out = io.StringIO()
+    assert run_query(con, "SELECT count(*) AS n FROM trajectory_states", fmt="csv", out=out) == 1
+    assert out.getvalue().splitlines()[1] == str(n_states)
+    assert run_query(con, "SELECT count(*) FROM quarantine", fmt="csv", out=io.StringIO()) == 1
+    with pytest.raises(QueryError, match=r"cannot read table runs .*00000000000000000001\.json"):
+        run_query(con, "SELECT * FROM runs", out=io.StringIO())
+    # a command that needs the table fails with one line naming it
+    capsys.readouterr()
+    assert main(["states", "--lake", str(lake), "-q"]) == 1
+    err_lines = capsys.readouterr().err.strip().splitlines()
+    assert err_lines[-1].startswith("error: ") and "table runs" in err_lines[-1]
+    assert not any("backtrace" in ln.lower() or "<unknown>" in ln for ln in err_lines)
+
+
+def test_recovery_of_a_damaged_latest_commit(lake: Path) -> None:
+    """jobs/README.md, 'A damaged table': move the damaged latest commit aside, rerun."""
+    latest = lake / LOG / "00000000000000000001.json"
+    latest.write_bytes(latest.read_bytes()[:40])
+    with pytest.raises(LakeError):
+        Lake(lake).read("runs")
+    shutil.move(str(latest), lake.parent / "damaged.json")
+    assert Lake(lake).read("runs").num_rows == 1  # the table reads at its previous version
+    assert main(["states", "--lake", str(lake), "-q"]) == 0
+    runs = Lake(lake).read("runs")
+    assert runs.num_rows == 2 and set(runs.column("status").to_pylist()) == {"success"}
+    doc = (Path(__file__).parents[1] / "jobs" / "README.md").read_text()
+    assert "## A damaged table" in doc
+
+
+class PanicException(BaseException):
+    """What pyo3 raises for a panic of deltalake's Rust core (its own class is not importable)."""
+
+
+def test_a_deltalake_panic_becomes_a_one_line_lake_error(lake: Path, monkeypatch: pytest.MonkeyPatch,
+                                                         capsys: pytest.CaptureFixture) -> None:
+    def panics(*_a: object, **_k: object) -> None:
+        raise PanicException("called `Result::unwrap()` on an `Err` value: No space left on device\n"
+                             "stack backtrace:\n   0: <unknown>\n   1: <unknown>")
+
+    monkeypatch.setattr(lake_module, "write_deltalake", panics)
+    with pytest.raises(LakeError, match=r"cannot write table trajectory_states .*deltalake crashed.*No space left on device$"):
+        run_states(lake, dates=[dt.date(2024, 1, 1)])
+    capsys.readouterr()
+    assert main(["states", "--lake", str(lake), "--date", "2024-01-01", "-q"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: cannot write table"), err
+    assert Lake(lake).version("runs") == 1  # nothing was committed
+
+
+@pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE as a stand-in for a full disk")
+def test_full_disk_gives_one_line_and_no_backtrace(lake: Path) -> None:
+    """Writes fail with EFBIG beyond a tiny file-size limit (as they fail with ENOSPC on a full disk):
+    the error line comes last and no Rust backtrace is printed even with RUST_BACKTRACE=1 (deltalake's
+    panic hook still prints its one-line panic message), no run is recorded as done, and the rerun
+    with room finishes."""
+    put(lake, "drive_logs/date=2024-01-03/vehicle_id=v1/part-00000.parquet",
+        straight("d", 60, yaw=0.2, start=T0 + 2 * DAY))  # new input: the run has states to write
+    code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (2048, 2048)); "
+            "from curation.cli import main; sys.exit(main(sys.argv[1:]))")
+    env = {**os.environ, "RUST_BACKTRACE": "1", "PYTHONPATH": str(Path(__file__).parents[1])}
+    p = subprocess.run([sys.executable, "-c", code, "states", "--lake", str(lake), "-q"],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert p.returncode == 1, p.stderr
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert lines[-1].startswith("error: "), p.stderr
+    assert not any("stack backtrace" in ln or "<unknown>" in ln or "Traceback" in ln for ln in lines), p.stderr
+    assert Lake(lake).version("runs") == 1
+    assert main(["states", "--lake", str(lake), "-q"]) == 0
+    assert "d" in Lake(lake).read("trajectory_states", columns=["log_id"]).column("log_id").to_pylist()
+
+
+# ---- the analysts' shell -------------------------------------------------------------------------
+
+REFUSED = {
+    "copy_to_outside": "COPY runs TO '{out}/runs.csv'",
+    "copy_into_tables": "COPY runs TO '{lake}/tables/runs/x.parquet'",
+    "copy_select_to": "COPY (SELECT * FROM trajectory_states) TO '{lake}/drive_logs/x.csv'",
+    "export_database": "EXPORT DATABASE '{out}/export'",
+    "attach": "ATTACH '{out}/x.duckdb' AS x",
+    "install": "INSTALL httpfs",
+    "load": "LOAD httpfs",
+    "set_external_access": "SET enable_external_access = true",
+    "reset_variable": "SET VARIABLE curation_read_only = false",
+    "read_outside_the_lake": "SELECT * FROM read_csv('{out}/secret.csv')",
+    "second_statement_writes": "SELECT 1; COPY runs TO '{out}/runs.csv'",
+}
+
+
+@pytest.mark.parametrize("query", list(REFUSED.values()), ids=list(REFUSED))
+def test_sql_is_read_only_by_default(two_runs: Path, tmp_path: Path, query: str) -> None:
+    (tmp_path / "secret.csv").write_text("a\n1\n")
+    before = sorted(p for p in two_runs.rglob("*"))
+    con, _ = connect_lake(two_runs)
+    with pytest.raises(QueryError):
+        run_query(con, query.format(out=tmp_path, lake=two_runs), out=io.StringIO())
+    assert sorted(p for p in two_runs.rglob("*")) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["secret.csv"]
+
+
+def test_sql_reads_tables_views_and_the_lakes_files(two_runs: Path) -> None:
+    con, names = connect_lake(two_runs)
+    for q in ("SELECT count(*) FROM trajectory_states", "SELECT * FROM cluster_summary",
+              f"SELECT count(*) FROM read_parquet('{two_runs}/drive_logs/*/*/*.parquet')",
+              "CREATE TEMP VIEW fast AS SELECT * FROM trajectory_states WHERE v > 5",
+              "SELECT count(*) FROM fast", "EXPLAIN SELECT * FROM runs", "DESCRIBE runs"):
+        run_query(con, q, out=io.StringIO())
+    out = io.StringIO()
+    run_query(con, f"SELECT count(*) FROM read_parquet('{two_runs}/drive_logs/*/*/*.parquet')", fmt="csv", out=out)
+    rows = sum(pq.read_metadata(f).num_rows for f in (two_runs / "drive_logs").rglob("*.parquet"))
+    assert out.getvalue().splitlines()[1] == str(rows)
+
+
+def test_sql_allow_write_exports(two_runs: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    target = tmp_path / "runs.csv"
+    assert main(["sql", "--lake", str(two_runs), "-q", f"COPY runs TO '{target}'"]) == 1
+    assert "read-only" in capsys.readouterr().err and not target.exists()
+    assert main(["sql", "--lake", str(two_runs), "-q", "--allow-write", f"COPY runs TO '{target}'"]) == 0
+    assert len(target.read_text().splitlines()) == 3  # header and two runs
+    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    assert "--allow-write" in readme and "read-only" in readme
