@@ -144,3 +144,43 @@ def test_import_unsupported_extension(small, tmp_path: Path):
     (tmp_path / "x.xlsx").write_text("")
     with pytest.raises(LabelsError, match="unsupported"):
         import_labels(root, tmp_path / "x.xlsx")
+
+
+@pytest.fixture
+def foreign_manifest(tmp_path: Path) -> Path:
+    """A manifest selected on ANOTHER lake (logs Z1, Z2: none of its states is in ``small``)."""
+    other = tmp_path / "other"
+    write_tagged_states(other, [tagged_state("Z1", 0, 1), tagged_state("Z1", 1, 2), tagged_state("Z2", 0, 3)])
+    return Path(run_select(other, 2, 0.0, 1.0, seed=0, run_id="sel-other").manifest_dir)
+
+
+@pytest.mark.parametrize("how", ["api", "cli"])
+def test_add_a_manifest_of_another_lake_is_an_error(small, foreign_manifest: Path, how: str, capsys):
+    root, _ = small
+    before = Lake(root).read("labels").num_rows
+    if how == "api":
+        with pytest.raises(LabelsError, match=r"none of the 2 states of manifest .* is in the lake .*another lake"):
+            add_labels(root, foreign_manifest, run_id="add-foreign")
+    else:
+        from curation.cli import main
+
+        assert main(["labels", "add", "--lake", str(root), "--manifest", str(foreign_manifest), "--no-retag", "-q"]) == 1
+        assert "none of the 2 states of manifest" in capsys.readouterr().err
+    assert Lake(root).read("labels").num_rows == before  # nothing recorded
+    assert not [r for r in Lake(root).read("runs").to_pylist() if r["command"] == "labels add"]
+
+
+def test_add_a_manifest_whose_states_were_pruned_since_counts_them(small):
+    """Two of the four manifest states are gone from the lake (pruned): the other two are recorded,
+    the two are counted as unknown (summary and run record) and not recorded."""
+    root, mdir = small
+    ids = manifest_ids(mdir)
+    gone = set(ids[:2])
+    rows = [tagged_state("L1", 0, 1), tagged_state("L1", 1, 1), tagged_state("L1", 2, 2),
+            tagged_state("L2", 0, 3), tagged_state("L2", 5, 4), tagged_state("L2", 6, 4)]
+    write_tagged_states(root, [r for r in rows if r["state_id"] not in gone])
+    s = add_labels(root, mdir, run_id="add-pruned")
+    assert (s.added, s.unknown, sorted(s.unknown_examples)) == (2, 2, sorted(gone))
+    assert [r["state_id"] for r in labels_rows(root, "add-pruned")] == ids[2:]
+    run = [r for r in Lake(root).read("runs").to_pylist() if r["run_id"] == "add-pruned"][0]
+    assert json.loads(run["counts"])["unknown"] == 2
