@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,17 @@ import pyarrow.parquet as pq
 import pytest
 
 T0_US = 1_700_000_000_037_000  # deliberately 37 ms off the 500-ms grid
+
+try:  # property-based tests: a bounded, deterministic profile by default, a long one on demand
+    from hypothesis import HealthCheck, settings
+
+    settings.register_profile("ci", max_examples=12, deadline=None, derandomize=True,
+                              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    settings.register_profile("long", max_examples=400, deadline=None,
+                              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+except ImportError:  # the core install has no test tools; the fuzz tests skip themselves
+    pass
 
 
 def write_log(
