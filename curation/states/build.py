@@ -371,11 +371,12 @@ def _scan_copy(f: DriveFile, target: Path) -> DriveFile:
     if not p.renamed:
         return f
     try:
+        # ParquetFile, not read_table: the dataset reader refuses a file with a column name twice
         if is_url(f.path):
             with filesystem_for(f.path).open(f.path, "rb") as src:
-                table = pq.read_table(src)
+                table = pq.ParquetFile(src).read()
         else:
-            table = pq.read_table(f.path)
+            table = pq.ParquetFile(f.path).read()
     except Exception as exc:  # noqa: BLE001 - a file whose pages do not decode is quarantined
         raise _CorruptFile(FileProblem(f.rel, f.date, "corrupt_file", f"{type(exc).__name__}: {exc}"[:500],
                                        f.num_rows)) from exc
@@ -393,7 +394,7 @@ def _build_files(
 ) -> BuildResult:
     timings: dict[str, float] = {}
     counts: dict[str, Any] = {"files": len(files)}
-    empty_q = pa.table({c: pa.array([], pa.string()) for c in _QUARANTINE_COLS})
+    empty_q = _concat_quarantine([])  # typed like every other group's (they are concatenated)
     if not files:
         return BuildResult(pa.table({}), empty_q, [], counts | {"rows_read": 0, "states": 0}, timings)
 

@@ -206,6 +206,39 @@ def _extra_named(name: str) -> Callable[[Path], Expect]:
     return case
 
 
+def _extra_twice(name: str) -> Callable[[Path], Expect]:
+    """Log b carries an extra column twice under one name: both kept, the second as ``name#2``."""
+
+    def case(root: Path) -> Expect:
+        tabs = make_base(root)
+        t = tabs[B]
+        arrays = [*t.columns, pa.array(["one"] * t.num_rows), pa.array(["two"] * t.num_rows)]
+        put(root, B, pa.Table.from_arrays(arrays, names=[*t.column_names, name, name]))
+
+        def check(states: dict, q: list[dict], counts: dict, clean: dict) -> None:
+            b = [s for s in states.values() if s["log_id"] == "b"]
+            assert {s["state_id"] for s in b} == {k for k, s in clean.items() if s["log_id"] == "b"}
+            assert all(json.loads(s["extra"]) == {name: "one", f"{name}#2": "two"} for s in b)
+
+        return Expect(same=("a", "c"), check=check)
+
+    return case
+
+
+def case_a_build_group_of_one_corrupt_file(root: Path) -> Expect:
+    """The largest file (a build group of its own with two workers) has a valid footer over pages
+    that do not decode: set aside, and its empty group merges with the others."""
+    make_base(root)
+    t = straight("d", 200, yaw=0.5, start=T0 + 2 * US, x0=5000.0)
+    p = put(root, D, t, use_dictionary=False, compression="snappy")
+    cc = pq.read_metadata(p).row_group(0).column(2)
+    assert cc.path_in_schema == "x"
+    data = bytearray(p.read_bytes())
+    data[cc.data_page_offset: cc.data_page_offset + 32] = bytes(range(7, 7 + 32 * 5, 5))
+    p.write_bytes(bytes(data))
+    return Expect(quarantine=[("corrupt_file", D, t.num_rows)], n_states={"d": 0})
+
+
 CASES: dict[str, Callable[[Path], Expect]] = {
     "speed_float32_max": _sentinel("speed", F32_MAX),
     "speed_negative_float32_max": _sentinel("speed", -F32_MAX),
@@ -225,13 +258,15 @@ CASES: dict[str, Callable[[Path], Expect]] = {
     "log_under_two_vehicles": case_log_under_two_vehicles,
     **{f"extra_column_{n}": _extra_named(n) for n in
        ("file_row_number", "file_index", "filename", "file_rank", "extra", "Date", "LOG_ID ", "")},
+    **{f"extra_column_twice_{n}": _extra_twice(n) for n in ("note", "file_row_number", "state_id")},
+    "a_build_group_of_one_corrupt_file": case_a_build_group_of_one_corrupt_file,
 }
 
 @pytest.mark.parametrize("name", list(CASES), ids=list(CASES))
 def test_hostile_case(name: str, tmp_path: Path, clean: dict[str, dict]) -> None:
     root = tmp_path / "lake"
     expect = CASES[name](root)
-    s = run_states(root)
+    s = run_states(root, threads=2)  # two build groups where the files allow it
     states = _states(root)
     q = Lake(root).read("quarantine").to_pylist()
     counts = s.counts
