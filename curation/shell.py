@@ -76,7 +76,8 @@ def connect_lake(lake_dir: str | Path | Lake, *,
         pending = failed
     if not allow_write:
         root = lake.url.rstrip("/") + "/"
-        con.execute("SET allowed_directories = $dirs", {"dirs": [root]}).fetchall()
+        dirs = [root] if lake.local else [root, root.replace("://", ":///", 1)]  # DuckDB's spelling of fsspec URLs
+        con.execute("SET allowed_directories = $dirs", {"dirs": dirs}).fetchall()
         con.execute("SET enable_external_access = false").fetchall()
         con.execute("SET VARIABLE curation_read_only = true").fetchall()  # what run_query checks
         con.execute("SET lock_configuration = true").fetchall()

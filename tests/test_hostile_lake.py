@@ -188,3 +188,24 @@ def test_sql_allow_write_exports(two_runs: Path, tmp_path: Path, capsys: pytest.
     assert len(target.read_text().splitlines()) == 3  # header and two runs
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     assert "--allow-write" in readme and "read-only" in readme
+
+
+def test_sql_read_only_on_an_fsspec_lake_reads_the_lakes_files_only(tmp_path: Path) -> None:
+    """A lake on an fsspec filesystem (memory://): its files read, others and writes refused."""
+    import fsspec
+    import pyarrow as pa
+
+    fs = fsspec.filesystem("memory")
+    with fs.open("memory://hostile-lake/drive_logs/x.parquet", "wb") as f:
+        pq.write_table(pa.table({"a": [1, 2]}), f)
+    with fs.open("memory://elsewhere/y.parquet", "wb") as f:
+        pq.write_table(pa.table({"a": [1]}), f)
+    fs.makedirs("memory://hostile-lake/tables", exist_ok=True)
+    con, _ = connect_lake(Lake("memory://hostile-lake"))
+    out = io.StringIO()
+    run_query(con, "SELECT count(*) FROM read_parquet('memory://hostile-lake/drive_logs/*.parquet')", fmt="csv", out=out)
+    assert out.getvalue().splitlines()[1] == "2"
+    with pytest.raises(QueryError, match="disabled by configuration"):
+        run_query(con, "SELECT * FROM read_parquet('memory://elsewhere/y.parquet')", out=io.StringIO())
+    with pytest.raises(QueryError, match="read-only"):
+        run_query(con, "COPY (SELECT 1) TO 'memory://hostile-lake/tables/z.csv'", out=io.StringIO())
