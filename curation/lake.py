@@ -476,7 +476,7 @@ class Lake(Files):
             raise LakeError(f"unknown table {name!r}; known: {sorted(tables.SCHEMAS)}", table=name)
         return join(self.tables_dir, name)
 
-    def _table_error(self, exc: BaseException, name: str, doing: str) -> LakeError:
+    def table_error(self, exc: BaseException, name: str, doing: str) -> LakeError:
         """A failure of deltalake on table ``name`` as one line naming the table (and the commit
         file that does not parse, if that is the cause); other tables are not affected."""
         where = f"{doing} table {name} at {self.table_path(name)}"
@@ -533,7 +533,7 @@ class Lake(Files):
         except BaseException as exc:
             if not _is_store_failure(exc):
                 raise
-            raise self._table_error(exc, name, "cannot read") from exc
+            raise self.table_error(exc, name, "cannot read") from exc
 
     def has_table(self, name: str) -> bool:
         return self.delta(name) is not None
@@ -558,7 +558,7 @@ class Lake(Files):
         except BaseException as exc:
             if not _is_store_failure(exc):
                 raise
-            raise self._table_error(exc, name, "cannot read") from exc
+            raise self.table_error(exc, name, "cannot read") from exc
 
     def write(
         self,
@@ -594,7 +594,7 @@ class Lake(Files):
         except BaseException as exc:
             if isinstance(exc, CommitFailedError) or not _is_store_failure(exc):
                 raise
-            raise self._table_error(exc, name, "cannot write") from exc
+            raise self.table_error(exc, name, "cannot write") from exc
         v = self.version(name)
         assert v is not None
         return v

@@ -53,9 +53,10 @@ def connect_lake(lake_dir: str | Path | Lake, *,
         try:
             t = lake.delta(name)
             ds = None if t is None else in_partition_order(t.to_pyarrow_dataset())
-        except LakeError as exc:
-            log.warning("%s", exc)
-            _register_unreadable(con, name, schema.empty_table(), str(exc))
+        except Exception as exc:  # noqa: BLE001 - one unreadable table must not close the others
+            err = exc if isinstance(exc, LakeError) else lake.table_error(exc, name, "cannot read")
+            log.warning("%s", err)
+            _register_unreadable(con, name, schema.empty_table(), str(err))
             names.append(name)
             continue
         # a table this lake has not written yet reads as empty, so queries and views still bind

@@ -209,3 +209,17 @@ def test_sql_read_only_on_an_fsspec_lake_reads_the_lakes_files_only(tmp_path: Pa
         run_query(con, "SELECT * FROM read_parquet('memory://elsewhere/y.parquet')", out=io.StringIO())
     with pytest.raises(QueryError, match="read-only"):
         run_query(con, "COPY (SELECT 1) TO 'memory://hostile-lake/tables/z.csv'", out=io.StringIO())
+
+
+def test_a_missing_data_file_names_its_table(lake: Path) -> None:
+    """A data file of a table deleted by hand: reading that table names it; the others read."""
+    victim = next((lake / "tables" / "trajectory_states").rglob("*.parquet"))
+    victim.unlink()
+    with pytest.raises(LakeError, match="cannot read table trajectory_states") as err:
+        Lake(lake).read("trajectory_states")
+    assert err.value.table == "trajectory_states"
+    assert Lake(lake).read("runs").num_rows == 2
+    con, _ = connect_lake(lake)
+    assert run_query(con, "SELECT count(*) FROM runs", out=io.StringIO()) == 1
+    with pytest.raises(QueryError):
+        run_query(con, "SELECT count(*) FROM trajectory_states", out=io.StringIO())
