@@ -101,14 +101,21 @@ def discover(lake: Lake | str | os.PathLike[str], dates: Iterable[dt.date] | Non
         here = Path(dirpath).relative_to(lake_root).as_posix()  # type: ignore[arg-type]
         if real in seen:
             dirnames[:] = []
-            out.problems.append(FileProblem(here + "/", None, "linked_twice",
-                                            f"the same folder as {seen[real]}/ (a symlink): read there"))
+            out.problems.append(FileProblem(_printable(here) + "/", None, "linked_twice",
+                                            f"the same folder as {_printable(seen[real])}/ (a symlink): read there"))
             continue
         seen[real] = here
         dirnames[:] = sorted(d for d in dirnames if not d.startswith((".", "_")))
         for name in sorted(filenames):
             full = Path(dirpath) / name
             rel = full.relative_to(lake_root).as_posix()  # type: ignore[arg-type]
+            if _printable(rel) != rel:  # a name in another encoding: no reader can be handed it
+                if not name.startswith((".", "_")):
+                    out.problems.append(FileProblem(
+                        _printable(rel), None, "undecodable_path",
+                        "the path is not valid UTF-8 (written in another encoding): rename it to read it",
+                        _row_count_of_open(full)))
+                continue
 
             def stat(full: Path = full) -> tuple[int, int, str | None]:
                 st = full.stat()
@@ -205,6 +212,20 @@ def _read_metadata(path: str) -> pq.FileMetaData:
         with filesystem_for(path).open(path, "rb") as f:
             return pq.read_metadata(f)
     return pq.read_metadata(path)
+
+
+def _printable(text: str) -> str:
+    """``text`` with the undecodable bytes of an OS name (surrogate escapes) as ``\\xNN``."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
+def _row_count_of_open(path: Path) -> int:
+    """Rows of a local Parquet file opened by Python (which takes any OS name); 0 if unreadable."""
+    try:
+        with open(path, "rb") as fh:
+            return int(pq.ParquetFile(fh).metadata.num_rows)
+    except Exception:  # noqa: BLE001 - any unreadable file counts as 0 rows
+        return 0
 
 
 def _row_count(path: str) -> int:

@@ -42,7 +42,7 @@ REASONS = {
     "implausible_state",
     # files
     "corrupt_file", "empty_file", "missing_columns", "mistyped_columns", "not_parquet", "bad_partition",
-    "no_date_partition", "ambiguous_partition", "linked_twice", "unreadable_file", "duplicate_columns",
+    "no_date_partition", "ambiguous_partition", "linked_twice", "unreadable_file", "undecodable_path",
 }
 SENTINELS = [float("nan"), float("inf"), float("-inf"), float(np.finfo(np.float32).max), -1e300, 1e-310, -0.0,
              0.0, 1e9]

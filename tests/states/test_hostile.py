@@ -73,7 +73,8 @@ def _parquet_rows(root: Path) -> int:
                 continue
             seen.add(real)
             try:
-                total += pq.read_metadata(p).num_rows
+                with open(p, "rb") as fh:  # Python opens any OS name, pyarrow only UTF-8 ones
+                    total += pq.ParquetFile(fh).metadata.num_rows
             except Exception:  # noqa: BLE001 - unreadable files hold no countable rows
                 pass
     return total
@@ -239,6 +240,19 @@ def case_a_build_group_of_one_corrupt_file(root: Path) -> Expect:
     return Expect(quarantine=[("corrupt_file", D, t.num_rows)], n_states={"d": 0})
 
 
+def case_file_name_not_utf8(root: Path) -> Expect:
+    """A folder and a file named in another encoding (bytes 0xff, 0xfe): set aside with its rows
+    and a printable name, instead of failing every run."""
+    make_base(root)
+    folder = os.fsencode(str(root / "drive_logs" / "date=2024-01-01")) + b"/vehicle_id=v\xff"
+    os.makedirs(folder)
+    t = straight("d", 30, yaw=0.0, start=T0 + 4 * US)
+    with open(folder + b"/part\xfe.parquet", "wb") as fh:
+        pq.write_table(t, fh)
+    rel = "drive_logs/date=2024-01-01/vehicle_id=v\\xff/part\\xfe.parquet"
+    return Expect(quarantine=[("undecodable_path", rel, t.num_rows)], n_states={"d": 0})
+
+
 CASES: dict[str, Callable[[Path], Expect]] = {
     "speed_float32_max": _sentinel("speed", F32_MAX),
     "speed_negative_float32_max": _sentinel("speed", -F32_MAX),
@@ -260,6 +274,7 @@ CASES: dict[str, Callable[[Path], Expect]] = {
        ("file_row_number", "file_index", "filename", "file_rank", "extra", "Date", "LOG_ID ", "")},
     **{f"extra_column_twice_{n}": _extra_twice(n) for n in ("note", "file_row_number", "state_id")},
     "a_build_group_of_one_corrupt_file": case_a_build_group_of_one_corrupt_file,
+    "file_name_not_utf8": case_file_name_not_utf8,
 }
 
 @pytest.mark.parametrize("name", list(CASES), ids=list(CASES))
