@@ -43,6 +43,7 @@ REASONS = {
     # files
     "corrupt_file", "empty_file", "missing_columns", "mistyped_columns", "not_parquet", "bad_partition",
     "no_date_partition", "ambiguous_partition", "linked_twice", "unreadable_file", "undecodable_path",
+    "duplicate_columns",
 }
 SENTINELS = [float("nan"), float("inf"), float("-inf"), float(np.finfo(np.float32).max), -1e300, 1e-310, -0.0,
              0.0, 1e9]
@@ -51,7 +52,7 @@ HOSTILE_NAMES = ["file_row_number", "file_index", "filename", "file_rank", "extr
 PATHS = ["date=2024-01-01/vehicle_id=v2", "date=2024-01-01", "date=2024-01-02/vehicle_id=v1",
          "date=2024-01-01/date=2024-01-07", "vehicle_id=v1", "date=2024-13-45/vehicle_id=v1",
          "date=2024-01-01/region=eu/vehicle_id=v3", "date=2024-01-01/vehicle_id=", "link:date=2024-01-03",
-         "link:date=2024-01-01/vehicle_id=v5"]
+         "link:date=2024-01-01/vehicle_id=v5", "bytes:date=2024-01-01/vehicle_id=v\xff"]
 
 _CLEAN: dict[str, dict] = {}
 
@@ -133,6 +134,12 @@ def _write(root: Path, i: int, spec: dict[str, Any]) -> None:
         if not link.exists():
             link.symlink_to(real.parent, target_is_directory=True)
         target = real / f"h{i}.parquet"
+    elif path.startswith("bytes:"):  # a folder named in another encoding
+        folder = os.fsencode(str(root / "drive_logs")) + b"/" + path[6:].encode("latin-1")
+        os.makedirs(folder, exist_ok=True)
+        with open(folder + f"/h{i}.parquet".encode(), "wb") as fh:
+            pq.write_table(spec["table"], fh, row_group_size=spec["row_group"])
+        return
     else:
         target = root / rel_dir / f"h{i}.parquet"
     target.parent.mkdir(parents=True, exist_ok=True)
