@@ -240,6 +240,18 @@ def case_a_build_group_of_one_corrupt_file(root: Path) -> Expect:
     return Expect(quarantine=[("corrupt_file", D, t.num_rows)], n_states={"d": 0})
 
 
+def _contract_twice(second: str) -> Callable[[Path], Expect]:
+    """An extra file with the contract column ``x`` twice (as ``second``): which is meant is a guess."""
+
+    def case(root: Path) -> Expect:
+        make_base(root)
+        t = straight("d", 30, yaw=0.0, start=T0 + 4 * US)
+        put(root, D, pa.Table.from_arrays([*t.columns, t.column("x")], names=[*t.column_names, second]))
+        return Expect(quarantine=[("duplicate_columns", D, t.num_rows)], n_states={"d": 0})
+
+    return case
+
+
 def case_file_name_not_utf8(root: Path) -> Expect:
     """A folder and a file named in another encoding (bytes 0xff, 0xfe): set aside with its rows
     and a printable name, instead of failing every run."""
@@ -275,6 +287,8 @@ CASES: dict[str, Callable[[Path], Expect]] = {
     **{f"extra_column_twice_{n}": _extra_twice(n) for n in ("note", "file_row_number", "state_id")},
     "a_build_group_of_one_corrupt_file": case_a_build_group_of_one_corrupt_file,
     "file_name_not_utf8": case_file_name_not_utf8,
+    "contract_column_twice": _contract_twice("x"),
+    "contract_column_twice_other_case": _contract_twice("X"),
 }
 
 @pytest.mark.parametrize("name", list(CASES), ids=list(CASES))
