@@ -620,19 +620,17 @@ def _bad_commit_file(lake: Lake, name: str) -> str | None:
     for loc in sorted(found, key=lambda k: int(name_of(k)[:-5]), reverse=True):
         try:
             lines = [ln for ln in lake.read_text(loc).splitlines() if ln.strip()]
-            if not lines:
-                raise ValueError("empty")
-            for ln in lines:
-                if not isinstance(json.loads(ln), dict):
-                    raise ValueError("not an object")
+            actions = [json.loads(ln) for ln in lines]
         except (ValueError, UnicodeDecodeError):
             return lake.relative(loc)
         except OSError:
             return None
+        if not actions or not all(isinstance(a, dict) for a in actions):
+            return lake.relative(loc)
     return None
 
 
-_RUST_BACKTRACE = re.compile(r"^(?:\s*\d+: |\s*stack backtrace:|note: run with .RUST_BACKTRACE)", re.M | re.I)
+_RUST_BACKTRACE = re.compile(r"^(?:\s*\d+: |\s*stack backtrace:|note: run with .RUST_BACKTRACE)", re.MULTILINE | re.IGNORECASE)
 
 
 def _store_error(exc: BaseException, what: str, lake: Lake) -> LakeError:

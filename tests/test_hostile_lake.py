@@ -129,7 +129,7 @@ def test_full_disk_gives_one_line_and_no_backtrace(lake: Path) -> None:
             "from curation.cli import main; sys.exit(main(sys.argv[1:]))")
     env = {**os.environ, "RUST_BACKTRACE": "1", "PYTHONPATH": str(Path(__file__).parents[1])}
     p = subprocess.run([sys.executable, "-c", code, "states", "--lake", str(lake), "-q"],
-                       capture_output=True, text=True, env=env, timeout=300)
+                       check=False, capture_output=True, text=True, env=env, timeout=300)
     assert p.returncode == 1, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert lines[-1].startswith("error: "), p.stderr
@@ -168,7 +168,7 @@ def test_sql_is_read_only_by_default(two_runs: Path, tmp_path: Path, query: str)
 
 
 def test_sql_reads_tables_views_and_the_lakes_files(two_runs: Path) -> None:
-    con, names = connect_lake(two_runs)
+    con, _ = connect_lake(two_runs)
     for q in ("SELECT count(*) FROM trajectory_states", "SELECT * FROM cluster_summary",
               f"SELECT count(*) FROM read_parquet('{two_runs}/drive_logs/*/*/*.parquet')",
               "CREATE TEMP VIEW fast AS SELECT * FROM trajectory_states WHERE v > 5",

@@ -168,7 +168,7 @@ def test_a_config_value_of_the_wrong_type_stops_before_any_stage(tmp_path: Path,
 def test_a_night_whose_every_row_is_quarantined_ends_cleanly(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     """Every timestamp in nanoseconds (out of range as µs): all rows quarantined, no state; the night
     ends cleanly with a summary saying so instead of an IndexError."""
-    from tests.states.test_bad_input import A, T0, put, straight, with_col
+    from tests.states.test_bad_input import T0, A, put, straight, with_col
 
     lake = tmp_path / "lake"
     t = straight("a", 30, yaw=0.0, start=T0)
@@ -208,6 +208,6 @@ def test_selection_and_the_night_import_no_torch(tmp_path: Path) -> None:
             "import curation.select, curation.select.stage, curation.nightly, curation.splits, curation.report\n"
             "from curation.cli import main\n"
             "assert 'torch' not in [m for m in sys.modules if sys.modules[m] is not None]\n")
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+    p = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True, text=True, timeout=120,
                        env={"PYTHONPATH": str(Path(__file__).parents[2]), "PATH": "/usr/bin:/bin"})
     assert p.returncode == 0, p.stderr

@@ -26,13 +26,13 @@ import pyarrow.parquet as pq
 import pytest
 
 hypothesis = pytest.importorskip("hypothesis")
-from hypothesis import given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from curation.lake import Lake  # noqa: E402
-from curation.states import run_states  # noqa: E402
-from tests.states.test_bad_input import T0, put, straight  # noqa: E402
-from tests.states.test_hostile import CHECKED, _assert_plausible, _parquet_rows  # noqa: E402
+from curation.lake import Lake
+from curation.states import run_states
+from tests.states.test_bad_input import T0, put, straight
+from tests.states.test_hostile import CHECKED, _assert_plausible, _parquet_rows
 
 GOOD = "drive_logs/date=2024-01-01/vehicle_id=v1/good.parquet"
 REASONS = {

@@ -28,7 +28,18 @@ from curation.lake import Lake
 from curation.states import run_states
 from curation.states.columns import extra_key
 from curation.states.config import StatesConfig
-from tests.states.test_bad_input import A, B, C, D, T0, US, make_base, put, straight, with_col
+from tests.states.test_bad_input import (
+    T0,
+    US,
+    A,
+    B,
+    C,
+    D,
+    make_base,
+    put,
+    straight,
+    with_col,
+)
 
 F32_MAX = float(np.finfo(np.float32).max)
 BOUNDS = StatesConfig()
@@ -75,7 +86,7 @@ def _parquet_rows(root: Path) -> int:
             try:
                 with open(p, "rb") as fh:  # Python opens any OS name, pyarrow only UTF-8 ones
                     total += pq.ParquetFile(fh).metadata.num_rows
-            except Exception:  # noqa: BLE001 - unreadable files hold no countable rows
+            except Exception:  # noqa: BLE001, S110 - unreadable files hold no countable rows
                 pass
     return total
 
@@ -304,7 +315,7 @@ def test_hostile_case(name: str, tmp_path: Path, clean: dict[str, dict]) -> None
     assert got_q == Counter(expect.quarantine), got_q
     for k, v in expect.counts.items():
         assert counts.get(k) == v, (k, counts.get(k))
-    run = [r for r in Lake(root).read("runs").to_pylist() if r["run_id"] == s.run_id][0]
+    run = next(r for r in Lake(root).read("runs").to_pylist() if r["run_id"] == s.run_id)
     assert run["status"] == "success"
     for k in expect.counts:
         assert json.loads(run["counts"])[k] == counts[k]
