@@ -11,6 +11,7 @@ import argparse
 import datetime as dt
 import json
 import logging
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -170,6 +171,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="parallel pipelines (default: all cores, or the Ray cluster's CPUs)")
     s.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="run the pipelines in threads (local) or as Ray tasks (ray; RAY_ADDRESS selects the cluster)")
+    s.add_argument("--prune", action="store_true",
+                   help="remove curated states whose drive-log input is gone (default: keep and count them)")
     s.set_defaults(handler=cmd_states)
 
     s = sub.add_parser("cluster", parents=[common], help="cluster the trajectory-states (UPGMA cut at tau)")
@@ -225,6 +228,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("query", nargs="?", help="one SQL query; without it, an interactive session")
     s.add_argument("--format", choices=["table", "csv", "json"], default="table")
     s.add_argument("--max-rows", type=int, default=40, help="rows shown in table format")
+    s.add_argument("--allow-write", action="store_true",
+                   help="let the session read and write files anywhere (COPY … TO for exports, ATTACH); "
+                        "without it the session is read-only and reads files under the lake only")
     s.set_defaults(handler=cmd_sql)
 
     s = sub.add_parser("nightly", parents=[common], help="the nightly job: states → cluster → tags → select")
@@ -429,7 +435,7 @@ def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
         from curation.backends import check_backend
 
         s = run_states(args.lake, args.dates, cfg, threads=args.threads, progress=progress,
-                       backend=check_backend(args.backend))
+                       backend=check_backend(args.backend), prune=args.prune)
     d = s.to_dict()
     if s.nothing_new:
         _say(args, f"nothing new: {len(s.skipped_dates)} partition(s) already consumed")
@@ -437,14 +443,12 @@ def cmd_states(args: argparse.Namespace) -> dict[str, Any]:
         c = s.counts
         _say(args, f"built {c.get('states', 0):,} trajectory-states from {c.get('rows_read', 0):,} rows "
                    f"({c.get('logs', 0)} logs, {len(s.dates)} date(s)) in {s.timings['total_s']:.1f} s")
-        q = c.get("rows_quarantined", {})
-        f = c.get("files_skipped", {})
-        if q or f:
-            _say(args, "quarantined: " + ", ".join(f"{k}={v}" for k, v in {**q, **{f'file:{k}': v for k, v in f.items()}}.items())
-                 + "  (see the quarantine table)")
+        _say_bad_input(args, c.get("rows_quarantined", {}), c.get("files_skipped", {}))
         if c.get("gaps"):
             _say(args, f"{c['gaps']} gap(s) longer than {cfg.max_gap_s} s ({c['gap_seconds']:.0f} s of log) not bridged")
         _say(args, f"table: {args.lake.table_path('trajectory_states')} (version {s.table_version})")
+    for w in s.warnings:
+        _say(args, f"warning: {w}")
     return d
 
 
@@ -540,7 +544,10 @@ def cmd_labels_add(args: argparse.Namespace) -> dict[str, Any]:
     from curation.labels import add_labels
 
     s = add_labels(args.lake, args.manifest, state_ids=args.states)
-    _say(args, f"labeled {s.added:,} states from {s.path} ({s.already_labeled:,} already labeled)")
+    msg = f"labeled {s.added:,} states from {s.path} ({s.already_labeled:,} already labeled"
+    if s.unknown:
+        msg += f"; {s.unknown:,} not in the lake, not recorded, e.g. {', '.join(s.unknown_examples[:3])}"
+    _say(args, msg + ")")
     return _retag(args, s.to_dict())
 
 
@@ -568,11 +575,26 @@ def cmd_nightly(args: argparse.Namespace) -> dict[str, Any]:
     else:
         if "states" in st:
             _say(args, f"states: {st['states']['states']:,} built from {len(st['states']['dates'])} partition(s)")
-        if "cluster" in st:
+            _say_bad_input(args, st["states"]["quarantined"], st["states"]["files_skipped"],
+                           st["states"].get("warnings", ()))
+        if st.get("cluster", {}).get("mode") == "no_states":
+            _say(args, "cluster, select: skipped, the lake has no trajectory-states yet (see the quarantine table)")
+        elif "cluster" in st:
             _say(args, f"cluster ({st['cluster']['mode']}): {st['cluster']['clusters']:,} clusters")
         if "select" in st:
             _say(args, f"select: {st['select']['selected']:,} states -> {st['select']['manifest']}")
     return s.to_dict() | {"_exit_code": s.exit_code}
+
+
+def _say_bad_input(args: argparse.Namespace, quarantined: dict[str, int], files_skipped: dict[str, int],
+                   warnings: Sequence[str] = ()) -> None:
+    """The quarantine counts of a states run on one line (nothing when clean), then its warnings
+    (curated states kept or pruned because their input is gone, orphaned labels)."""
+    if quarantined or files_skipped:
+        both = {**quarantined, **{f"file:{k}": v for k, v in files_skipped.items()}}
+        _say(args, "quarantined: " + ", ".join(f"{k}={v}" for k, v in both.items()) + "  (see the quarantine table)")
+    for w in warnings:
+        _say(args, f"warning: {w}")
 
 
 def cmd_retrain(args: argparse.Namespace) -> dict[str, Any]:
@@ -618,7 +640,7 @@ def cmd_report(args: argparse.Namespace) -> dict[str, Any]:
 def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:
     from curation.shell import connect_lake, interactive, run_query
 
-    con, names = connect_lake(args.lake)
+    con, names = connect_lake(args.lake, allow_write=args.allow_write)
     if args.query is None:
         interactive(con, names, args.lake)
         return {"tables": names}
@@ -708,6 +730,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     chatty = args.verbose or args.log_json or args.command == "nightly"
     level = logging.DEBUG if args.debug else logging.INFO if chatty else logging.WARNING
     configure(level, json_lines=args.log_json)
+    if not args.debug:
+        # deltalake's Rust core prints a backtrace with its panics and appends one to its errors when
+        # RUST_BACKTRACE is set: users get the one-line error, --debug keeps the environment's choice
+        os.environ["RUST_BACKTRACE"] = "0"
     handler: Handler = args.handler
     try:
         _open_lake(args)
@@ -721,8 +747,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         _error("interrupted")
         return EXIT_FAILURE
-    except Exception as exc:  # the single error boundary: one line, non-zero exit
-        if args.debug:
+    except BaseException as exc:  # the single error boundary: one line, non-zero exit
+        # (BaseException: a panic of a Rust extension arrives as pyo3's PanicException)
+        if args.debug or not isinstance(exc, Exception) and type(exc).__name__ != "PanicException":
             raise
         _error(f"{type(exc).__name__}: {exc} (rerun with --debug for the traceback)")
         _json_line(args, {"command": args.command, "status": "error", "error": f"{type(exc).__name__}: {exc}"})

@@ -6,15 +6,18 @@ lake's paths and options and turns object-store errors into one-line :class:`Lak
 
 from __future__ import annotations
 
+import json
 import re
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
 from deltalake import DeltaTable, write_deltalake
-from deltalake.exceptions import TableNotFoundError
+from deltalake.exceptions import DeltaError, TableNotFoundError
 
 from curation.errors import LakeError
+from curation.lake.locations import Location, join, name_of
 
 
 def open_table(uri: str, storage_options: dict[str, str] | None) -> DeltaTable | None:
@@ -94,9 +97,44 @@ def in_partition_order(dataset: Any) -> Any:
     return pads.FileSystemDataset([frags[i] for i in order], dataset.schema, dataset.format, dataset.filesystem)
 
 
+_RUST_BACKTRACE = re.compile(r"^(?:\s*\d+: |\s*stack backtrace:|note: run with .RUST_BACKTRACE)", re.MULTILINE | re.IGNORECASE)
+
+
+def is_store_failure(exc: BaseException) -> bool:
+    """An error of deltalake or of the storage under it: an OSError (disk full, permissions), a
+    DeltaError (a log that does not parse), or a panic of its Rust core (pyo3's PanicException, a
+    BaseException that carries no more than the panic message)."""
+    return isinstance(exc, (OSError, DeltaError)) or type(exc).__name__ == "PanicException"
+
+
+def bad_commit_file(lake: Any, name: str) -> str | None:
+    """The newest commit file of table ``name``'s ``_delta_log`` that is not JSON lines (truncated
+    by a full disk, overwritten by hand), lake-relative; None when every one parses."""
+    log_dir = join(lake.table_path(name), "_delta_log")
+    try:
+        listed: list[Location] = (sorted(Path(str(log_dir)).glob("*.json")) if lake.local else list(lake.find(log_dir)))
+    except Exception:  # noqa: BLE001 - naming the file is a courtesy; the error is raised anyway
+        return None
+    found = [k for k in listed if str(k).endswith(".json") and name_of(k)[:-5].isdigit()]
+    for loc in sorted(found, key=lambda k: int(name_of(k)[:-5]), reverse=True):
+        try:
+            lines = [ln for ln in lake.read_text(loc).splitlines() if ln.strip()]
+            actions = [json.loads(ln) for ln in lines]
+        except (ValueError, UnicodeDecodeError):
+            return str(lake.relative(loc))
+        except OSError:
+            return None
+        if not actions or not all(isinstance(a, dict) for a in actions):
+            return str(lake.relative(loc))
+    return None
+
+
 def store_error(exc: BaseException, what: str, lake_url: str) -> LakeError:
-    """An object-store error of deltalake as one line (its causes joined, terminal colours dropped)."""
+    """An object-store error of deltalake as one line (its causes joined, terminal colours and any
+    Rust backtrace dropped)."""
     text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc))
+    # with RUST_BACKTRACE set, deltalake appends the Rust backtrace to its messages: not for users
+    text = _RUST_BACKTRACE.split(text, maxsplit=1)[0]
     parts = [ln.strip().lstrip("↳").strip() for ln in text.splitlines()]
     detail = ": ".join(p for p in parts if p)
     return LakeError(f"{what}: {detail}"[:1000], lake=lake_url)

@@ -11,11 +11,12 @@ from typing import Any
 
 import pyarrow as pa
 from deltalake import DeltaTable
-from deltalake.exceptions import CommitFailedError, DeltaError
+from deltalake.exceptions import CommitFailedError
 
 from curation import tables
 from curation.errors import LakeError
-from curation.lake.delta import conform, open_table, read_table, store_error, write_table
+from curation.lake.delta import (bad_commit_file, conform, is_store_failure, open_table, read_table, store_error,
+                                  write_table)
 from curation.lake.filesystems import (
     Files,
     filesystem,
@@ -153,20 +154,35 @@ class Lake(Files):
 
     # ---- tables ------------------------------------------------------------------------------
     @contextlib.contextmanager
-    def _store_errors(self, what: str) -> Iterator[None]:
-        """deltalake's errors of a remote lake as one-line LakeErrors (a local lake's, and commit
-        conflicts, as they are)."""
+    def _store_errors(self, name: str, doing: str) -> Iterator[None]:
+        """deltalake's failures on table ``name`` (storage errors, a log that does not parse, a
+        panic of its Rust core) as one-line LakeErrors naming the table; commit conflicts as they are."""
         try:
             yield
-        except (OSError, DeltaError) as exc:
-            if self.local or isinstance(exc, CommitFailedError):
+        except BaseException as exc:
+            if isinstance(exc, CommitFailedError) or not is_store_failure(exc):
                 raise
-            raise store_error(exc, what, self.url) from exc
+            raise self.table_error(exc, name, doing) from exc
+
+    def table_error(self, exc: BaseException, name: str, doing: str) -> LakeError:
+        """A failure of deltalake on table ``name`` as one line naming the table (and the commit
+        file that does not parse, if that is the cause); other tables are not affected."""
+        where = f"{doing} table {name} at {self.table_path(name)}"
+        if type(exc).__name__ == "PanicException":
+            where += (" (deltalake crashed; a failed commit leaves the table as it was: fix the cause, e.g. a full "
+                      "disk, and rerun)")
+        bad = bad_commit_file(self, name)
+        if bad is not None:
+            where += (f": its commit file {bad} is not valid JSON (truncated or overwritten); "
+                      "see 'A damaged table' in jobs/README.md for the recovery")
+        err = store_error(exc, where, self.url)
+        err.table = name
+        return err
 
     def delta(self, name: str) -> DeltaTable | None:
         """The Delta table, or None when it has never been written."""
         path = self.table_path(name)
-        with self._store_errors(f"cannot read table {name} at {path}"):
+        with self._store_errors(name, "cannot read"):
             return open_table(str(path), self.storage_options)
 
     def has_table(self, name: str) -> bool:
@@ -181,7 +197,9 @@ class Lake(Files):
 
         A table that was never written reads as an empty table with the contract schema.
         """
-        return read_table(self.delta(name), tables.SCHEMAS[name], columns, filters)
+        t = self.delta(name)
+        with self._store_errors(name, "cannot read"):
+            return read_table(t, tables.SCHEMAS[name], columns, filters)
 
     def write(
         self,
@@ -200,7 +218,7 @@ class Lake(Files):
         data = conform(data, tables.SCHEMAS[name])
         path = self.table_path(name)
         self.makedirs(parent_of(path))
-        with self._store_errors(f"cannot write table {name} at {path}"):
+        with self._store_errors(name, "cannot write"):
             write_table(str(path), data, name=name, mode=mode, predicate=predicate,
                         partition_by=tables.PARTITION_BY.get(name), description=description,
                         storage_options=self.storage_options)

@@ -70,6 +70,16 @@ def _last_selection(lake: Lake) -> str | None:
     return max(x for x in (last, ok) if x is not None) if (last or ok) else None
 
 
+# what a night says about curated states whose input is gone (see curation.states.run_states)
+_KEPT_COUNTS = ("states_kept_without_input", "dates_without_input", "states_pruned", "labels_orphaned",
+                "logs_under_several_vehicles")
+
+
+def _state_count(lake: Lake) -> int:
+    t = lake.delta("trajectory_states")
+    return 0 if t is None else int(t.to_pyarrow_dataset().count_rows())
+
+
 def _newest_states_run(lake: Lake) -> str | None:
     if not lake.has_table("trajectory_states"):
         return None
@@ -116,9 +126,18 @@ def run_nightly(
             summary.steps["states"] = {"dates": [d.isoformat() for d in st.dates], "states": st.counts.get("states", 0),
                                        "quarantined": st.counts.get("rows_quarantined", {}),
                                        "files_skipped": st.counts.get("files_skipped", {})}
+            summary.steps["states"] |= {k: st.counts[k] for k in _KEPT_COUNTS if st.counts.get(k)}
+            if st.warnings:
+                summary.steps["states"]["warnings"] = st.warnings
             did = bool(st.dates)
 
-            if lake.has_table("trajectory_states"):
+            if lake.has_table("trajectory_states") and _state_count(lake) == 0:
+                # every row so far was quarantined (or no log was long enough): nothing to cluster
+                # or select; the night still ends with its counts
+                log.warning("no trajectory-states in the lake yet: clustering and selection skipped "
+                            "(quarantined: %s)", st.counts.get("rows_quarantined", {}))
+                summary.steps["cluster"] = {"mode": "no_states", "clusters": 0, "new_states": 0, "exact_states": 0}
+            elif lake.has_table("trajectory_states"):
                 t0 = time.perf_counter()
                 c = cfg.cluster
                 cl = run_cluster(lake, tau=c.tau, weights=DistanceWeights(c.k_a, c.k_v, c.k_h),

@@ -120,3 +120,4 @@ def load_config(path: str | Path | None) -> NightlyConfig:
             raise ConfigError(f"{p}: [{section}] must be a table")
         parts[section] = from_mapping(SECTIONS[section], values, str(p))
     return NightlyConfig(**parts)
+

@@ -28,6 +28,16 @@ class StatesConfig:
     ts_min_us: int = setting(946_684_800_000_000, "earliest plausible timestamp (2000-01-01; catches s, ms or ns "
                                                   "mistaken for µs)")
     ts_max_us: int = setting(4_102_444_800_000_000, "latest plausible timestamp (2100-01-01)")
+    xy_max_m: float = setting(1e8, "plausible pose: a row whose |x| or |y| is beyond this is quarantined "
+                                   "(pose_out_of_range)", gt=0)
+    yaw_max_rad: float = setting(1e3, "plausible pose: a row whose |yaw| is beyond this is quarantined", gt=0)
+    speed_max_mps: float = setting(100.0, "plausible speed: a larger optional speed (a float32-max sentinel, a unit "
+                                          "mistake) is nulled and counted; a built state beyond it is quarantined "
+                                          "(implausible_state)", gt=0)
+    accel_max_mps2: float = setting(50.0, "plausible |acceleration|: beyond it the optional value is nulled, a built "
+                                          "state quarantined", gt=0)
+    yaw_rate_max_rps: float = setting(10.0, "plausible |yaw rate|: beyond it the optional value is nulled, a built "
+                                            "state quarantined", gt=0)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -47,6 +57,11 @@ class StatesConfig:
             "max_speed_mps": float(self.max_speed_mps),
             "ts_min_us": int(self.ts_min_us),
             "ts_max_us": int(self.ts_max_us),
+            "xy_max_m": float(self.xy_max_m),
+            "yaw_max_rad": float(self.yaw_max_rad),
+            "speed_max_mps": float(self.speed_max_mps),
+            "accel_max_mps2": float(self.accel_max_mps2),
+            "yaw_rate_max_rps": float(self.yaw_rate_max_rps),
         }
 
     def to_dict(self) -> dict[str, Any]:

@@ -43,6 +43,14 @@ class DriveFile:
     log_max: str | None = None
     # the object store's version of the content (ETag, generation); None on a local disk
     version: str | None = None
+    # where the reader scans the rows when that is not ``path``: a local copy whose columns carry
+    # the scan names of ``curation.states.columns`` (a file with a column named like one the reader
+    # adds, an empty or duplicate name); quarantine records still name ``rel``
+    scan_path: str | None = None
+
+    @property
+    def read_path(self) -> str:
+        return self.scan_path or self.path
 
 
 @dataclass(frozen=True)
@@ -85,11 +93,30 @@ def discover(lake: Lake | str | os.PathLike[str], dates: Iterable[dt.date] | Non
     root = lake_root / "drive_logs"  # type: ignore[operator]
     wanted = set(dates) if dates is not None else None
     out = Discovery()
-    for dirpath, dirnames, filenames in os.walk(root):
+    # symlinked folders are followed (a date folder linked in from elsewhere is input like any
+    # other); a folder reached twice (a link loop, or two links to one folder) is read once and
+    # the second path is quarantined, so no input is skipped without a record
+    seen: dict[str, str] = {}
+    for dirpath, dirnames, filenames in os.walk(root, followlinks=True):
+        real = os.path.realpath(dirpath)
+        here = Path(dirpath).relative_to(lake_root).as_posix()
+        if real in seen:
+            dirnames[:] = []
+            out.problems.append(FileProblem(_printable(here) + "/", None, "linked_twice",
+                                            f"the same folder as {_printable(seen[real])}/ (a symlink): read there"))
+            continue
+        seen[real] = here
         dirnames[:] = sorted(d for d in dirnames if not d.startswith((".", "_")))
         for name in sorted(filenames):
             full = Path(dirpath) / name
             rel = full.relative_to(lake_root).as_posix()
+            if _printable(rel) != rel:  # a name in another encoding: no reader can be handed it
+                if not name.startswith((".", "_")):
+                    out.problems.append(FileProblem(
+                        _printable(rel), None, "undecodable_path",
+                        "the path is not valid UTF-8 (written in another encoding): rename it to read it",
+                        _row_count_of_open(full)))
+                continue
 
             def stat(full: Path = full) -> tuple[int, int, str | None]:
                 st = full.stat()
@@ -124,6 +151,12 @@ def _add(out: Discovery, path: str, rel: str, wanted: set[dt.date] | None,
         (key, value) for key, _, value in (part.partition("=") for part in rel.split("/")[1:-1] if "=" in part)
     )
     key_map = dict(keys)
+    twice = sorted({k for k, _ in keys if sum(1 for kk, _ in keys if kk == k) > 1})
+    if twice:  # date=…/date=…: which one is meant is a guess
+        out.problems.append(FileProblem(rel, None, "ambiguous_partition",
+                                        f"partition key(s) {twice} appear more than once in the path",
+                                        _row_count(path)))
+        return
     if "date" not in key_map:
         out.problems.append(FileProblem(rel, None, "no_date_partition", "file is not under date=YYYY-MM-DD/",
                                         _row_count(path)))
@@ -137,7 +170,11 @@ def _add(out: Discovery, path: str, rel: str, wanted: set[dt.date] | None,
         return
     if wanted is not None and day not in wanted:
         return
-    size, mtime_ns, version = stat()
+    try:
+        size, mtime_ns, version = stat()
+    except OSError as exc:  # a dangling symlink, a file removed while listing
+        out.problems.append(FileProblem(rel, day, "unreadable_file", f"{type(exc).__name__}: {exc}"[:500]))
+        return
     out.files.setdefault(day, []).append(
         DriveFile(path, rel, day, keys, size, mtime_ns, version=version)
     )
@@ -178,6 +215,20 @@ def _read_metadata(path: str) -> pq.FileMetaData:
     return pq.read_metadata(path)
 
 
+def _printable(text: str) -> str:
+    """``text`` with the undecodable bytes of an OS name (surrogate escapes) as ``\\xNN``."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
+def _row_count_of_open(path: Path) -> int:
+    """Rows of a local Parquet file opened by Python (which takes any OS name); 0 if unreadable."""
+    try:
+        with open(path, "rb") as fh:
+            return int(pq.ParquetFile(fh).metadata.num_rows)
+    except Exception:  # noqa: BLE001 - any unreadable file counts as 0 rows
+        return 0
+
+
 def _row_count(path: str) -> int:
     """Rows of a Parquet file from its footer; 0 when it is not readable Parquet."""
     try:
@@ -202,6 +253,13 @@ def inspect_file(f: DriveFile) -> DriveFile | FileProblem:
     if meta.num_rows == 0:
         return FileProblem(f.rel, f.date, "empty_file", "no rows")
     names = set(schema.names)
+    from curation.states.columns import contract_duplicates
+
+    dups = contract_duplicates(schema.names)
+    if dups:
+        return FileProblem(f.rel, f.date, "duplicate_columns",
+                           f"contract column(s) {dups} appear more than once (names compare without case)",
+                           rows=meta.num_rows)
     missing = [c for c in REQUIRED if c not in names]
     if missing:
         return FileProblem(f.rel, f.date, "missing_columns", f"missing {missing}", rows=meta.num_rows)
