@@ -46,6 +46,38 @@ def ensure_day(src: Path, day: dt.date, vehicles: int) -> Path:
     return part
 
 
+def render(rows: list[dict], nights: int, config: Path) -> list[str]:
+    """The markdown result of the nights in ``rows`` (load averages from the rows)."""
+    load = [r["load"] for r in rows]
+    n3 = rows[2]["wall_s"] if len(rows) >= 3 else float("nan")
+    last = rows[-1]
+    lines = [
+        f"# Streaming: {nights} nights of a growing lake",
+        "",
+        f"Command: `python benchmarks/bench_streaming.py --nights {nights}` (config {config}); machine: {machine()}; "
+        f"commit {commit()}; {dt.date.today().isoformat()}; load average at the nights' starts "
+        f"{min(load):.1f}–{max(load):.1f} (median {sorted(load)[len(load) // 2]:.1f}).",
+        "",
+        "Each night: one new simulated fleet-day (`curation synth --vehicles 50 --days 1`), `curation nightly` in its own "
+        "process, then that night's selection recorded as annotated (`curation labels add`). Wall and peak RSS are the "
+        "nightly process's own.",
+        "",
+        f"Summary: peak RSS max {max(r['rss_gib'] for r in rows):.2f} GiB; slowest night {max(r['wall_s'] for r in rows):.0f} s; "
+        f"night {last['night']} / night 3 = {last['wall_s'] / n3:.2f}×; {last['states']:,} states in the lake at the end.",
+        "",
+        "| night | states in the lake | new | nightly wall s | peak RSS GiB | states s | cluster s (absorb / linkage) | select s "
+        "| mode | micro-clusters | linkage points | τ-pairs | clusters | resolution | labels add s | load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['night']} | {r['states']:,} | {r['new_states']:,} | {r['wall_s']:.0f} | {r['rss_gib']:.2f} | {r['states_s']:.0f} "
+            f"| {r['cluster_s']:.0f} ({r['absorb_s']:.0f} / {r['linkage_s']:.0f}) | {r['select_s']:.0f} | {r['mode']} "
+            f"| {r['micro_clusters']:,} | {r['linkage_points'] or 0:,} | {r['pairs'] or 0:,} | {r['clusters']:,} | {r['resolution']} "
+            f"| {r['labels_s']:.0f} | {r['load']} |")
+    return lines
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--src", type=Path, default=Path(".bench/fleet"))
@@ -56,7 +88,13 @@ def main() -> None:
     ap.add_argument("--config", type=Path, default=Path("jobs/nightly.toml"))
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--json-out", type=Path, default=None, help="also write the per-night rows as JSON")
+    ap.add_argument("--from-json", type=Path, default=None,
+                    help="only render the table of the rows in this file (a run's --json-out, finished or not)")
     a = ap.parse_args()
+    if a.from_json:
+        rows = json.loads(a.from_json.read_text())
+        emit(render(rows, len(rows), a.config), a.out)
+        return
     from curation.lake import Lake
 
     if a.lake.exists():
@@ -103,33 +141,7 @@ def main() -> None:
         if a.json_out:
             a.json_out.write_text(json.dumps(rows, indent=1))
 
-    n3 = rows[2]["wall_s"] if len(rows) >= 3 else float("nan")
-    last = rows[-1]
-    lines = [
-        f"# Streaming: {a.nights} nights of a growing lake",
-        "",
-        f"Command: `python benchmarks/bench_streaming.py --nights {a.nights}` (config {a.config}); machine: {machine()}; "
-        f"commit {commit()}; {dt.date.today().isoformat()}; load average at the nights' starts "
-        f"{min(load):.1f}–{max(load):.1f} (median {sorted(load)[len(load) // 2]:.1f}).",
-        "",
-        "Each night: one new simulated fleet-day (`curation synth --vehicles 50 --days 1`), `curation nightly` in its own "
-        "process, then that night's selection recorded as annotated (`curation labels add`). Wall and peak RSS are the "
-        "nightly process's own.",
-        "",
-        f"Summary: peak RSS max {max(r['rss_gib'] for r in rows):.2f} GiB; slowest night {max(r['wall_s'] for r in rows):.0f} s; "
-        f"night {last['night']} / night 3 = {last['wall_s'] / n3:.2f}×; {last['states']:,} states in the lake at the end.",
-        "",
-        "| night | states in the lake | new | nightly wall s | peak RSS GiB | states s | cluster s (absorb / linkage) | select s "
-        "| mode | micro-clusters | linkage points | τ-pairs | clusters | resolution | labels add s | load |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for r in rows:
-        lines.append(
-            f"| {r['night']} | {r['states']:,} | {r['new_states']:,} | {r['wall_s']:.0f} | {r['rss_gib']:.2f} | {r['states_s']:.0f} "
-            f"| {r['cluster_s']:.0f} ({r['absorb_s']:.0f} / {r['linkage_s']:.0f}) | {r['select_s']:.0f} | {r['mode']} "
-            f"| {r['micro_clusters']:,} | {r['linkage_points'] or 0:,} | {r['pairs'] or 0:,} | {r['clusters']:,} | {r['resolution']} "
-            f"| {r['labels_s']:.0f} | {r['load']} |")
-    emit(lines, a.out)
+    emit(render(rows, a.nights, a.config), a.out)
 
 
 if __name__ == "__main__":

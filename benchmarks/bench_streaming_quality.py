@@ -14,6 +14,8 @@ For each simulated lake (the first n states of a generated fleet-day, bench_clus
   summary while it fits, else micro-clusters of radius 0.1 τ), the lake in one night;
 - **streaming 0.1 τ**: the summary forced to its approximate resolution (what every lake past the
   exact budget runs at, at any size: the summary never coarsens further), all at once;
+- **grouped**: the 0.1 τ summary grouped at ``--group`` τ for the linkage, as the nightly job's
+  runs do once the summary's pairs exceed ``max_pairs`` (the runs record their grouping radius);
 - **nights**: the same states arriving in ``--nights`` nights (consecutive slices), absorbed night by
   night, against exact and against the all-at-once run.
 
@@ -50,7 +52,7 @@ def exact(z: np.ndarray, tau: float, matrix_max: int) -> tuple[np.ndarray, str, 
     return r.labels, str(r.report.get("mode", "exact")), time.perf_counter() - t0
 
 
-def stream(z: np.ndarray, cfg: StreamConfig, nights: int = 1) -> tuple[np.ndarray, dict]:
+def stream(z: np.ndarray, cfg: StreamConfig, nights: int = 1, group: float | None = None) -> tuple[np.ndarray, dict]:
     """Labels of the streaming path on z arriving in ``nights`` consecutive slices."""
     t0 = time.perf_counter()
     s = Summary.empty(0.0)
@@ -61,7 +63,7 @@ def stream(z: np.ndarray, cfg: StreamConfig, nights: int = 1) -> tuple[np.ndarra
         if remap is not None:
             micro = [remap[m] for m in micro]
         micro.append(mic)
-    lab, rep = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs)
+    lab, rep = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, group_radius=group)
     out = lab[np.concatenate(micro)]
     return out, {"micro_clusters": s.m, "radius": s.radius, "exact": rep.exact, "macro_radius": rep.macro_radius,
                  "pairs": rep.pairs, "seconds": time.perf_counter() - t0}
@@ -76,6 +78,7 @@ def main() -> None:
     ap.add_argument("--nights", type=int, default=5)
     ap.add_argument("--matrix-max", type=int, default=40_000)
     ap.add_argument("--tau", type=float, default=10.0)
+    ap.add_argument("--group", type=float, default=0.3, help="grouping radius of the 'grouped' variant, in tau")
     ap.add_argument("--json", type=Path, default=Path(".bench/streaming_quality.json"))
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
@@ -85,25 +88,32 @@ def main() -> None:
     forced = StreamConfig(tau=a.tau, exact_max_states=0, exact_max_pairs=0)
     for n in a.sizes:
         key = f"{n}-{a.seed}"
-        if key in done:
+        if key in done and "grouped" in done[key]:
             continue
         z = synth_states(n, a.seed)
-        ref, path, ref_s = exact(z, a.tau, a.matrix_max)
-        band = []
-        for k in range(a.noise_seeds):
-            rng = np.random.default_rng(1000 + k)
-            lab, _, _ = exact(z + rng.normal(0.0, a.noise_m, z.shape), a.tau, a.matrix_max)
-            band.append(stats(ref, lab))
-        j_lab, j_rep = stream(z, job)
-        f_lab, f_rep = stream(z, forced)
-        n_lab, n_rep = stream(z, forced, a.nights)
-        row = {"n": n, "seed": a.seed, "exact_path": path, "exact_s": ref_s, "band": band,
-               "job": stats(ref, j_lab) | j_rep, "forced": stats(ref, f_lab) | f_rep,
-               "nights": stats(ref, n_lab) | n_rep, "nights_vs_once": stats(f_lab, n_lab),
-               "load": os.getloadavg()[0]}
-        done[key] = row
+        ref_file = a.json.with_name(f"{a.json.stem}-ref-{key}.npy")
+        if key in done and ref_file.exists():
+            ref = np.load(ref_file)
+        else:
+            ref, path, ref_s = exact(z, a.tau, a.matrix_max)
+            np.save(ref_file, ref)
+        if key not in done:
+            band = []
+            for k in range(a.noise_seeds):
+                rng = np.random.default_rng(1000 + k)
+                lab, _, _ = exact(z + rng.normal(0.0, a.noise_m, z.shape), a.tau, a.matrix_max)
+                band.append(stats(ref, lab))
+            j_lab, j_rep = stream(z, job)
+            f_lab, f_rep = stream(z, forced)
+            n_lab, n_rep = stream(z, forced, a.nights)
+            done[key] = {"n": n, "seed": a.seed, "exact_path": path, "exact_s": ref_s, "band": band,
+                         "job": stats(ref, j_lab) | j_rep, "forced": stats(ref, f_lab) | f_rep,
+                         "nights": stats(ref, n_lab) | n_rep, "nights_vs_once": stats(f_lab, n_lab),
+                         "load": os.getloadavg()[0]}
+        g_lab, g_rep = stream(z, forced, group=a.group * a.tau)
+        done[key]["grouped"] = stats(ref, g_lab) | g_rep
         a.json.write_text(json.dumps(done, indent=1))
-        print(json.dumps(row), flush=True)
+        print(json.dumps(done[key]), flush=True)
 
     rows = [done[f"{n}-{a.seed}"] for n in a.sizes]
     lines = [
@@ -114,8 +124,9 @@ def main() -> None:
         f"{max(r['load'] for r in rows):.1f}. τ = {a.tau:g}; {a.nights} nights; 1 mm band over {a.noise_seeds} draws.",
         "",
         "| states | exact path (s) | exact vs exact+1 mm: ARI (min) / singletons (min) | job: ARI / singletons (resolution) "
-        "| 0.1 τ, at once: ARI / singletons (micro-clusters) | 0.1 τ, night by night: ARI / singletons | nights vs at once: ARI / singletons |",
-        "|---|---|---|---|---|---|---|",
+        f"| 0.1 τ, at once: ARI / singletons (micro-clusters) | 0.1 τ grouped at {a.group:g} τ: ARI / singletons "
+        "| 0.1 τ, night by night: ARI / singletons | nights vs at once: ARI / singletons |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         b_ari = min(x["ari"] for x in r["band"])
@@ -127,6 +138,7 @@ def main() -> None:
             f"({b_ari:.4f}) / {statistics.median(x['singleton_agree'] for x in r['band']):.4f} ({b_sg:.4f}) "
             f"| {j['ari']:.4f} / {j['singleton_agree']:.4f} ({res}) "
             f"| {r['forced']['ari']:.4f} / {r['forced']['singleton_agree']:.4f} ({r['forced']['micro_clusters']:,}) "
+            f"| {r['grouped']['ari']:.4f} / {r['grouped']['singleton_agree']:.4f} "
             f"| {r['nights']['ari']:.4f} / {r['nights']['singleton_agree']:.4f} "
             f"| {r['nights_vs_once']['ari']:.4f} / {r['nights_vs_once']['singleton_agree']:.4f} |")
     emit(lines, a.out)

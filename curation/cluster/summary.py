@@ -343,16 +343,20 @@ def _linkage_on_ray(C: np.ndarray, V: np.ndarray, W: np.ndarray, ii: np.ndarray,
 
 
 def _macro_points(C: np.ndarray, V: np.ndarray, W: np.ndarray, tau: float, max_pairs: float,
-                  rep: MacroReport) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
-    """Group the micro-clusters for this run when their pairs within tau exceed ``max_pairs``.
+                  rep: MacroReport, group_radius: float | None = None
+                  ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+    """Group the micro-clusters for this run when their pairs within tau exceed ``max_pairs`` (or
+    at ``group_radius`` when given: to measure the agreement at a run's grouping).
 
     Returns (group of each micro-cluster or None, centroids, spreads, weights) of the points to
     cluster. A group's spread is its members' mean spread plus the spread of their centroids."""
-    if max_pairs <= 0 or len(C) < 2 or estimate_edges(C, tau) <= max_pairs:
+    if group_radius:
+        leaf, R, Wg, _, Vb, eps = micro_clusters(C, W, group_radius)
+    elif max_pairs <= 0 or len(C) < 2 or estimate_edges(C, tau) <= max_pairs:
         return None, C, V, W
-    eps_max = 0.3 * tau
-    leaf, R, Wg, _, Vb, eps = micro_clusters(C, W, 0.02 * tau, 0.0, max_points=None, eps_max=eps_max,
-                                             max_edges=max_pairs, tau=tau)
+    else:
+        leaf, R, Wg, _, Vb, eps = micro_clusters(C, W, 0.02 * tau, 0.0, max_points=None, eps_max=0.3 * tau,
+                                                 max_edges=max_pairs, tau=tau)
     k = len(Wg)
     within = _group_sum(leaf, k, V * W[:, None]) / Wg[:, None]
     rep.macro_radius = float(eps)
@@ -360,9 +364,10 @@ def _macro_points(C: np.ndarray, V: np.ndarray, W: np.ndarray, tau: float, max_p
     return leaf, R, Vb + within, Wg
 
 
-def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 20e6,
-                    backend: str = "local") -> tuple[np.ndarray, MacroReport]:
-    """Flat average-linkage clusters of the summary's micro-clusters cut at tau.
+def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 30e6, backend: str = "local",
+                    group_radius: float | None = None) -> tuple[np.ndarray, MacroReport]:
+    """Flat average-linkage clusters of the summary's micro-clusters cut at tau (grouped for this
+    run when their pairs exceed ``max_pairs``, or at ``group_radius``).
 
     Returns ((M,) labels 0..k-1 in order of first micro-cluster, report)."""
     import time
@@ -372,7 +377,7 @@ def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 20e6,
         return np.zeros(0, np.int64), rep
     t0 = time.perf_counter()
     C0, V0, W0 = s.centroids(), s.spreads(), s.weight
-    group, C, V, W = _macro_points(C0, V0, W0, tau, max_pairs, rep)
+    group, C, V, W = _macro_points(C0, V0, W0, tau, max_pairs, rep, group_radius)
     m = len(C)
     rep.macro_points = m
     rep.seconds["group"] = time.perf_counter() - t0
