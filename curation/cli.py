@@ -222,7 +222,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--run", default=None, help="run id (default: the latest run)")
     s.add_argument("--out", type=_location, default=None, help="output file (default: <lake>/reports/<run>/report.html)")
+    s.add_argument("--map-states", type=_positive_int, default=None,
+                   help="states drawn on the map (a uniform sample; default 25,000)")
+    s.add_argument("--seed", type=int, default=0, help="seed of what the page samples")
     s.set_defaults(handler=cmd_report)
+
+    s = sub.add_parser("export", parents=[common],
+                       help="a selection as scenes (CSV/JSON) and MCAP cuts for annotation and extraction jobs")
+    s.add_argument("--lake", required=True, type=_location)
+    s.add_argument("--run", default=None, help="the selection run (default: the newest)")
+    s.add_argument("--out", type=_location, default=None, help="output folder (default: <lake>/exports/<run>)")
+    s.add_argument("--mcap", type=Path, default=None, metavar="DIR",
+                   help="folder of the raw recordings, <log_id>.mcap: cut one MCAP per scene into <out>/mcap/")
+    s.set_defaults(handler=cmd_export)
 
     s = sub.add_parser("demo", parents=[common], help="generate a demo lake and run the job on it")
     s.add_argument("--lake", type=_location, default=Path("demo-lake"))
@@ -514,11 +526,23 @@ def cmd_experiment(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_report(args: argparse.Namespace) -> dict[str, Any]:
-    from curation.report import build_report
+    from curation.report import ReportConfig, build_report
 
-    path = build_report(args.lake, run_id=args.run, out=args.out)
+    cfg = ReportConfig(seed=args.seed, **({"map_states": args.map_states} if args.map_states else {}))
+    path = build_report(args.lake, run_id=args.run, out=args.out, config=cfg)
     _say(args, f"report: {path}")
     return {"report": str(path)}
+
+
+def cmd_export(args: argparse.Namespace) -> dict[str, Any]:
+    from curation.export import export_selection
+
+    s = export_selection(args.lake, run_id=args.run, out=args.out, recordings=args.mcap)
+    _say(args, f"export {s.run_id}: {s.states:,} states in {s.scenes:,} scenes -> {s.out}")
+    if args.mcap is not None:
+        _say(args, f"  mcap: {s.mcap_scenes:,} scene file(s), {s.mcap_messages:,} messages"
+                   + (f"; no recording for {len(s.missing_recordings)} log(s)" if s.missing_recordings else ""))
+    return s.to_dict()
 
 
 def cmd_sql(args: argparse.Namespace) -> dict[str, Any]:

@@ -236,15 +236,22 @@ def manifest_table(states: pa.Table, indices: np.ndarray, reasons: np.ndarray, c
 
 
 def segments_table(manifest: pa.Table) -> pa.Table:
-    """Scene segments (``sql/select/segments.sql``): merged windows per log, ordered by log and start."""
-    con = duckdb.connect(":memory:")
-    try:
-        con.register("manifest", manifest.select(["log_id", "state_id", "window_start_us", "window_end_us"]))
-        out = con.sql(sqlfiles.load("select/segments")).to_arrow_table()
-    finally:
-        con.close()
+    """Scene segments (``sql/select/scenes.sql``): merged windows per log, ordered by log and start."""
+    out = scenes_table(manifest).select(["log_id", "start_us", "end_us", "seconds", "states"])
     return out.cast(pa.schema([("log_id", pa.string()), ("start_us", pa.int64()), ("end_us", pa.int64()),
                                ("seconds", pa.float64()), ("states", pa.int64())]))
+
+
+def scenes_table(manifest: pa.Table) -> pa.Table:
+    """One row per scene segment (``sql/select/scenes.sql``) with its vehicle, states, reasons and
+    clusters (those of its first pick first)."""
+    con = duckdb.connect(":memory:")
+    try:
+        con.register("manifest", manifest.select(["rank", "state_id", "log_id", "vehicle_id", "timestamp_us", "reason",
+                                                  "cluster_id", "window_start_us", "window_end_us"]))
+        return con.sql(sqlfiles.load("select/scenes")).to_arrow_table()
+    finally:
+        con.close()
 
 
 def write_manifest(lake: Lake, final_dir: Location, manifest: pa.Table, segments: pa.Table,
@@ -260,9 +267,9 @@ def write_manifest(lake: Lake, final_dir: Location, manifest: pa.Table, segments
         Path(folder).mkdir()
     try:
         lake.write_parquet(join(folder, "manifest.parquet"), manifest)
-        _write_jsonl(manifest, join(folder, "manifest.jsonl"), lake)
+        write_jsonl(manifest, join(folder, "manifest.jsonl"), lake)
         lake.write_parquet(join(folder, "segments.parquet"), segments)
-        _write_jsonl(segments, join(folder, "segments.jsonl"), lake)
+        write_jsonl(segments, join(folder, "segments.jsonl"), lake)
         lake.write_text(join(folder, "summary.json"),
                         json.dumps(summary.to_dict(), indent=2, sort_keys=True, default=str) + "\n")
         manifest_file = join(final_dir, "manifest.parquet")
@@ -282,13 +289,13 @@ def write_manifest(lake: Lake, final_dir: Location, manifest: pa.Table, segments
         raise
 
 
-def _write_jsonl(table: pa.Table, path: Location, lake: Lake) -> None:
+def write_jsonl(table: pa.Table, path: Location, lake: Lake) -> None:
     with lake.open(path, "w") as f:
         for row in table.to_pylist():
-            f.write(json.dumps(row, default=_json_default, sort_keys=False) + "\n")
+            f.write(json.dumps(row, default=json_default, sort_keys=False) + "\n")
 
 
-def _json_default(v: Any) -> Any:
+def json_default(v: Any) -> Any:
     if isinstance(v, (dt.date, dt.datetime)):
         return v.isoformat()
     raise TypeError(f"not JSON serialisable: {v!r}")

@@ -1,0 +1,201 @@
+"""The report's Plotly figures, built from :mod:`curation.report.collect`'s numbers (no lake access).
+
+Each function returns a ``plotly.graph_objects.Figure`` (or None when there is nothing to draw);
+:mod:`curation.report.render` serialises them (numpy arrays travel as typed arrays) and the page
+draws them with the plotly.js bundled inline.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import plotly.graph_objects as go
+
+from curation.report.collect import REASONS, BrowserItem, MapData, ReportData, metric_stratum
+
+#: one colour per selection reason, on the map and in the charts
+REASON_COLORS: dict[str, str] = {"novel_cluster": "#d62728", "novel_singleton": "#9467bd",
+                                 "familiar": "#2ca02c", "random_fill": "#7f7f7f"}
+#: member groups of the cluster browser's futures plot, drawn in this order (selected on top)
+MEMBER_GROUPS: tuple[tuple[str, str], ...] = (("members", "#1f77b4"), ("labeled", "#ff7f0e"),
+                                              ("selected", "#d62728"))
+_LAYOUT: dict[str, Any] = {"template": "none", "font": {"size": 11}, "hovermode": "closest",
+                           "paper_bgcolor": "white", "plot_bgcolor": "white"}
+
+
+def _fig(height: int, **layout: Any) -> go.Figure:
+    return go.Figure(layout={**_LAYOUT, "height": height, "margin": {"l": 50, "r": 20, "t": 30, "b": 40},
+                             **layout})
+
+
+# ---- where ------------------------------------------------------------------------------------------
+def map_figure(m: MapData) -> go.Figure:
+    """States in the map frame coloured by novelty, selected states on top, log paths underneath;
+    a dropdown shows one drive-log date or all."""
+    fig = _fig(640, xaxis={"title": "x (m, map frame)", "scaleanchor": "y", "zeroline": False},
+               yaxis={"title": "y (m)", "zeroline": False}, legend={"orientation": "h", "y": -0.12},
+               coloraxis={"colorscale": "Viridis", "cmin": 0, "cmax": 1,
+                          "colorbar": {"title": {"text": "novelty"}, "len": 0.6}})
+    owner: list[str] = []  # the date of each trace
+    for di, d in enumerate(m.dates):
+        p = m.paths[d]
+        fig.add_trace(go.Scattergl(x=p["x"], y=p["y"], mode="lines", name="drive-log paths",
+                                   legendgroup="paths", showlegend=di == 0, hoverinfo="skip",
+                                   line={"color": "rgba(120,120,120,0.45)", "width": 1}))
+        owner.append(d)
+        s = m.states[d]
+        hover = "cluster %{customdata[0]}<br>novelty %{customdata[1]:.2f}<extra>" + d + "</extra>"
+        if m.scored:
+            marker = {"size": 4, "color": np.nan_to_num(s["novelty"], nan=0.0), "coloraxis": "coloraxis",
+                      "opacity": 0.75}
+        else:
+            marker = {"size": 4, "color": "#1f77b4", "opacity": 0.5}
+            hover = "cluster %{customdata[0]}<extra>" + d + "</extra>"
+        fig.add_trace(go.Scattergl(x=s["x"], y=s["y"], mode="markers", name="states (sampled)",
+                                   legendgroup="states", showlegend=di == 0, marker=marker,
+                                   customdata=np.stack([s["cluster"], np.nan_to_num(s["novelty"], nan=-1)], axis=1),
+                                   hovertemplate=hover))
+        owner.append(d)
+        sel = m.selected[d]
+        reasons = np.asarray(sel["reason"], dtype=object)
+        for r in REASONS:
+            k = np.flatnonzero(reasons == r) if len(reasons) else np.zeros(0, np.int64)
+            fig.add_trace(go.Scattergl(
+                x=[sel["x"][i] for i in k], y=[sel["y"][i] for i in k], mode="markers",
+                name=f"selected: {r}", legendgroup=r, showlegend=di == 0,
+                marker={"size": 9, "symbol": "x", "color": REASON_COLORS[r], "line": {"width": 1}},
+                text=[sel["state_id"][i] for i in k], hovertemplate="%{text}<extra>" + r + "</extra>"))
+            owner.append(d)
+    buttons = [{"label": "all dates", "method": "restyle", "args": [{"visible": [True] * len(owner)}]}]
+    buttons += [{"label": d, "method": "restyle", "args": [{"visible": [o == d for o in owner]}]} for d in m.dates]
+    fig.update_layout(updatemenus=[{"buttons": buttons, "x": 0, "xanchor": "left", "y": 1.08, "yanchor": "bottom",
+                                    "direction": "down", "showactive": True}])
+    return fig
+
+
+# ---- what -------------------------------------------------------------------------------------------
+def futures_figure(it: BrowserItem) -> go.Figure:
+    """The drawn members' future paths in the vehicle frame (forward x, left y), by group."""
+    fig = _fig(300, xaxis={"title": "forward (m)", "zeroline": True}, margin={"l": 45, "r": 10, "t": 10, "b": 40},
+               yaxis={"title": "left (m)", "scaleanchor": "x", "zeroline": True},
+               legend={"orientation": "h", "y": -0.25}, showlegend=True)
+    for group, color in MEMBER_GROUPS:
+        paths = it.futures.get(group, [])
+        if not paths:
+            continue
+        xs: list[float | None] = []
+        ys: list[float | None] = []
+        for p in paths:
+            xs += [0.0, *np.round(p[:, 0], 2).tolist(), None]
+            ys += [0.0, *np.round(p[:, 1], 2).tolist(), None]
+        fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", name=f"{group} ({len(paths)})", hoverinfo="skip",
+                                 line={"color": color, "width": 1.5 if group != "members" else 1},
+                                 opacity=0.9 if group != "members" else 0.45))
+    return fig
+
+
+def sizes_figure(it: BrowserItem) -> go.Figure:
+    """Members per drive-log date (bars) and the cluster's size as the nights came in (line)."""
+    d = [s[0] for s in it.sizes]
+    fig = _fig(300, margin={"l": 45, "r": 10, "t": 10, "b": 40}, legend={"orientation": "h", "y": -0.25},
+               xaxis={"type": "category", "title": "drive-log date"}, yaxis={"title": "states", "rangemode": "tozero"})
+    fig.add_trace(go.Bar(x=d, y=[s[1] for s in it.sizes], name="members from that date", marker_color="#9ecae1"))
+    fig.add_trace(go.Scatter(x=d, y=[s[2] for s in it.sizes], mode="lines+markers", name="size after that night",
+                             line={"color": "#08519c"}))
+    return fig
+
+
+# ---- why and how much -------------------------------------------------------------------------------
+def selection_figure(sel: dict[str, Any]) -> go.Figure | None:
+    """Per kind of candidate: what existed (clusters / states) against what the selection reached."""
+    if not sel:
+        return None
+    fig = _fig(320, barmode="group", legend={"orientation": "h", "y": -0.2},
+               yaxis={"title": "count", "type": "log"}, xaxis={"type": "category"})
+    kinds = [k["kind"] for k in sel["kinds"]]
+    series = [("candidate clusters", "clusters", "#c6dbef"), ("clusters reached", "reached", "#3182bd"),
+              ("unlabeled candidate states", "unlabeled", "#fdd0a2"), ("states selected", "selected", "#e6550d")]
+    for name, key, color in series:
+        fig.add_trace(go.Bar(x=kinds, y=[k[key] for k in sel["kinds"]], name=name, marker_color=color,
+                             texttemplate="%{y:,}", textposition="outside"))
+    if sel["random_fill"]:
+        fig.add_trace(go.Bar(x=["random_fill"], y=[sel["random_fill"]], name="random fill",
+                             marker_color=REASON_COLORS["random_fill"]))
+    return fig
+
+
+def coverage_figure(coverage: list[dict[str, Any]]) -> go.Figure | None:
+    """Share of clusters with a labeled member, and of states labeled, per cluster-size bucket."""
+    if not coverage:
+        return None
+    x = [f"size {r['size_bucket']}" for r in coverage]
+    fig = _fig(300, barmode="group", yaxis={"title": "share", "tickformat": ".0%", "rangemode": "tozero"},
+               xaxis={"type": "category"}, legend={"orientation": "h", "y": -0.2})
+    fig.add_trace(go.Bar(x=x, y=[r["cluster_share"] for r in coverage], name="clusters with a labeled member",
+                         customdata=[[r["clusters_labeled"], r["clusters"]] for r in coverage],
+                         hovertemplate="%{customdata[0]:,} of %{customdata[1]:,} clusters<extra></extra>"))
+    fig.add_trace(go.Bar(x=x, y=[r["state_share"] for r in coverage], name="states labeled",
+                         customdata=[[r["states_labeled"], r["states"]] for r in coverage],
+                         hovertemplate="%{customdata[0]:,} of %{customdata[1]:,} states<extra></extra>"))
+    return fig
+
+
+def nights_figure(rd: ReportData) -> go.Figure | None:
+    """What each night brought. With labels: its states by novelty class and their mean novelty;
+    on a cold-start lake (nothing labeled, so everything is novel by definition): the clusters first
+    seen that night instead."""
+    if not rd.nights:
+        return None
+    d = [r["date"].isoformat() for r in rd.nights]
+    if rd.n_labeled == 0:
+        fig = _fig(300, xaxis={"type": "category", "title": "drive-log date"}, yaxis={"title": "clusters"},
+                   legend={"orientation": "h", "y": -0.3})
+        fig.add_trace(go.Bar(x=d, y=[r["new_clusters"] for r in rd.nights], name="clusters first seen that night",
+                             marker_color="#3182bd"))
+        fig.add_trace(go.Bar(x=d, y=[r["clusters"] - r["new_clusters"] for r in rd.nights],
+                             name="clusters seen before", marker_color="#c6dbef"))
+        fig.update_layout(barmode="stack")
+        return fig
+    fig = _fig(320, barmode="stack", xaxis={"type": "category", "title": "drive-log date"},
+               yaxis={"title": "states"}, legend={"orientation": "h", "y": -0.3},
+               yaxis2={"title": "mean novelty of novel states", "overlaying": "y", "side": "right",
+                       "range": [0, 1.05], "showgrid": False})
+    for name, key, color in (("familiar", "familiar_states", "#2ca02c"),
+                             ("in novel clusters", "novel_cluster_states", "#d62728"),
+                             ("novel singletons", "novel_singleton_states", "#9467bd"),
+                             ("not clustered yet", "unclustered", "#bdbdbd")):
+        fig.add_trace(go.Bar(x=d, y=[r[key] for r in rd.nights], name=name, marker_color=color))
+    fig.add_trace(go.Scatter(x=d, y=[r["mean_novelty_of_novel"] for r in rd.nights], yaxis="y2",
+                             mode="lines+markers", name="mean novelty (novel states)", line={"color": "black"}))
+    return fig
+
+
+def metrics_figures(metrics: list[dict[str, Any]], names: tuple[str, ...] = ("minADE_5", "MissRate_2_5")
+                    ) -> list[tuple[str, go.Figure]]:
+    """One figure per metric: each model's value over the retraining runs (model against the
+    constant-velocity baseline), and per stratum when the experiment scored strata."""
+    out: list[tuple[str, go.Figure]] = []
+    if not metrics:
+        return out
+    runs = sorted({(str(r["created_at"]), r["run_id"]) for r in metrics})
+    order = [r for _, r in runs]
+    for name in names:
+        rows = [r for r in metrics if metric_stratum(r["metric"])[0] == name]
+        if not rows:
+            continue
+        fig = _fig(300, xaxis={"type": "category", "title": "retraining run", "categoryorder": "array",
+                               "categoryarray": order}, yaxis={"title": name}, legend={"orientation": "h", "y": -0.35})
+        keys = sorted({(r["model"], metric_stratum(r["metric"])[1] or "") for r in rows})
+        for model, stratum in keys:
+            pts = sorted((order.index(r["run_id"]), r) for r in rows
+                         if r["model"] == model and (metric_stratum(r["metric"])[1] or "") == stratum)
+            label = model + (f" · {stratum}" if stratum else "")
+            fig.add_trace(go.Scatter(
+                x=[r["run_id"] for _, r in pts], y=[r["value"] for _, r in pts], mode="lines+markers", name=label,
+                line={"dash": "dot" if model == "constant_velocity" else "solid"},
+                customdata=[[r["pool_size"], r["test_states"]] for _, r in pts],
+                hovertemplate="%{y:.3f}<br>pool %{customdata[0]:,}, test %{customdata[1]:,}<extra>" + label
+                              + "</extra>"))
+        out.append((name, fig))
+    return out
