@@ -35,8 +35,8 @@ class MapData:
 
     dates: list[str]
     states: dict[str, dict[str, np.ndarray]]  # date → x, y, novelty (NaN: unscored), novel, cluster
-    selected: dict[str, dict[str, Any]]  # date → x, y, reason, state_id (lists)
-    paths: dict[str, dict[str, list[float | None]]]  # date → x, y with None between logs / gaps
+    selected: dict[str, dict[str, Any]]  # date → x, y (float32 arrays), reason, state_id (lists)
+    paths: dict[str, dict[str, np.ndarray]]  # date → x, y (float32) with a NaN vertex between logs / gaps
     drawn: int = 0
     total: int = 0
     selected_drawn: int = 0
@@ -179,10 +179,13 @@ def _map(con: duckdb.DuckDBPyConnection, st: pa.Table, picked: pa.Table, cfg: Re
         reason = dict(zip(picked.column("state_id").to_pylist(), picked.column("reason").to_pylist(), strict=True))
         for r in rows.select(["state_id", "date", "x", "y"]).to_pylist():
             s = sel[r["date"].isoformat()]
-            s["x"].append(round(r["x"], 1))
-            s["y"].append(round(r["y"], 1))
+            s["x"].append(r["x"])
+            s["y"].append(r["y"])
             s["reason"].append(reason[r["state_id"]])
             s["state_id"].append(r["state_id"])
+    for s in sel.values():
+        s["x"] = np.asarray(s["x"], np.float32)
+        s["y"] = np.asarray(s["y"], np.float32)
     step = max(1, math.ceil(n / cfg.path_points))
     paths = _paths(con, step, dates)
     return MapData(dates=dates, states=states, selected=sel, paths=paths, drawn=len(take), total=n,
@@ -190,27 +193,32 @@ def _map(con: duckdb.DuckDBPyConnection, st: pa.Table, picked: pa.Table, cfg: Re
                    path_step=step, scored=bool(np.isfinite(nov).any()))
 
 
-def _paths(con: duckdb.DuckDBPyConnection, step: int, dates: list[str]) -> dict[str, dict[str, list[float | None]]]:
-    """Every ``step``-th keyframe of each log (and its last), broken at gaps longer than the step."""
+def _paths(con: duckdb.DuckDBPyConnection, step: int, dates: list[str]) -> dict[str, dict[str, np.ndarray]]:
+    """Every ``step``-th keyframe of each log (and its last), broken (a NaN vertex) between logs and
+    at gaps longer than the step."""
     con.execute("SET VARIABLE step = ?", [step])
     t = con.sql(sqlfiles.load("report/paths")).to_arrow_table()
-    out: dict[str, dict[str, list[float | None]]] = {d: {"x": [], "y": []} for d in dates}
+    out = {d: {"x": np.zeros(0, np.float32), "y": np.zeros(0, np.float32)} for d in dates}
     if t.num_rows == 0:
         return out
     d = np.asarray([v.isoformat() for v in t.column("date").to_pylist()])
     log = np.asarray(t.column("log_id").to_pylist(), dtype=object)
     ts = np.asarray(t.column("timestamp_us").to_numpy(), np.int64)
-    x = np.round(np.asarray(t.column("x").to_numpy(zero_copy_only=False), np.float64), 1)
-    y = np.round(np.asarray(t.column("y").to_numpy(zero_copy_only=False), np.float64), 1)
+    x = _f32(t.column("x"))
+    y = _f32(t.column("y"))
     max_gap_us = max(5_000_000, 2 * step * 500_000)
-    brk = np.r_[True, (log[1:] != log[:-1]) | (np.diff(ts) > max_gap_us)]
-    for i in range(len(x)):
-        p = out[d[i]]
-        if brk[i] and p["x"]:
-            p["x"].append(None)
-            p["y"].append(None)
-        p["x"].append(float(x[i]))
-        p["y"].append(float(y[i]))
+    brk = np.r_[False, (log[1:] != log[:-1]) | (np.diff(ts) > max_gap_us) | (d[1:] != d[:-1])]
+    # a NaN vertex before every break: plotly draws no line through it
+    at = np.flatnonzero(brk)
+    x = np.insert(x, at, np.nan)
+    y = np.insert(y, at, np.nan)
+    d = np.insert(d, at, d[at])
+    for day in dates:
+        keep = d == day
+        xs, ys = x[keep], y[keep]
+        if len(xs) and np.isnan(xs[0]):  # the break that starts this date's first log
+            xs, ys = xs[1:], ys[1:]
+        out[day] = {"x": xs, "y": ys}
     return out
 
 

@@ -1,16 +1,19 @@
 """The report's Plotly figures, built from :mod:`curation.report.collect`'s numbers (no lake access).
 
-Each function returns a ``plotly.graph_objects.Figure`` (or None when there is nothing to draw);
+Each function returns a ``plotly.graph_objects.Figure`` (or None when there is nothing to draw),
+the cluster browser's a plain figure dict;
 :mod:`curation.report.render` serialises them (numpy arrays travel as typed arrays) and the page
 draws them with the plotly.js bundled inline.
 """
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import numpy as np
 import plotly.graph_objects as go
+import plotly.io as pio
 
 from curation.report.collect import REASONS, BrowserItem, MapData, ReportData, metric_stratum
 
@@ -54,7 +57,7 @@ def map_figure(m: MapData) -> go.Figure:
             hover = "cluster %{customdata[0]}<extra>" + d + "</extra>"
         fig.add_trace(go.Scattergl(x=s["x"], y=s["y"], mode="markers", name="states (sampled)",
                                    legendgroup="states", showlegend=di == 0, marker=marker,
-                                   customdata=np.stack([s["cluster"], np.nan_to_num(s["novelty"], nan=-1)], axis=1),
+                                   customdata=np.stack([s["cluster"], np.nan_to_num(s["novelty"], nan=-1)], axis=1).astype(np.float32),
                                    hovertemplate=hover))
         owner.append(d)
         sel = m.selected[d]
@@ -62,9 +65,10 @@ def map_figure(m: MapData) -> go.Figure:
         for r in REASONS:
             k = np.flatnonzero(reasons == r) if len(reasons) else np.zeros(0, np.int64)
             fig.add_trace(go.Scattergl(
-                x=[sel["x"][i] for i in k], y=[sel["y"][i] for i in k], mode="markers",
+                x=sel["x"][k], y=sel["y"][k], mode="markers",
                 name=f"selected: {r}", legendgroup=r, showlegend=di == 0,
-                marker={"size": 9, "symbol": "x", "color": REASON_COLORS[r], "line": {"width": 1}},
+                marker={"size": 8, "symbol": "x", "color": REASON_COLORS[r],
+                        "line": {"width": 0.5, "color": REASON_COLORS[r]}},
                 text=[sel["state_id"][i] for i in k], hovertemplate="%{text}<extra>" + r + "</extra>"))
             owner.append(d)
     buttons = [{"label": "all dates", "method": "restyle", "args": [{"visible": [True] * len(owner)}]}]
@@ -75,11 +79,35 @@ def map_figure(m: MapData) -> go.Figure:
 
 
 # ---- what -------------------------------------------------------------------------------------------
-def futures_figure(it: BrowserItem) -> go.Figure:
-    """The drawn members' future paths in the vehicle frame (forward x, left y), by group."""
-    fig = _fig(300, xaxis={"title": "forward (m)", "zeroline": True}, margin={"l": 45, "r": 10, "t": 10, "b": 40},
-               yaxis={"title": "left (m)", "scaleanchor": "x", "zeroline": True},
-               legend={"orientation": "h", "y": -0.25}, showlegend=True)
+# The browser draws two small figures for each of a few hundred clusters: they are plain dicts (Plotly's
+# figure JSON) sharing one layout per kind, since building and validating a go.Figure for each would
+# take most of the report's time and repeat the same layout a few hundred times in the page.
+
+def _plain_layout(**layout: Any) -> dict[str, Any]:
+    return json.loads(pio.to_json(_fig(300, margin={"l": 45, "r": 10, "t": 10, "b": 40},
+                                       legend={"orientation": "h", "y": -0.25}, **layout).layout, validate=False))
+
+
+#: the layouts the browser's figures share (``layout_ref`` of :func:`futures_figure` / :func:`sizes_figure`)
+BROWSER_LAYOUTS: dict[str, dict[str, Any]] = {}
+
+
+def browser_layouts() -> dict[str, dict[str, Any]]:
+    """``layout_ref`` → the layout of that kind of browser figure."""
+    if not BROWSER_LAYOUTS:
+        BROWSER_LAYOUTS["futures"] = _plain_layout(
+            xaxis={"title": {"text": "forward (m)"}, "zeroline": True},
+            yaxis={"title": {"text": "left (m)"}, "scaleanchor": "x", "zeroline": True}, showlegend=True)
+        BROWSER_LAYOUTS["sizes"] = _plain_layout(
+            xaxis={"type": "category", "title": {"text": "drive-log date"}},
+            yaxis={"title": {"text": "states"}, "rangemode": "tozero"})
+    return BROWSER_LAYOUTS
+
+
+def futures_figure(it: BrowserItem) -> dict[str, Any]:
+    """The drawn members' future paths in the vehicle frame (forward x, left y), by group: one
+    line trace per group, paths separated by gaps."""
+    data = []
     for group, color in MEMBER_GROUPS:
         paths = it.futures.get(group, [])
         if not paths:
@@ -89,21 +117,21 @@ def futures_figure(it: BrowserItem) -> go.Figure:
         for p in paths:
             xs += [0.0, *np.round(p[:, 0], 2).tolist(), None]
             ys += [0.0, *np.round(p[:, 1], 2).tolist(), None]
-        fig.add_trace(go.Scatter(x=xs, y=ys, mode="lines", name=f"{group} ({len(paths)})", hoverinfo="skip",
-                                 line={"color": color, "width": 1.5 if group != "members" else 1},
-                                 opacity=0.9 if group != "members" else 0.45))
-    return fig
+        data.append({"type": "scatter", "x": xs, "y": ys, "mode": "lines", "name": f"{group} ({len(paths)})",
+                     "hoverinfo": "skip", "opacity": 0.9 if group != "members" else 0.45,
+                     "line": {"color": color, "width": 1.5 if group != "members" else 1}})
+    return {"data": data, "layout_ref": "futures"}
 
 
-def sizes_figure(it: BrowserItem) -> go.Figure:
+def sizes_figure(it: BrowserItem) -> dict[str, Any]:
     """Members per drive-log date (bars) and the cluster's size as the nights came in (line)."""
     d = [s[0] for s in it.sizes]
-    fig = _fig(300, margin={"l": 45, "r": 10, "t": 10, "b": 40}, legend={"orientation": "h", "y": -0.25},
-               xaxis={"type": "category", "title": "drive-log date"}, yaxis={"title": "states", "rangemode": "tozero"})
-    fig.add_trace(go.Bar(x=d, y=[s[1] for s in it.sizes], name="members from that date", marker_color="#9ecae1"))
-    fig.add_trace(go.Scatter(x=d, y=[s[2] for s in it.sizes], mode="lines+markers", name="size after that night",
-                             line={"color": "#08519c"}))
-    return fig
+    return {"data": [
+        {"type": "bar", "x": d, "y": [s[1] for s in it.sizes], "name": "members from that date",
+         "marker": {"color": "#9ecae1"}},
+        {"type": "scatter", "x": d, "y": [s[2] for s in it.sizes], "mode": "lines+markers",
+         "name": "size after that night", "line": {"color": "#08519c"}},
+    ], "layout_ref": "sizes"}
 
 
 # ---- why and how much -------------------------------------------------------------------------------

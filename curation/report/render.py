@@ -18,18 +18,18 @@ import plotly.io as pio
 from curation.report import figures
 from curation.report.collect import REASONS, BrowserItem, ReportData, metric_stratum
 
-#: the page's sections, in order: (id, heading); the page marks each one rendered once drawn
-SECTIONS: tuple[tuple[str, str], ...] = (
-    ("summary", "The night at a glance"),
-    ("map", "Where: the night's states on the map"),
-    ("clusters", "What: cluster browser"),
-    ("singletons", "What: novel singletons"),
-    ("selection", "Why and how much: the selection"),
-    ("coverage", "Labeled coverage by cluster size"),
-    ("nights", "Novelty over nights"),
-    ("metrics", "Retraining metrics over runs"),
-    ("health", "Health: runs, quarantine, warnings"),
-    ("sampling", "What this page sampled"),
+#: the page's sections, in order: (id, heading, menu label); the page marks each one rendered once drawn
+SECTIONS: tuple[tuple[str, str, str], ...] = (
+    ("summary", "The night at a glance", "At a glance"),
+    ("map", "Where: the night's states on the map", "Map"),
+    ("clusters", "What: cluster browser", "Clusters"),
+    ("singletons", "What: novel singletons", "Novel singletons"),
+    ("selection", "Why and how much: the selection", "Selection"),
+    ("coverage", "Labeled coverage by cluster size", "Coverage"),
+    ("nights", "Novelty over nights", "Novelty over nights"),
+    ("metrics", "Retraining metrics over runs", "Metrics"),
+    ("health", "Health: runs, quarantine, warnings", "Health"),
+    ("sampling", "What this page sampled", "Sampling"),
 )
 #: nested keys of a run's counts / timings shown in the health table (deeper ones are left out)
 _MAX_DEPTH = 2
@@ -61,7 +61,7 @@ def render(rd: ReportData) -> str:
     def put(key: str, fig: Any) -> str | None:
         if fig is None:
             return None
-        figs[key] = json.loads(pio.to_json(fig, validate=False))
+        figs[key] = fig if isinstance(fig, dict) else json.loads(pio.to_json(fig, validate=False))
         return key
 
     map_fig = put("map", figures.map_figure(rd.map)) if rd.map is not None and rd.map.total else None
@@ -69,10 +69,13 @@ def render(rd: ReportData) -> str:
     for it in rd.clusters + rd.singletons:
         browser[str(it.cluster_id)] = {"futures": put(f"fut-{it.cluster_id}", figures.futures_figure(it)),
                                        "sizes": put(f"size-{it.cluster_id}", figures.sizes_figure(it))}
+    for ref, layout in figures.browser_layouts().items():
+        figs[f"layout-{ref}"] = {"layout": layout}
     metrics = [(name, put(f"metric-{name}", fig)) for name, fig in figures.metrics_figures(rd.metrics)]
     ctx = {
         "rd": rd,
         "sections": SECTIONS,
+        "heading": {sid: title for sid, title, _ in SECTIONS},
         "reasons": REASONS,
         "reason_colors": figures.REASON_COLORS,
         "map_fig": map_fig,
