@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+import html
 import os
+import re
 import resource
 import time
 from pathlib import Path
@@ -26,6 +28,7 @@ from curation.lake import Lake
 from curation.nightly import load_config
 from curation.report import ReportConfig, build_report
 from curation.report.demo import two_nights
+
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -56,17 +59,15 @@ def main() -> None:
     n_states = lk.read("trajectory_states", columns=["state_id"]).num_rows
     n_labels = lk.read("labels", columns=["state_id"]).num_rows
     text = page.read_text()
-    sampled = text[text.index('id="sampling"'):]
-    sampled = [ln.strip().removeprefix("<li>").removesuffix("</li>") for ln in sampled.splitlines()
-               if ln.strip().startswith("<li>")]
+    sampled = [html.unescape(li) for li in re.findall(r"<li>(.*?)</li>", text[text.index('<section id="sampling"'):])]
     lines = [
         "# The report of a 1M-state lake",
         "",
-        f"- command: `python benchmarks/bench_report.py --rows {args.rows} --vehicles {args.vehicles} "
-        f"--repeat {args.repeat}`",
+        (f"- command: `python benchmarks/bench_report.py --rows {args.rows} --vehicles {args.vehicles} "
+         f"--repeat {args.repeat}`"),
         f"- date: {dt.datetime.now(dt.UTC):%Y-%m-%d %H:%M} UTC, commit {commit()}; machine: {machine()}",
-        f"- load average (1/5/15 min) before: {load_before[0]:.2f} / {load_before[1]:.2f} / {load_before[2]:.2f}, "
-        f"after: {load_after[0]:.2f} / {load_after[1]:.2f} / {load_after[2]:.2f}",
+        (f"- load average (1/5/15 min) before: {load_before[0]:.2f} / {load_before[1]:.2f} / {load_before[2]:.2f}, "
+         f"after: {load_after[0]:.2f} / {load_after[1]:.2f} / {load_after[2]:.2f}"),
         f"- lake: {n_states:,} trajectory-states over two nights, {n_labels:,} labels (both selections labeled)"
         + (f"; built in {built:.0f} s" if built > 1 else "; reused"),
         "",

@@ -70,7 +70,7 @@ def check_page(chromium: str, page: Path) -> PageCheck:
     dom, log = dump_dom(chromium, page)
     sections = {m.group(1): 'data-rendered="1"' in m.group(0) for m in _SECTION.finditer(dom)}
     body = re.search(r"<body\b[^>]*>", dom)
-    errors_box = re.search(r"<div id=\"js-errors\"[^>]*>(.*?)</div>", dom, re.S)
+    errors_box = re.search(r"<div id=\"js-errors\"[^>]*>(.*?)</div>", dom, re.DOTALL)
     errors = [e for e in (errors_box.group(1).strip().splitlines() if errors_box else []) if e.strip()]
     errors += [m.group(1) for m in _CONSOLE.finditer(log)]
     classes = [set(m.group(1).split()) for m in _DIV_CLASS.finditer(dom)]

@@ -20,8 +20,15 @@ import pyarrow.compute as pc
 from curation import sqlfiles
 from curation.lake import Lake
 from curation.report.config import ReportConfig
-from curation.report.data import Runs, futures_of, labeled_ids, selection_run, selection_summary, \
-    split_state_id, states_with_tags
+from curation.report.data import (
+    Runs,
+    futures_of,
+    labeled_ids,
+    selection_run,
+    selection_summary,
+    split_state_id,
+    states_with_tags,
+)
 
 #: selection reasons (SPEC §6) in display order
 REASONS: tuple[str, ...] = ("novel_cluster", "novel_singleton", "familiar", "random_fill")
@@ -233,7 +240,6 @@ def _browser(lake: Lake, con: duckdb.DuckDBPyConnection, st: pa.Table, clusters:
         rd.browser_note = "no clusters yet: run `curation cluster` (or the nightly job)"
         return
     c = clusters.to_pydict()
-    k = clusters.num_rows
     single = np.asarray(c["is_singleton"], bool)
     size = np.asarray(c["size"], np.int64)
     share = np.asarray(c["labeled_share"], np.float64)
@@ -443,8 +449,14 @@ def _sampling_lines(rd: ReportData) -> list[str]:
                    + (f"; {m.selected_drawn:,} of {m.selected_total:,} selected states marked" if m.selected_total
                       else ""))
         out.append("map paths: " + ("every keyframe of each log" if m.path_step == 1 else
-                                    f"every {m.path_step}th keyframe of each log ({m.path_step * 0.5:g} s apart)"))
+                                    f"every {_ordinal(m.path_step)} keyframe of each log ({m.path_step * 0.5:g} s apart)"))
     if rd.browser_note:
         out.append("cluster browser: " + rd.browser_note)
     out.append("counts, coverage, selection and metrics: every state, not sampled")
     return out
+
+
+def _ordinal(n: int) -> str:
+    """2 → "2nd", 11 → "11th", 23 → "23rd"."""
+    suffix = "th" if 10 <= n % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(n % 10, "th")
+    return f"{n}{suffix}"

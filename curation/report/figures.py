@@ -15,7 +15,13 @@ import numpy as np
 import plotly.graph_objects as go
 import plotly.io as pio
 
-from curation.report.collect import REASONS, BrowserItem, MapData, ReportData, metric_stratum
+from curation.report.collect import (
+    REASONS,
+    BrowserItem,
+    MapData,
+    ReportData,
+    metric_stratum,
+)
 
 #: one colour per selection reason, on the map and in the charts
 REASON_COLORS: dict[str, str] = {"novel_cluster": "#d62728", "novel_singleton": "#9467bd",

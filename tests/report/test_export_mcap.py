@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 from pathlib import Path
 
 import pytest
 
 pytest.importorskip("mcap", reason="the mcap package (pip install 'curation[mcap]') is needed to cut recordings")
-from mcap.reader import make_reader  # noqa: E402
-from mcap.writer import Writer  # noqa: E402
+from mcap.reader import make_reader
+from mcap.writer import Writer
 
-from curation.errors import CurationError, LakeError  # noqa: E402
-from curation.export import SCENE_COLUMNS, cut_mcap, export_selection, recordings_by_log  # noqa: E402
+from curation.errors import CurationError, LakeError
+from curation.export import SCENE_COLUMNS, cut_mcap, export_selection, recordings_by_log
 
 POSE_SCHEMA = b'{"type":"object","properties":{"t":{"type":"integer"}}}'
 
@@ -133,7 +134,7 @@ def test_export_writes_scenes_and_cuts_each_scene(two_nights_lake: Path, tmp_pat
     for sc in scenes:
         by_log.setdefault(sc["log_id"], []).append(sc)
     for mine in by_log.values():
-        assert all(a["end_us"] < b["start_us"] for a, b in zip(mine, mine[1:]))
+        assert all(a["end_us"] < b["start_us"] for a, b in itertools.pairwise(mine))
 
 
 def test_export_of_an_unknown_selection_is_an_error(two_nights_lake: Path, tmp_path: Path) -> None:

@@ -14,7 +14,7 @@ from markupsafe import escape
 
 from curation.errors import LakeError
 from curation.report import ReportConfig, build_report
-from curation.report.collect import _paths, draw_members
+from curation.report.collect import _ordinal, _paths, draw_members
 from curation.report.render import SECTIONS
 
 
@@ -54,11 +54,11 @@ def test_sections_hold_the_lake_after_two_nights(page: str, two_nights_src: Path
     assert "<th>novel_cluster</th>" in sel and "Against the candidates available" in sel
     # labels exist, so the nights chart is the novelty one, not the cold-start notice
     assert "Cold start" not in _section(page, "nights")
-    figs = json.loads(re.search(r'<script type="application/json" id="figures">(.*?)</script>', page, re.S).group(1))
+    figs = json.loads(re.search(r'<script type="application/json" id="figures">(.*?)</script>', page, re.DOTALL).group(1))
     for key in ("map", "selection", "coverage", "nights"):
         assert figs[key]["data"], key
     # each browsed cluster has both of its figures, sharing the two browser layouts
-    browser = json.loads(re.search(r'<script type="application/json" id="browser">(.*?)</script>', page, re.S).group(1))
+    browser = json.loads(re.search(r'<script type="application/json" id="browser">(.*?)</script>', page, re.DOTALL).group(1))
     assert browser and all(figs[b["futures"]]["layout_ref"] == "futures" and figs[b["sizes"]]["layout_ref"] == "sizes"
                            for b in browser.values())
     assert {"layout-futures", "layout-sizes"} <= figs.keys()
@@ -68,9 +68,9 @@ def test_the_page_works_offline(page: str) -> None:
     """Nothing is fetched: no script, stylesheet, image or font has a URL; plotly.js is inlined
     (its own code mentions URLs, e.g. for map tiles this page does not draw, so only the markup
     and the figures are searched for them)."""
-    scripts = re.findall(r"<script\b([^>]*)>(.*?)</script>", page, re.S)
+    scripts = re.findall(r"<script\b([^>]*)>(.*?)</script>", page, re.DOTALL)
     assert all("src" not in attrs for attrs, _ in scripts)
-    markup = re.sub(r"<script\b[^>]*>.*?</script>", "", page, flags=re.S)
+    markup = re.sub(r"<script\b[^>]*>.*?</script>", "", page, flags=re.DOTALL)
     assert not re.search(r"<link\b|<img\b|<iframe\b|@import|url\(", markup)
     assert not re.search(r"https?:|(?:src|href)\s*=\s*[\"']?//", markup)
     figures = next(body for attrs, body in scripts if 'id="figures"' in attrs)
@@ -87,7 +87,7 @@ def test_the_page_says_what_it_sampled(page: str, two_nights_src: Path) -> None:
     sampling = _section(page, "sampling")
     assert f"map: 1,000 of {n:,} states drawn (uniform random, seed 1)" in sampling
     assert "map_states = 1000" in sampling
-    figs = json.loads(re.search(r'<script type="application/json" id="figures">(.*?)</script>', page, re.S).group(1))
+    figs = json.loads(re.search(r'<script type="application/json" id="figures">(.*?)</script>', page, re.DOTALL).group(1))
     drawn = sum(int(t["customdata"]["shape"].split(",")[0])  # numpy arrays travel as typed arrays
                 for t in figs["map"]["data"] if t.get("name") == "states (sampled)")
     assert drawn == 1000
@@ -146,3 +146,10 @@ def test_draw_members_caps_and_puts_selected_and_labeled_first() -> None:
     assert sel1 >= 2 and lab1 >= 2
     assert np.bincount(cat[per[3]], minlength=3).tolist() == [0, 2, 6]
     assert sorted(per[2].tolist()) == [40, 41, 42]
+
+
+@pytest.mark.parametrize("n,text", [(1, "1st"), (2, "2nd"), (3, "3rd"), (4, "4th"), (11, "11th"), (12, "12th"),
+                                    (13, "13th"), (22, "22nd"), (101, "101st"), (112, "112th")],
+                         ids=lambda v: str(v))
+def test_path_step_is_said_as_an_ordinal(n: int, text: str) -> None:
+    assert _ordinal(n) == text
