@@ -48,7 +48,7 @@ def main() -> None:
     seen = check_page(chromium, page)
     if not seen.ok:
         raise SystemExit(f"the page did not render cleanly: {seen}")
-    dom, _ = dump_dom(chromium, page)
+    dom, _ = dump_dom(chromium, page, width=WIDTH)  # the width the sections are laid out at
     height = int(re.search(r"<body[^>]*data-height=\"(\d+)\"", dom).group(1))
     where = {m.group(1): (int(m.group(2)), int(m.group(3))) for m in re.finditer(
         r"<section id=\"([^\"]+)\"[^>]*data-top=\"(\d+)\" data-height=\"(\d+)\"", dom)}

@@ -48,9 +48,10 @@ class PageCheck:
         return self.page_rendered and all(self.sections.values()) and not self.errors
 
 
-def dump_dom(chromium: str, page: Path, budget_ms: int = 20_000, timeout_s: float = 180) -> tuple[str, str]:
-    """(DOM after the page's scripts ran, Chromium's log) of ``page``."""
-    proc = subprocess.run([chromium, *_FLAGS, "--enable-logging=stderr", "--v=0",
+def dump_dom(chromium: str, page: Path, budget_ms: int = 20_000, timeout_s: float = 180,
+             width: int = 1400, height: int = 1000) -> tuple[str, str]:
+    """(DOM after the page's scripts ran, Chromium's log) of ``page`` in a ``width`` × ``height`` window."""
+    proc = subprocess.run([chromium, *_FLAGS, "--enable-logging=stderr", "--v=0", f"--window-size={width},{height}",
                            f"--virtual-time-budget={budget_ms}", "--dump-dom", page.resolve().as_uri()],
                           capture_output=True, text=True, timeout=timeout_s, check=False)
     if proc.returncode != 0 or "<html" not in proc.stdout:

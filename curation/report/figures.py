@@ -44,7 +44,7 @@ def map_figure(m: MapData) -> go.Figure:
     a dropdown shows one drive-log date or all."""
     fig = _fig(640, xaxis={"title": "x (m, map frame)", "scaleanchor": "y", "zeroline": False},
                yaxis={"title": "y (m)", "zeroline": False}, legend={"orientation": "h", "y": -0.12},
-               coloraxis={"colorscale": "Viridis", "cmin": 0, "cmax": 1,
+               coloraxis={"colorscale": "Viridis", "cmin": 0, "cmax": novelty_scale(m),
                           "colorbar": {"title": {"text": "novelty"}, "len": 0.6}})
     owner: list[str] = []  # the date of each trace
     for di, d in enumerate(m.dates):
@@ -82,6 +82,15 @@ def map_figure(m: MapData) -> go.Figure:
     fig.update_layout(updatemenus=[{"buttons": buttons, "x": 0, "xanchor": "left", "y": 1.08, "yanchor": "bottom",
                                     "direction": "down", "showactive": True}])
     return fig
+
+
+def novelty_scale(m: MapData, q: float = 95.0) -> float:
+    """Top of the map's colour scale: the ``q``-th percentile of the drawn states' novelty (a
+    distance, unbounded: SPEC §5), so a few far-off states do not wash out the rest; 1 when none
+    is scored above 0."""
+    values = np.concatenate([s["novelty"][np.isfinite(s["novelty"])] for s in m.states.values()] or [np.zeros(0)])
+    top = float(np.percentile(values, q)) if len(values) else 0.0
+    return round(top, 2) if top > 0 else 1.0
 
 
 # ---- what -------------------------------------------------------------------------------------------
@@ -194,7 +203,7 @@ def nights_figure(rd: ReportData) -> go.Figure | None:
     fig = _fig(320, barmode="stack", xaxis={"type": "category", "title": "drive-log date"},
                yaxis={"title": "states"}, legend={"orientation": "h", "y": -0.3},
                yaxis2={"title": "mean novelty of novel states", "overlaying": "y", "side": "right",
-                       "range": [0, 1.05], "showgrid": False})
+                       "rangemode": "tozero", "showgrid": False})
     for name, key, color in (("familiar", "familiar_states", "#2ca02c"),
                              ("in novel clusters", "novel_cluster_states", "#d62728"),
                              ("novel singletons", "novel_singleton_states", "#9467bd"),

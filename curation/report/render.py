@@ -79,6 +79,7 @@ def render(rd: ReportData) -> str:
         "reasons": REASONS,
         "reason_colors": figures.REASON_COLORS,
         "map_fig": map_fig,
+        "novelty_top": figures.novelty_scale(rd.map) if map_fig else None,
         "cluster_rows": [_browser_row(it) for it in rd.clusters],
         "singleton_rows": [_browser_row(it) for it in rd.singletons],
         "selection_fig": put("selection", figures.selection_figure(rd.selection)),

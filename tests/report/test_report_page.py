@@ -153,3 +153,17 @@ def test_draw_members_caps_and_puts_selected_and_labeled_first() -> None:
                          ids=lambda v: str(v))
 def test_path_step_is_said_as_an_ordinal(n: int, text: str) -> None:
     assert _ordinal(n) == text
+
+
+@pytest.mark.parametrize("novelty,top", [
+    ({"a": np.arange(0, 101, dtype=np.float32)}, 95.0),  # a distance, not a share: the 95th percentile
+    ({"a": np.array([0, 0, 0], np.float32), "b": np.array([np.nan], np.float32)}, 1.0),  # all familiar
+    ({"a": np.array([np.nan, np.nan], np.float32)}, 1.0),  # nothing scored (nothing labeled)
+    ({"a": np.array([2.0, np.nan], np.float32), "b": np.array([4.0], np.float32)}, 3.9),  # over every date
+], ids=["spread", "all-familiar", "unscored", "two-dates"])
+def test_map_colour_scale_follows_the_novelty_distances(novelty: dict[str, np.ndarray], top: float) -> None:
+    from curation.report.collect import MapData
+    from curation.report.figures import novelty_scale
+
+    m = MapData(dates=list(novelty), states={d: {"novelty": v} for d, v in novelty.items()}, selected={}, paths={})
+    assert novelty_scale(m) == pytest.approx(top)
