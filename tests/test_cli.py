@@ -155,7 +155,7 @@ def test_demo_runs_the_nightly_job(tmp_path: Path, capsys: pytest.CaptureFixture
     assert main(["demo", "--lake", str(lake), "--vehicles", "1", "--days", "1", "--json"]) == 0
     out = last_json(capsys.readouterr().out)
     assert out["nightly"]["exit_code"] == 0 and out["nightly"]["steps"]["select"]["selected"] == 1000
-    assert Path(out["report"]).is_file() and "<h2>Selection</h2>" in Path(out["report"]).read_text()
+    assert Path(out["report"]).is_file() and "<h2>Why and how much: the selection</h2>" in Path(out["report"]).read_text()
     assert main(["demo", "--lake", str(lake), "-q"]) == 0  # a second run finds nothing new and says so
 
 

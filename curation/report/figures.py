@@ -202,7 +202,8 @@ def nights_figure(rd: ReportData) -> go.Figure | None:
         return fig
     fig = _fig(320, barmode="stack", xaxis={"type": "category", "title": "drive-log date"},
                yaxis={"title": "states"}, legend={"orientation": "h", "y": -0.3},
-               yaxis2={"title": "mean novelty of novel states", "overlaying": "y", "side": "right",
+               margin={"l": 50, "r": 80, "t": 30, "b": 40},
+               yaxis2={"title": "mean novelty (novel)", "overlaying": "y", "side": "right",
                        "rangemode": "tozero", "showgrid": False})
     for name, key, color in (("familiar", "familiar_states", "#2ca02c"),
                              ("in novel clusters", "novel_cluster_states", "#d62728"),

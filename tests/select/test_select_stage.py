@@ -134,12 +134,23 @@ def test_tiny_lake_exact_manifest(tmp_path: Path):
 S = 1_000_000
 
 
+def _manifest(cols: dict) -> pa.Table:
+    """Manifest rows with the windows given and the other columns the scenes query reads: pick
+    order as given, the window's middle as the state's time, one vehicle, reason and cluster."""
+    n = len(cols["log_id"])
+    start = pa.array(cols["window_start_us"], pa.int64()).to_pylist()
+    end = pa.array(cols["window_end_us"], pa.int64()).to_pylist()
+    return pa.table({**cols, "rank": pa.array(range(n), pa.int64()), "vehicle_id": ["v1"] * n,
+                     "timestamp_us": pa.array([(a + b) // 2 for a, b in zip(start, end, strict=True)], pa.int64()),
+                     "reason": ["familiar"] * n, "cluster_id": pa.array([0] * n, pa.int64())})
+
+
 def test_segments_merge_overlapping_and_touching_windows():
     # log A: t = 0 s and 3 s overlap, t = 11 s touches (its window starts at 9 s = 3 + 6), t = 20 s
     # is apart; log B: one window; rows in arbitrary order
     ts = {"A": [11, 0, 20, 3], "B": [5]}
     rows = [(log, f"{log}@{t}", t * S) for log, tt in ts.items() for t in tt]
-    manifest = pa.table({
+    manifest = _manifest({
         "log_id": [r[0] for r in rows], "state_id": [r[1] for r in rows],
         "window_start_us": pa.array([r[2] - 2 * S for r in rows], pa.int64()),
         "window_end_us": pa.array([r[2] + 6 * S for r in rows], pa.int64()),
@@ -152,8 +163,8 @@ def test_segments_merge_overlapping_and_touching_windows():
 
 
 def test_segments_gap_of_one_microsecond_splits():
-    manifest = pa.table({"log_id": ["A", "A"], "state_id": ["a", "b"],
-                         "window_start_us": pa.array([0, 8 * S + 1]), "window_end_us": pa.array([8 * S, 16 * S])})
+    manifest = _manifest({"log_id": ["A", "A"], "state_id": ["a", "b"],
+                          "window_start_us": pa.array([0, 8 * S + 1]), "window_end_us": pa.array([8 * S, 16 * S])})
     assert [r["states"] for r in segments_table(manifest).to_pylist()] == [1, 1]
 
 
