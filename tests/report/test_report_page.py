@@ -167,3 +167,16 @@ def test_map_colour_scale_follows_the_novelty_distances(novelty: dict[str, np.nd
 
     m = MapData(dates=list(novelty), states={d: {"novelty": v} for d, v in novelty.items()}, selected={}, paths={})
     assert novelty_scale(m) == pytest.approx(top)
+
+
+def test_cold_start_lake_says_why_novelty_is_not_drawn(tagged_lake: Path, tmp_path: Path) -> None:
+    """Clustered, nothing labeled, nothing selected: the nights chart counts new clusters instead
+    of a flat line at 1.0, the map draws one colour, and the page says both."""
+    page = Path(str(build_report(tagged_lake, out=tmp_path / "r.html"))).read_text()
+    assert "Cold start: nothing is labeled yet" in _section(page, "nights")
+    assert "novelty is not scored: states are drawn in one colour" in _section(page, "map")
+    assert "no selection yet" in _section(page, "selection")
+    assert "nothing is labeled yet: every state is novel by definition" in _section(page, "summary")
+    figs = json.loads(re.search(r'<script type="application/json" id="figures">(.*?)</script>', page,
+                                re.DOTALL).group(1))
+    assert [t["name"] for t in figs["nights"]["data"]] == ["clusters first seen that night", "clusters seen before"]
