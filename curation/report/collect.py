@@ -83,6 +83,7 @@ class ReportData:
     n_clusters: int = 0
     n_singletons: int = 0
     n_labeled: int = 0
+    n_exact: int | None = None  # clustered states whose cluster is marked exact (None: not recorded)
     dates: list[str] = field(default_factory=list)
     sel_run: str | None = None
     map: MapData | None = None
@@ -128,6 +129,8 @@ def collect(lake: Lake, run_id: str, runs: Runs, cfg: ReportConfig) -> ReportDat
         rd.n_states = st.num_rows
         rd.n_clustered = st.num_rows - st.column("cluster_id").null_count
         rd.n_labeled = int(pc.sum(pc.cast(labeled, pa.int64())).as_py() or 0)
+        if "cluster_exact" in st.column_names:
+            rd.n_exact = int(pc.sum(pc.cast(pc.fill_null(st.column("cluster_exact"), False), pa.int64())).as_py() or 0)
         t0 = time.perf_counter()
         clusters = con.sql(sqlfiles.load("report/clusters")).to_arrow_table()
         rd.n_clusters = clusters.num_rows
@@ -410,6 +413,13 @@ def warnings(rd: ReportData, runs: Runs, run_id: str) -> list[str]:
         rep = engine.get("recluster_report") or engine
         states = counts.get("states") or counts.get("clustered_states") or 0
         exact = counts.get("exact_states")
+        if counts.get("exact") is False:  # the streaming summary (decision 0018) was coarsened
+            out.append(
+                f"clustering run {last['run_id']} took the approximate path: {states:,} states summarised as "
+                f"{counts.get('micro_clusters', 0):,} micro-clusters ({counts.get('resolution', 'coarsened')}); its "
+                "clusters are average linkage over that summary, not exact UPGMA over every state"
+                + (f"; {rd.n_exact:,} of {rd.n_clustered:,} clustered states ({rd.n_exact / rd.n_clustered:.1%}) are "
+                   "in clusters marked exact" if rd.n_clustered and rd.n_exact is not None else ""))
         if rep.get("scale_mode"):
             out.append(
                 f"clustering run {last['run_id']} took the approximate path (scale mode, {rep.get('n', states):,} "

@@ -24,7 +24,7 @@ from curation.tagged import tagged_states
 log = logging.getLogger(__name__)
 
 #: the tag columns the report uses (SPEC §5)
-TAG_COLUMNS: tuple[str, ...] = ("cluster_id", "cluster_size", "is_singleton", "is_novel", "novelty")
+TAG_COLUMNS: tuple[str, ...] = ("cluster_id", "cluster_size", "is_singleton", "is_novel", "novelty", "cluster_exact")
 #: the state columns the report uses besides the tags (no paths: futures are read for drawn states only)
 STATE_COLUMNS: tuple[str, ...] = ("state_id", "date", "log_id", "vehicle_id", "timestamp_us", "x", "y")
 

@@ -180,3 +180,21 @@ def test_cold_start_lake_says_why_novelty_is_not_drawn(tagged_lake: Path, tmp_pa
     figs = json.loads(re.search(r'<script type="application/json" id="figures">(.*?)</script>', page,
                                 re.DOTALL).group(1))
     assert [t["name"] for t in figs["nights"]["data"]] == ["clusters first seen that night", "clusters seen before"]
+
+
+@pytest.mark.parametrize("counts,expected", [
+    ({"exact": False, "states": 1000, "micro_clusters": 120, "resolution": "micro-clusters of radius 1 (= 0.1 tau)"},
+     ("clustering run c1 took the approximate path: 1,000 states summarised as 120 micro-clusters (micro-clusters "
+      "of radius 1 (= 0.1 tau)); its clusters are average linkage over that summary, not exact UPGMA over every "
+      "state; 250 of 1,000 clustered states (25.0%) are in clusters marked exact")),
+    ({"exact": True, "states": 1000, "micro_clusters": 1000, "resolution": "exact"}, None),
+], ids=["coarsened-summary", "exact-summary"])
+def test_approximate_clustering_is_a_warning(counts: dict, expected: str | None) -> None:
+    from curation.report.collect import ReportData, warnings
+    from curation.report.data import Runs
+
+    runs = Runs([{"run_id": "c1", "command": "cluster", "status": "success", "counts": counts}])
+    rd = ReportData(lake="x", run_id="c1", generated_at="", config=ReportConfig(), n_states=1000, n_clustered=1000,
+                    n_labeled=5, n_exact=250)
+    found = [w for w in warnings(rd, runs, "c1") if "approximate" in w]
+    assert found == ([expected] if expected else [])
