@@ -6,7 +6,7 @@ nothing)."""
 import numpy as np
 import pytest
 
-from curation.cluster._neighbours import Grid, radius_pairs_d
+from curation.cluster.radius_pairs import Grid, radius_pairs_d
 from curation.cluster.distance import condensed
 from curation.cluster.testing import generate_raw, generate_states
 from curation.cluster.distance import state_vectors
@@ -61,5 +61,5 @@ def test_threads_give_the_same_arrays():
     g = Grid(z, 0.8)
     one = g.pairs()
     many = g.pairs_threaded(threads=2)
-    for a, b in zip(one, many):
+    for a, b in zip(one, many, strict=True):
         np.testing.assert_array_equal(a, b)
