@@ -71,10 +71,12 @@ def render(rows: list[dict], nights: int, config: Path) -> list[str]:
     ]
     for r in rows:
         lines.append(
-            f"| {r['night']} | {r['states']:,} | {r['new_states']:,} | {r['wall_s']:.0f} | {r['rss_gib']:.2f} | {r['states_s']:.0f} "
+            f"| {r['night']}{' *' if r.get('note') else ''} | {r['states']:,} | {r['new_states']:,} | {r['wall_s']:.0f} | {r['rss_gib']:.2f} | {r['states_s']:.0f} "
             f"| {r['cluster_s']:.0f} ({r['absorb_s']:.0f} / {r['linkage_s']:.0f}) | {r['select_s']:.0f} | {r['mode']} "
             f"| {r['micro_clusters']:,} | {r['linkage_points'] or 0:,} | {r['pairs'] or 0:,} | {r['clusters']:,} | {r['resolution']} "
             f"| {r['labels_s']:.0f} | {r['load']} |")
+    notes = sorted({r["note"] for r in rows if r.get("note")})
+    lines += ["", *[f"\\* {n}." for n in notes]] if notes else []
     return lines
 
 
@@ -88,6 +90,8 @@ def main() -> None:
     ap.add_argument("--config", type=Path, default=Path("jobs/nightly.toml"))
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--json-out", type=Path, default=None, help="also write the per-night rows as JSON")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue the nights of --json-out on the existing --lake (an interrupted run)")
     ap.add_argument("--from-json", type=Path, default=None,
                     help="only render the table of the rows in this file (a run's --json-out, finished or not)")
     a = ap.parse_args()
@@ -97,18 +101,23 @@ def main() -> None:
         return
     from curation.lake import Lake
 
-    if a.lake.exists():
-        shutil.rmtree(a.lake)
-    (a.lake / "drive_logs").mkdir(parents=True)
     log = a.lake.parent / (a.lake.name + ".log")
-    log.write_text("")
+    rows: list[dict] = []
+    if a.resume and a.json_out and a.json_out.exists():
+        rows = json.loads(a.json_out.read_text())
+    else:
+        if a.lake.exists():
+            shutil.rmtree(a.lake)
+        (a.lake / "drive_logs").mkdir(parents=True)
+        log.write_text("")
     cli = [sys.executable, "-m", "curation.cli"]
-    rows = []
-    load = []
-    for i in range(a.nights):
+    load = [r["load"] for r in rows]
+    for i in range(len(rows), a.nights):
         day = a.start + dt.timedelta(days=i)
         part = ensure_day(a.src, day, a.vehicles)
-        subprocess.run(["cp", "-al", str(part), str(a.lake / "drive_logs" / part.name)], check=True)
+        resumed = (a.lake / "drive_logs" / part.name).exists()
+        if not resumed:
+            subprocess.run(["cp", "-al", str(part), str(a.lake / "drive_logs" / part.name)], check=True)
         load.append(os.getloadavg()[0])
         wall, rss, rc, out = timed([*cli, "nightly", "--lake", str(a.lake), "--config", str(a.config), "-q", "--json"], log)
         if rc not in (0, 3):
@@ -136,6 +145,8 @@ def main() -> None:
             "absorb_s": round(ct.get("absorb_s", 0.0), 1), "linkage_s": round(ct.get("cluster_s", 0.0), 1),
             "select_s": round(se.get("total_s", 0.0), 1), "load": round(load[-1], 1),
         }
+        if resumed:     # the night's date was there: an interrupted night finished by this run
+            row["note"] = "finished an interrupted night (its states and clustering ran before)"
         rows.append(row)
         print(json.dumps(row), flush=True)
         if a.json_out:

@@ -15,7 +15,7 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
-from curation import lake as lake_module
+from curation.lake import delta as lake_delta
 from curation.cli import main
 from curation.errors import LakeError
 from curation.lake import Lake
@@ -106,7 +106,7 @@ def test_a_deltalake_panic_becomes_a_one_line_lake_error(lake: Path, monkeypatch
         raise PanicException("called `Result::unwrap()` on an `Err` value: No space left on device\n"
                              "stack backtrace:\n   0: <unknown>\n   1: <unknown>")
 
-    monkeypatch.setattr(lake_module, "write_deltalake", panics)
+    monkeypatch.setattr(lake_delta, "write_deltalake", panics)
     with pytest.raises(LakeError, match=r"cannot write table trajectory_states .*deltalake crashed.*No space left on device$"):
         run_states(lake, dates=[dt.date(2024, 1, 1)])
     capsys.readouterr()

@@ -62,15 +62,6 @@ def extra_key(name: str) -> str:
     return key if key.strip() else "(unnamed)"
 
 
-def contract_duplicates(columns: Sequence[str]) -> list[str]:
-    """Contract columns that a file has twice (also spelled with other case): the file is ambiguous."""
-    seen: dict[str, int] = {}
-    for c in columns:
-        if c.lower() in _CONTRACT_LOWER:
-            seen[c.lower()] = seen.get(c.lower(), 0) + 1
-    return sorted(c for c, n in seen.items() if n > 1)
-
-
 def plan(columns: Sequence[str], taken: set[str] | None = None) -> FileColumns:
     """The reading plan of a file with these column names (in order). ``taken``: keys (lower case)
     already used by earlier columns of the file."""

@@ -11,7 +11,7 @@ import functools
 import hashlib
 import os
 import re
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -253,8 +253,6 @@ def inspect_file(f: DriveFile) -> DriveFile | FileProblem:
     if meta.num_rows == 0:
         return FileProblem(f.rel, f.date, "empty_file", "no rows")
     names = set(schema.names)
-    from curation.states.columns import contract_duplicates
-
     dups = contract_duplicates(schema.names)
     if dups:
         return FileProblem(f.rel, f.date, "duplicate_columns",
@@ -329,3 +327,13 @@ def fingerprint(files: Iterable[DriveFile]) -> str:
         version = "" if f.version is None else f"\0{f.version}"
         h.update(f"{f.rel}\0{f.size}\0{f.mtime_ns}{version}\n".encode())
     return h.hexdigest()[:24]
+
+
+def contract_duplicates(columns: Sequence[str]) -> list[str]:
+    """Contract columns that a file has twice (also spelled with other case): the file is ambiguous."""
+    contract = {c.lower() for c in (*REQUIRED, *OPTIONAL)}
+    seen: dict[str, int] = {}
+    for c in columns:
+        if c.lower() in contract:
+            seen[c.lower()] = seen.get(c.lower(), 0) + 1
+    return sorted(c for c, n in seen.items() if n > 1)

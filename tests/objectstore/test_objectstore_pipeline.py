@@ -160,7 +160,7 @@ def test_report_writes_to_s3(pipelines: Pair, s3_server: Any) -> None:
     assert code == 0, got
     assert got["report"].startswith(f"{remote.url}/reports/") and got["report"].endswith("/report.html")
     page = remote.read_text(got["report"])
-    assert "<h1>curation report</h1>" in page and remote.url in page
+    assert "<h1>curation report — run " in page and remote.url in page
 
 
 def test_nightly_on_s3_matches_local(s3_server: Any, tmp_path: Path) -> None:
