@@ -52,7 +52,8 @@ def render(rows: list[dict], nights: int, config: Path) -> list[str]:
     n3 = rows[2]["wall_s"] if len(rows) >= 3 else float("nan")
     last = rows[-1]
     lines = [
-        f"# Streaming: {nights} nights of a growing lake",
+        f"# Streaming: {len(rows)} nights of a growing lake"
+        + (f" ({nights} planned; the rest had not run when this table was written)" if len(rows) < nights else ""),
         "",
         f"Command: `python benchmarks/bench_streaming.py --nights {nights}` (config {config}); machine: {machine()}; "
         f"commit {commit()}; {dt.date.today().isoformat()}; load average at the nights' starts "
@@ -97,7 +98,7 @@ def main() -> None:
     a = ap.parse_args()
     if a.from_json:
         rows = json.loads(a.from_json.read_text())
-        emit(render(rows, len(rows), a.config), a.out)
+        emit(render(rows, a.nights, a.config), a.out)
         return
     from curation.lake import Lake
 
@@ -143,7 +144,7 @@ def main() -> None:
             "linkage_points": (cc.get("linkage") or {}).get("macro_points"), "pairs": (cc.get("linkage") or {}).get("pairs"),
             "states_s": round(st.get("total_s", 0.0), 1), "cluster_s": round(ct.get("total_s", 0.0), 1),
             "absorb_s": round(ct.get("absorb_s", 0.0), 1), "linkage_s": round(ct.get("cluster_s", 0.0), 1),
-            "select_s": round(se.get("total_s", 0.0), 1), "load": round(load[-1], 1),
+            "select_s": round(se.get("total_s", 0.0), 1), "load": round(load[-1], 1), "commit": commit(),
         }
         if resumed:     # the night's date was there: an interrupted night finished by this run
             row["note"] = "finished an interrupted night (its states and clustering ran before)"
