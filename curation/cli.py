@@ -76,6 +76,7 @@ def _positive_int(value: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from curation.nightly.config import ClusterSection
     from curation.select.algorithm import SelectConfig
     from curation.settings import add_arguments
     from curation.states.config import StatesConfig
@@ -177,20 +178,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("cluster", parents=[common], help="cluster the trajectory-states (UPGMA cut at tau)")
     s.add_argument("--lake", required=True, type=_location)
-    s.add_argument("--tau", type=float, default=None, help="cophenetic cut distance (default 10)")
-    s.add_argument("--full", action="store_true", help="rebuild from scratch instead of incrementally")
-    s.add_argument("--k-a", type=float, default=None, help="weight of |Δ acceleration| (default 1/20)")
-    s.add_argument("--k-v", type=float, default=None, help="weight of |Δ speed| (default 1/40)")
-    s.add_argument("--k-h", type=float, default=None, help="weight of |Δ heading rate| (default 1)")
-    s.add_argument("--exact-max-states", type=int, default=None, metavar="N",
-                   help="the clustering summary stays exact (one micro-cluster per distinct state) up to N distinct "
-                        "states (default 50000) ...")
-    s.add_argument("--exact-max-pairs", type=float, default=None, metavar="N",
-                   help="... or beyond while their tau-pairs are at most N (about 45 bytes each; default 2e7)")
-    s.add_argument("--resolution", type=float, default=None, metavar="SHARE",
-                   help="beyond that, micro-clusters of d-radius SHARE * tau (default 0.1)")
-    s.add_argument("--max-pairs", type=float, default=None, metavar="N",
-                   help="pairs one run's average linkage holds; above, it groups micro-clusters once more (default 3e7)")
+    s.add_argument("--full", action="store_true", help="rebuild the summary from every date instead of absorbing "
+                   "the new ones")
+    add_arguments(s, ClusterSection)
     s.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="absorb the new states and run the linkage's components in this process (local) or as Ray "
                         "tasks (ray; RAY_ADDRESS selects the cluster)")
@@ -469,27 +459,13 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
     from curation.cluster.stage import run_cluster
     from curation.progress import rich_progress
 
-    w = DistanceWeights()
-    weights = DistanceWeights(
-        k_a=w.k_a if args.k_a is None else args.k_a,
-        k_v=w.k_v if args.k_v is None else args.k_v,
-        k_h=w.k_h if args.k_h is None else args.k_h,
-    )
-    for name in ("k_a", "k_v", "k_h"):
-        if getattr(weights, name) < 0:
-            raise _usage(f"--{name.replace('_', '-')} must be >= 0, got {getattr(weights, name)}")
     from curation.backends import check_backend
-    from curation.cluster import StreamConfig
-    from curation.errors import ConfigError
+    from curation.nightly.config import ClusterSection
+    from curation.settings import from_args
 
-    given = {k: getattr(args, k) for k in ("exact_max_states", "exact_max_pairs", "resolution", "max_pairs")
-             if getattr(args, k) is not None}
-    if args.tau is not None:
-        given["tau"] = args.tau
-    try:
-        cfg = StreamConfig(**given)
-    except ConfigError as e:
-        raise _usage(str(e)) from None
+    sec = from_args(ClusterSection, args)   # validated before the stage starts
+    weights = DistanceWeights(k_a=sec.k_a, k_v=sec.k_v, k_h=sec.k_h)
+    cfg = sec.stream_config()
     backend = check_backend(args.backend)
     with rich_progress(not args.quiet) as progress:
         s = run_cluster(args.lake, weights=weights, full=args.full, config=cfg, progress=progress,

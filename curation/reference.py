@@ -45,8 +45,8 @@ def settings_reference() -> str:
     from curation.nightly.config import SECTIONS
     from curation.settings import reference_table
 
-    # the sections whose settings are also the options of a command (the cluster command's are its own)
-    commands = {"states": "curation states", "select": "curation select"}
+    # the sections whose settings are also the options of a command
+    commands = {"states": "curation states", "cluster": "curation cluster", "select": "curation select"}
     parts = []
     for name, cls in SECTIONS.items():
         options = name in commands

@@ -1,13 +1,13 @@
-"""The clustering stage's settings: one frozen, validated dataclass (``curation cluster``, the
-nightly job's ``[cluster]`` table and :func:`curation.cluster.stage.run_cluster` all read it)."""
+"""The clustering stage's settings: one frozen, validated dataclass. ``curation cluster``'s options,
+the nightly job's ``[cluster]`` table (:class:`curation.nightly.config.ClusterSection`, which adds
+the distance weights) and :func:`curation.cluster.stage.run_cluster` all come from it."""
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass, fields
-from typing import Any
+from dataclasses import asdict, dataclass
+from typing import Any, ClassVar
 
-from curation.errors import ConfigError
+from curation.settings import setting, validate
 
 #: SPEC §4 default cut
 DEFAULT_TAU = 10.0
@@ -18,36 +18,27 @@ class StreamConfig:
     """How the lake's clustering summary is kept and clustered (docs/decisions/0018).
 
     The summary is exact (one micro-cluster per distinct state vector; average linkage over it is
-    exact UPGMA) while the lake holds at most ``exact_max_states`` distinct states or its τ-pairs
+    exact UPGMA) while the lake holds at most ``exact_max_states`` distinct states or their τ-pairs
     fit ``exact_max_pairs``; beyond that it keeps micro-clusters of d-radius ``resolution · τ``.
     """
 
-    tau: float = DEFAULT_TAU
-    #: the summary stays exact up to this many distinct states ...
-    exact_max_states: int = 50_000
-    #: ... or beyond it while the estimated τ-pairs between them are at most this (≈ 45 B each)
-    exact_max_pairs: float = 20e6
-    #: micro-cluster radius of the approximate summary, as a share of τ
-    resolution: float = 0.1
-    #: a micro-cluster stops absorbing once its members may lie farther than cap · radius
-    absorb_cap: float = 2.0
-    #: pair budget of one run's average linkage; above it the run groups micro-clusters once more
-    #: for itself (a coarser resolution, reported in the run)
-    max_pairs: float = 30e6
+    SECTION: ClassVar[str] = "cluster"
+
+    tau: float = setting(DEFAULT_TAU, "cophenetic cut of the UPGMA dendrogram: states closer than τ share a cluster",
+                         gt=0)
+    exact_max_states: int = setting(50_000, "the clustering summary stays exact up to this many distinct states",
+                                    ge=0)
+    exact_max_pairs: float = setting(20e6, "... or beyond them while the estimated τ-pairs between them are at most "
+                                           "this many (about 45 bytes each)", ge=0)
+    resolution: float = setting(0.1, "micro-cluster d-radius of the approximate summary, as a share of τ",
+                                gt=0, le=0.5)
+    absorb_cap: float = setting(2.0, "a micro-cluster stops absorbing once its members may lie farther than "
+                                     "absorb_cap · radius", ge=1)
+    max_pairs: float = setting(30e6, "pair budget of one run's average linkage; above it the run groups "
+                                     "micro-clusters once more (a coarser resolution, reported in the run)", ge=0)
 
     def __post_init__(self) -> None:
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ConfigError(f"cluster setting {f.name} must be a finite number, got {v!r}")
-        if self.tau <= 0:
-            raise ConfigError(f"tau must be positive, got {self.tau!r}")
-        if self.exact_max_states < 0 or self.exact_max_pairs < 0 or self.max_pairs < 0:
-            raise ConfigError("exact_max_states, exact_max_pairs and max_pairs must be >= 0")
-        if not 0 < self.resolution <= 0.5:
-            raise ConfigError(f"resolution must be in (0, 0.5] (a share of tau), got {self.resolution!r}")
-        if self.absorb_cap < 1:
-            raise ConfigError(f"absorb_cap must be >= 1, got {self.absorb_cap!r}")
+        validate(self)
 
     @property
     def radius(self) -> float:
@@ -55,4 +46,11 @@ class StreamConfig:
         return self.resolution * self.tau
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {k: v for k, v in asdict(self).items() if k in _FIELDS}
+
+    def stream_config(self) -> StreamConfig:
+        """The summary's settings alone (a subclass may add others, such as the distance weights)."""
+        return StreamConfig(**self.to_dict())
+
+
+_FIELDS = ("tau", "exact_max_states", "exact_max_pairs", "resolution", "absorb_cap", "max_pairs")

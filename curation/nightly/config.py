@@ -20,37 +20,15 @@ SelectSection = SelectConfig
 
 
 @dataclass(frozen=True)
-class ClusterSection:
-    """The clustering settings of the nightly job (validated on construction); the summary's
-    settings are handed to the stage as :class:`curation.cluster.config.StreamConfig`."""
+class ClusterSection(StreamConfig):
+    """The clustering settings of the nightly job and of ``curation cluster``: the summary's
+    (:class:`curation.cluster.config.StreamConfig`, declared once there) and the distance weights."""
 
     SECTION: ClassVar[str] = "cluster"
 
-    tau: float = setting(10.0, "cophenetic cut of the UPGMA dendrogram: states closer than τ share a cluster", gt=0)
     k_a: float = setting(1.0 / 20.0, "distance weight of |Δ acceleration|", ge=0)
     k_v: float = setting(1.0 / 40.0, "distance weight of |Δ speed|", ge=0)
     k_h: float = setting(1.0, "distance weight of |Δ heading-change rate|", ge=0)
-    exact_max_states: int = setting(50_000, "the clustering summary stays exact up to this many distinct states",
-                                    ge=0)
-    exact_max_pairs: float = setting(20e6, "... or beyond them while the estimated τ-pairs between them are at most "
-                                           "this many (about 45 bytes each)", ge=0)
-    resolution: float = setting(0.1, "micro-cluster d-radius of the approximate summary, as a share of τ",
-                                gt=0, le=0.5)
-    absorb_cap: float = setting(2.0, "a micro-cluster stops absorbing once its members may lie farther than "
-                                     "absorb_cap · radius", ge=1)
-    max_pairs: float = setting(30e6, "pair budget of one run's average linkage; above it the run groups "
-                                     "micro-clusters once more (a coarser resolution, reported in the run)", ge=0)
-
-    def __post_init__(self) -> None:
-        validate(self)
-        try:
-            self.stream_config()
-        except ConfigError as e:
-            raise ConfigError(f"[cluster]: {e}") from None
-
-    def stream_config(self) -> StreamConfig:
-        return StreamConfig(tau=self.tau, exact_max_states=self.exact_max_states, exact_max_pairs=self.exact_max_pairs,
-                            resolution=self.resolution, absorb_cap=self.absorb_cap, max_pairs=self.max_pairs)
 
 
 @dataclass(frozen=True)

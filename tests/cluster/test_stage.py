@@ -276,7 +276,7 @@ def test_tagged_states_view_equals_the_python_reader(small_logs: Path, tmp_path:
             "cluster_exact", "tag_run_id"]
     want = tagged_states(Lake(lake), columns=cols).sort_by("state_id")
     con, _ = connect_lake(lake)
-    got = con.sql(f"SELECT {', '.join(cols)} FROM tagged_states ORDER BY state_id").fetch_arrow_table()
+    got = con.sql(f"SELECT {', '.join(cols)} FROM tagged_states ORDER BY state_id").to_arrow_table()
     assert got.num_rows == want.num_rows
     for c in cols:
         assert got.column(c).to_pylist() == want.column(c).to_pylist(), c
