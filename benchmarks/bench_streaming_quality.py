@@ -17,7 +17,10 @@ For each simulated lake (the first n states of a generated fleet-day, bench_clus
 - **grouped**: the 0.1 τ summary grouped at ``--group`` τ for the linkage, as the nightly job's
   runs do once the summary's pairs exceed ``max_pairs`` (the runs record their grouping radius);
 - **nights**: the same states arriving in ``--nights`` nights (consecutive slices), absorbed night by
-  night, against exact and against the all-at-once run.
+  night and linked once at the end, against exact and against the all-at-once run;
+- **nightly**: as the job runs them — the clusters formed every night, from night 2 on by the
+  incremental linkage (the previous clusters as blobs plus the night's new micro-clusters),
+  against exact and against the all-at-once run.
 
 ARI = adjusted Rand index against exact; "singletons" = share of states whose singleton flag agrees.
 """
@@ -38,7 +41,7 @@ from benchmarks.bench_cluster_agreement import reference, stats
 from benchmarks.bench_cluster_stability import synth_states
 from curation.cluster import StreamConfig
 from curation.cluster.engine import ClusterConfig, cluster
-from curation.cluster.summary import Summary, absorb_within_budget, cluster_summary
+from curation.cluster.summary import Summary, absorb_within_budget, cluster_summary, cluster_summary_incremental
 
 
 def exact(z: np.ndarray, tau: float, matrix_max: int) -> tuple[np.ndarray, str, float]:
@@ -52,21 +55,38 @@ def exact(z: np.ndarray, tau: float, matrix_max: int) -> tuple[np.ndarray, str, 
     return r.labels, str(r.report.get("mode", "exact")), time.perf_counter() - t0
 
 
-def stream(z: np.ndarray, cfg: StreamConfig, nights: int = 1, group: float | None = None) -> tuple[np.ndarray, dict]:
-    """Labels of the streaming path on z arriving in ``nights`` consecutive slices."""
+def stream(z: np.ndarray, cfg: StreamConfig, nights: int = 1, group: float | None = None,
+           nightly_linkage: bool = False) -> tuple[np.ndarray, dict]:
+    """Labels of the streaming path on z arriving in ``nights`` consecutive slices. With
+    ``nightly_linkage`` the clusters are formed every night as ``curation cluster`` forms them
+    (cfg.linkage: 'incremental' continues from the previous night's clusters once the summary is
+    approximate); else once, over the final summary."""
     t0 = time.perf_counter()
     s = Summary.empty(0.0)
     micro: list[np.ndarray] = []
     ids = np.arange(len(z)).astype(str).astype(object)
+    lab = np.zeros(0, np.int64)
+    incremental = 0
     for part in np.array_split(np.arange(len(z)), nights):
+        m_before = s.m
         s, mic, _, remap = absorb_within_budget(s, z[part], np.zeros(len(part), np.int32), ids[part], cfg)
         if remap is not None:
             micro = [remap[m] for m in micro]
         micro.append(mic)
-    lab, rep = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, group_radius=group)
+        if not nightly_linkage:
+            continue
+        if cfg.linkage == "incremental" and remap is None and s.radius > 0 and m_before > 0:
+            prev = np.full(s.m, -1, np.int64)
+            prev[:m_before] = lab
+            lab, rep = cluster_summary_incremental(s, prev, cfg.tau, max_pairs=cfg.max_pairs)
+            incremental += 1
+        else:
+            lab, rep = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs)
+    if not nightly_linkage:
+        lab, rep = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, group_radius=group)
     out = lab[np.concatenate(micro)]
     return out, {"micro_clusters": s.m, "radius": s.radius, "exact": rep.exact, "macro_radius": rep.macro_radius,
-                 "pairs": rep.pairs, "seconds": time.perf_counter() - t0}
+                 "pairs": rep.pairs, "incremental_nights": incremental, "seconds": time.perf_counter() - t0}
 
 
 def main() -> None:
@@ -88,7 +108,7 @@ def main() -> None:
     forced = StreamConfig(tau=a.tau, exact_max_states=0, exact_max_pairs=0)
     for n in a.sizes:
         key = f"{n}-{a.seed}"
-        if key in done and "grouped" in done[key]:
+        if key in done and "nightly" in done[key]:
             continue
         z = synth_states(n, a.seed)
         ref_file = a.json.with_name(f"{a.json.stem}-ref-{key}.npy")
@@ -110,8 +130,14 @@ def main() -> None:
                          "job": stats(ref, j_lab) | j_rep, "forced": stats(ref, f_lab) | f_rep,
                          "nights": stats(ref, n_lab) | n_rep, "nights_vs_once": stats(f_lab, n_lab),
                          "load": os.getloadavg()[0]}
-        g_lab, g_rep = stream(z, forced, group=a.group * a.tau)
-        done[key]["grouped"] = stats(ref, g_lab) | g_rep
+        if "grouped" not in done[key]:
+            g_lab, g_rep = stream(z, forced, group=a.group * a.tau)
+            done[key]["grouped"] = stats(ref, g_lab) | g_rep
+        if "nightly" not in done[key]:
+            f_lab, _ = stream(z, forced)
+            i_lab, i_rep = stream(z, forced, a.nights, nightly_linkage=True)
+            done[key]["nightly"] = stats(ref, i_lab) | i_rep
+            done[key]["nightly_vs_once"] = stats(f_lab, i_lab)
         a.json.write_text(json.dumps(done, indent=1))
         print(json.dumps(done[key]), flush=True)
 
@@ -125,8 +151,9 @@ def main() -> None:
         "",
         "| states | exact path (s) | exact vs exact+1 mm: ARI (min) / singletons (min) | job: ARI / singletons (resolution) "
         f"| 0.1 τ, at once: ARI / singletons (micro-clusters) | 0.1 τ grouped at {a.group:g} τ: ARI / singletons "
-        "| 0.1 τ, night by night: ARI / singletons | nights vs at once: ARI / singletons |",
-        "|---|---|---|---|---|---|---|---|",
+        "| 0.1 τ, nights, one linkage at the end: ARI / singletons | the same vs at once "
+        "| 0.1 τ, nights, incremental linkage every night (the job): ARI / singletons | the same vs at once |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         b_ari = min(x["ari"] for x in r["band"])
@@ -140,7 +167,9 @@ def main() -> None:
             f"| {r['forced']['ari']:.4f} / {r['forced']['singleton_agree']:.4f} ({r['forced']['micro_clusters']:,}) "
             f"| {r['grouped']['ari']:.4f} / {r['grouped']['singleton_agree']:.4f} "
             f"| {r['nights']['ari']:.4f} / {r['nights']['singleton_agree']:.4f} "
-            f"| {r['nights_vs_once']['ari']:.4f} / {r['nights_vs_once']['singleton_agree']:.4f} |")
+            f"| {r['nights_vs_once']['ari']:.4f} / {r['nights_vs_once']['singleton_agree']:.4f} "
+            f"| {r['nightly']['ari']:.4f} / {r['nightly']['singleton_agree']:.4f} "
+            f"| {r['nightly_vs_once']['ari']:.4f} / {r['nightly_vs_once']['singleton_agree']:.4f} |")
     emit(lines, a.out)
 
 

@@ -36,6 +36,10 @@ class StreamConfig:
                                      "absorb_cap · radius", ge=1)
     max_pairs: float = setting(30e6, "pair budget of one run's average linkage; above it the run groups "
                                      "micro-clusters once more (a coarser resolution, reported in the run)", ge=0)
+    linkage: str = setting("incremental", "approximate summary, night by night: 'incremental' links the night's new "
+                                          "micro-clusters with the existing clusters (one blob each; clusters may merge, "
+                                          "never split; cost follows the night), 'full' re-links every micro-cluster "
+                                          "(cost follows the summary)", choices=("incremental", "full"))
 
     def __post_init__(self) -> None:
         validate(self)
@@ -53,4 +57,6 @@ class StreamConfig:
         return StreamConfig(**self.to_dict())
 
 
-_FIELDS = ("tau", "exact_max_states", "exact_max_pairs", "resolution", "absorb_cap", "max_pairs")
+_FIELDS = ("tau", "exact_max_states", "exact_max_pairs", "resolution", "absorb_cap", "max_pairs", "linkage")
+#: settings a run may change without rebuilding the summary (they only decide how tonight links it)
+RUN_ONLY = ("max_pairs", "linkage")

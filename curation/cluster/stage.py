@@ -34,11 +34,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from curation.cluster.config import StreamConfig
+from curation.cluster.config import RUN_ONLY, StreamConfig
 from curation.cluster.distance import DIM, DistanceWeights, state_vectors
 from curation.cluster.ids import assign_stable_ids
 from curation.cluster.novelty import micro_novelty
-from curation.cluster.summary import N_SPREAD, Summary, absorb_within_budget, cluster_summary, summary_typicality
+from curation.cluster.summary import (N_SPREAD, Summary, absorb_within_budget, cluster_summary,
+                                      cluster_summary_incremental, summary_typicality)
 from curation.errors import ConfigError, LakeError
 from curation.failpoints import failpoint
 from curation.lake import Lake, new_run_id, record_run
@@ -194,7 +195,7 @@ def _plan(lake: Lake, cfg: StreamConfig, weights: DistanceWeights, full: bool
     p = last["params"]
     if p.get("tau") != cfg.tau or p.get("weights") != asdict(weights):
         return "rebuild", "tau or distance weights changed since the last run", all_dates, last
-    if any(p.get("config", {}).get(k) != v for k, v in cfg.to_dict().items() if k != "max_pairs"):
+    if any(p.get("config", {}).get(k) != v for k, v in cfg.to_dict().items() if k not in RUN_ONLY):
         return "rebuild", "summary settings changed since the last run", all_dates, last
     changed = [d for d in placed if d not in states or states[d] != placed[d]]
     if changed:
@@ -299,9 +300,16 @@ def run_cluster(
         ["state_id", "date", "states_run_id"])
     new_micro = np.concatenate(micro) if micro else np.zeros(0, np.int64)
 
-    # 2. average linkage over the summary, cut at tau
+    # 2. average linkage cut at tau: over the whole summary, or (an approximate summary, night by
+    #    night) continuing from the previous clusters
     t0 = time.perf_counter()
-    labels, macro = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, backend=backend)
+    prev_ids = np.full(s.m, -1, np.int64)
+    prev_ids[: len(prev.cluster_id)] = prev.cluster_id
+    if cfg.linkage == "incremental" and mode == "incremental" and history_remap is None and s.radius > 0 \
+            and (prev_ids[:m_before] >= 0).all():
+        labels, macro = cluster_summary_incremental(s, prev_ids, cfg.tau, max_pairs=cfg.max_pairs, backend=backend)
+    else:
+        labels, macro = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, backend=backend)
     timings["cluster_s"] = time.perf_counter() - t0
 
     # 3. stable ids, tags per micro-cluster
@@ -311,8 +319,6 @@ def run_cluster(
     if old_prev_ids is not None:      # a rebuild: carry ids over state by state
         cluster_of = _stable_ids_by_state(old_prev_ids, pending, labels, max_old + 1)
     else:
-        prev_ids = np.full(s.m, -1, np.int64)
-        prev_ids[: len(prev.cluster_id)] = prev.cluster_id
         cluster_of = assign_stable_ids(prev_ids, labels, next_id=max_old + 1, weights=s.weight)
     n_labeled = labeled_per_micro(lake, s.m, pending, history_remap) if mode == "incremental" else _labeled_in(lake, pending, s.m)
     novelty, tag_counts = micro_novelty(s.centroids(), s.weight, cluster_of, n_labeled)
@@ -353,7 +359,9 @@ def run_cluster(
         "exact": bool(macro.exact), "summary_radius": s.radius,
         "resolution": "exact" if macro.exact else (
             f"micro-clusters of radius {s.radius:.3g} (= {s.radius / cfg.tau:.3g} tau)"
-            + (f", grouped to {macro.macro_radius:.3g} for this run" if macro.macro_radius else "")),
+            + (f", grouped to {macro.macro_radius:.3g} for this run" if macro.macro_radius else "")
+            + (f"; incremental linkage: {macro.blobs:,} clusters and {s.m - m_before:,} new micro-clusters"
+               if macro.linkage == "incremental" else "")),
         "absorb": absorbed, "linkage": {k: v for k, v in macro.to_dict().items() if k != "seconds"},
         **tag_counts,
     }

@@ -294,6 +294,8 @@ class MacroReport:
     components: int = 0
     largest_component: int = 0
     exact: bool = False                # every point one distinct state, no grouping: exact UPGMA
+    linkage: str = "full"              # 'full': over the whole summary; 'incremental': see cluster_summary_incremental
+    blobs: int = 0                     # incremental: previous clusters entered as one blob each
     seconds: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -364,29 +366,18 @@ def _macro_points(C: np.ndarray, V: np.ndarray, W: np.ndarray, tau: float, max_p
     return leaf, R, Vb + within, Wg
 
 
-def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 30e6, backend: str = "local",
-                    group_radius: float | None = None) -> tuple[np.ndarray, MacroReport]:
-    """Flat average-linkage clusters of the summary's micro-clusters cut at tau (grouped for this
-    run when their pairs exceed ``max_pairs``, or at ``group_radius``).
-
-    Returns ((M,) labels 0..k-1 in order of first micro-cluster, report)."""
+def _linkage(C: np.ndarray, V: np.ndarray, W: np.ndarray, tau: float, backend: str, rep: MacroReport) -> np.ndarray:
+    """Sparse average linkage of the blobs (centroids C, spreads V, weights W) cut at tau: the
+    centroid pairs within tau, their spread-corrected distances, the τ-components, UPGMA (as Ray
+    tasks over whole components with ``backend='ray'``). Returns (m,) root point of each point."""
     import time
 
-    rep = MacroReport(points=s.m)
-    if s.m == 0:
-        return np.zeros(0, np.int64), rep
-    t0 = time.perf_counter()
-    C0, V0, W0 = s.centroids(), s.spreads(), s.weight
-    group, C, V, W = _macro_points(C0, V0, W0, tau, max_pairs, rep, group_radius)
     m = len(C)
-    rep.macro_points = m
-    rep.seconds["group"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     ii, jj, dd = radius_pairs_d(C, tau)
     ii = np.asarray(ii, np.int64)
     jj = np.asarray(jj, np.int64)
-    spread = bool((V > 0).any())
-    if spread:
+    if bool((V > 0).any()):
         dd = np.empty(len(ii))
         K.pairs_c_nb(C, V, ii, jj, dd)
         keep = dd <= tau
@@ -401,15 +392,80 @@ def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 30e6, backend:
     if backend == "ray" and m > 1:
         root = _linkage_on_ray(C, V, W, ii, jj, dd, tau, comp, backend)
     else:
-        rows = build_rows(ii, jj, m)
-        root, *_ = sparse_upgma(C, V, W, ii, jj, dd, tau, rows)
+        root, *_ = sparse_upgma(C, V, W, ii, jj, dd, tau, build_rows(ii, jj, m))
     rep.seconds["upgma"] = time.perf_counter() - t0
-    lab = root if group is None else root[group]
+    return root
+
+
+def _first_seen_labels(lab: np.ndarray) -> np.ndarray:
+    """Labels 0..k-1 numbered in order of first occurrence."""
     _, first, inv = np.unique(lab, return_index=True, return_inverse=True)
     rank = np.empty(len(first), np.int64)
     rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    return rank[inv.ravel()]
+
+
+def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 30e6, backend: str = "local",
+                    group_radius: float | None = None) -> tuple[np.ndarray, MacroReport]:
+    """Flat average-linkage clusters of the summary's micro-clusters cut at tau (grouped for this
+    run when their pairs exceed ``max_pairs``, or at ``group_radius``).
+
+    Returns ((M,) labels 0..k-1 in order of first micro-cluster, report)."""
+    import time
+
+    rep = MacroReport(points=s.m)
+    if s.m == 0:
+        return np.zeros(0, np.int64), rep
+    t0 = time.perf_counter()
+    group, C, V, W = _macro_points(s.centroids(), s.spreads(), s.weight, tau, max_pairs, rep, group_radius)
+    rep.macro_points = len(C)
+    rep.seconds["group"] = time.perf_counter() - t0
+    root = _linkage(C, V, W, tau, backend, rep)
     rep.exact = group is None and s.radius == 0
-    return rank[inv.ravel()], rep
+    return _first_seen_labels(root if group is None else root[group]), rep
+
+
+def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *, max_pairs: float = 30e6,
+                                backend: str = "local") -> tuple[np.ndarray, MacroReport]:
+    """Average linkage cut at tau that continues from the previous night's clusters.
+
+    ``previous`` (M,) is each micro-cluster's cluster in the previous run (any integer labels), -1
+    for the micro-clusters created since. Each previous cluster enters as one blob — its weight,
+    centroid and spread summed from its micro-clusters, so tonight's absorbed states count — and the
+    new micro-clusters (grouped for this run when their pairs exceed ``max_pairs``) as blobs of
+    their own; average linkage over these blobs, cut at tau, lets new micro-clusters join clusters
+    or form new ones and lets clusters merge, but never splits a cluster. The linkage's size follows
+    the number of clusters and of the night's new micro-clusters, not the summary's
+    (docs/decisions/0018).
+
+    Returns ((M,) labels 0..k-1 in order of first micro-cluster, report)."""
+    import time
+
+    rep = MacroReport(points=s.m, linkage="incremental")
+    if s.m == 0:
+        return np.zeros(0, np.int64), rep
+    t0 = time.perf_counter()
+    old = previous >= 0
+    _, blob = np.unique(previous[old], return_inverse=True)
+    blob = blob.ravel()
+    k = int(blob.max()) + 1 if len(blob) else 0
+    Wb = np.bincount(blob, weights=s.weight[old], minlength=k)
+    Lb = _group_sum(blob, k, s.linear[old])
+    Vb = spreads_of(Wb, Lb, _group_sum(blob, k, s.square[old]))
+    new = np.flatnonzero(~old)
+    sn = s.take(new)
+    group, Cn, Vn, Wn = _macro_points(sn.centroids(), sn.spreads(), sn.weight, tau, max_pairs, rep)
+    C = np.vstack([Lb / np.maximum(Wb, 1e-300)[:, None], Cn])
+    V = np.vstack([Vb, Vn])
+    W = np.concatenate([Wb, Wn])
+    rep.blobs = k
+    rep.macro_points = len(C)
+    rep.seconds["group"] = time.perf_counter() - t0
+    root = _linkage(C, V, W, tau, backend, rep)
+    lab = np.empty(s.m, np.int64)
+    lab[old] = root[blob]
+    lab[new] = root[k + (np.arange(len(new)) if group is None else group)]
+    return _first_seen_labels(lab), rep
 
 
 def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) -> np.ndarray:
