@@ -7,7 +7,9 @@ A run reads only the states it has not placed yet (the night's new partitions):
    micro-cluster per distinct state vector) until the lake outgrows the exact budget, then it is
    coarsened once to micro-clusters of radius ``resolution · τ``;
 2. **cluster**: average linkage cut at τ over the micro-clusters
-   (:func:`curation.cluster.summary.cluster_summary`), exact for the exact summary;
+   (:func:`curation.cluster.summary.cluster_summary`), exact for the exact summary; a night on
+   the approximate summary continues from the previous clusters instead, linking only its new
+   micro-clusters with them (:func:`curation.cluster.summary.cluster_summary_incremental`);
 3. **ids and tags**: cluster ids stay stable (:func:`curation.cluster.ids.assign_stable_ids`,
    weighted by states); novelty and typicality are computed per micro-cluster;
 4. **commit**: ``micro_clusters`` and ``clusters`` are rewritten (their size follows the diversity

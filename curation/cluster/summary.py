@@ -20,7 +20,9 @@ members of two blobs replaces the centroid distance (the spread correction of th
 ``kernels.dist_c``), exact where a micro-cluster is one distinct state. Only centroid pairs within
 tau can be within tau (Jensen), so the pairs come from one radius search. When they exceed the
 pair budget, the micro-clusters are grouped once more for this run only (a coarser macro
-resolution, reported).
+resolution, reported). Night by night on an approximate summary,
+:func:`cluster_summary_incremental` links only the night's new micro-clusters with the previous
+clusters (one blob each), so the linkage follows the night, not the summary.
 """
 from __future__ import annotations
 
