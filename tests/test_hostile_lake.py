@@ -6,10 +6,13 @@ from __future__ import annotations
 
 import datetime as dt
 import io
+import logging
+import logging.handlers
 import os
 import shutil
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -19,6 +22,7 @@ from curation.lake import delta as lake_delta
 from curation.cli import main
 from curation.errors import LakeError
 from curation.lake import Lake
+from curation.lake.panics import quiet_panics, split_panic_reports
 from curation.shell import QueryError, connect_lake, run_query
 from curation.states import run_states
 from tests.states.test_bad_input import DAY, T0, make_base, put, straight
@@ -116,12 +120,104 @@ def test_a_deltalake_panic_becomes_a_one_line_lake_error(lake: Path, monkeypatch
     assert Lake(lake).version("runs") == 1  # nothing was committed
 
 
+#: what Rust's panic hook prints for deltalake's first panic in a process (its second has no note)
+PANIC_REPORT = ("\nthread 'tokio-rt-worker' (19468) panicked at /cargo/object_store-0.13.2/src/buffered.rs:369:41:\n"
+                "Already shut down\nnote: run with `RUST_BACKTRACE=1` environment variable to display a backtrace\n")
+
+
+@pytest.fixture
+def panic_log(monkeypatch: pytest.MonkeyPatch) -> logging.handlers.BufferingHandler:
+    """The records of curation.lake.panics, at debug level, kept from the root logger's handlers
+    (which earlier tests' main() pointed at streams that are closed now)."""
+    logged = logging.handlers.BufferingHandler(100)
+    logger = logging.getLogger("curation.lake.panics")
+    monkeypatch.setattr(logger, "propagate", False)
+    monkeypatch.setattr(logger, "handlers", [logged])
+    monkeypatch.setattr(logger, "level", logging.DEBUG)
+    return logged
+
+
+def test_a_panic_report_is_kept_off_stderr_and_other_output_is_shown(
+        lake: Path, monkeypatch: pytest.MonkeyPatch, capfd: pytest.CaptureFixture,
+        panic_log: logging.handlers.BufferingHandler) -> None:
+    """Output of the Rust core to file descriptor 2 during a write: the panic report is logged at
+    debug level only, every other line still reaches stderr (in its order), fd 2 is put back."""
+    real_write = lake_delta.write_deltalake
+    fd2 = os.fstat(2)
+
+    def warns(*a: object, **k: object) -> None:
+        os.write(2, b"a real warning before\n")
+        real_write(*a, **k)
+        os.write(2, b"a real warning after\n")
+
+    monkeypatch.setattr(lake_delta, "write_deltalake", warns)
+    v = Lake(lake).write("runs", Lake(lake).read("runs").slice(0, 1))
+    assert v == 2 and capfd.readouterr().err == "a real warning before\na real warning after\n"
+
+    def panics(*_a: object, **_k: object) -> None:
+        os.write(2, b"warning: kept\n" + PANIC_REPORT.encode() + b"warning: also kept\n")
+        raise PanicException("Already shut down")
+
+    monkeypatch.setattr(lake_delta, "write_deltalake", panics)
+    with pytest.raises(LakeError, match="crashed"):
+        Lake(lake).write("runs", Lake(lake).read("runs").slice(0, 1))
+    assert capfd.readouterr().err == "warning: kept\nwarning: also kept\n"
+    assert [r.levelno for r in panic_log.buffer] == [logging.DEBUG]
+    assert PANIC_REPORT.strip() in panic_log.buffer[0].getMessage()
+    assert (os.fstat(2).st_dev, os.fstat(2).st_ino) == (fd2.st_dev, fd2.st_ino)
+    print("after", file=sys.stderr)
+    assert capfd.readouterr().err == "after\n"  # fd 2 and pytest's capture work as before
+    assert Lake(lake).version("runs") == 2
+
+
+@pytest.mark.parametrize("text, kept, n", [
+    (PANIC_REPORT, "", 1),
+    ("x\n" + PANIC_REPORT + "y\n", "x\ny\n", 1),
+    # RUST_BACKTRACE=1: a backtrace and its note end the report
+    ("thread 'main' panicked at src/lib.rs:1:1:\nboom\nstack backtrace:\n   0: <unknown>\n   1: f\n"
+     "             at src/lib.rs:1:1\nnote: Some details are omitted, run with `RUST_BACKTRACE=full` for a verbose "
+     "backtrace.\nafter\n", "after\n", 1),
+    # a multi-line message ends at the note; a later panic (no note) ends at a blank line
+    ("thread '<unnamed>' panicked at a.rs:1:1:\nError {\n\n    kind: Io,\n}\nnote: run with `RUST_BACKTRACE=1` x\n"
+     "\nthread '<unnamed>' panicked at b.rs:2:2:\nagain\n\nwarning\n", "\nwarning\n", 2),
+    ("thread 'main' panicked at 'old style', src/main.rs:2:5\n", "", 1),
+    ("no panic here: thread 'x' panicked at y\n", "no panic here: thread 'x' panicked at y\n", 0),
+], ids=["report", "between_lines", "backtrace", "multi_line_then_second", "old_format", "not_at_line_start"])
+def test_split_panic_reports(text: str, kept: str, n: int) -> None:
+    rest, reports = split_panic_reports(text)
+    assert (rest, len(reports)) == (kept, n)
+    assert all(r.startswith("thread '") and "panicked at" in r for r in reports)
+
+
+def test_quiet_panics_is_shared_by_threads(capfd: pytest.CaptureFixture,
+                                           panic_log: logging.handlers.BufferingHandler) -> None:
+    """Two threads inside at once: one window, closed (and its output shown) when the last leaves."""
+    inside, leave = threading.Barrier(2), threading.Event()
+
+    def job(name: str) -> None:
+        with quiet_panics():
+            inside.wait(timeout=10)
+            os.write(2, f"{name}\n".encode())
+            if name == "first":
+                leave.set()
+            else:
+                leave.wait(timeout=10)
+                os.write(2, PANIC_REPORT.encode())
+
+    threads = [threading.Thread(target=job, args=(n,)) for n in ("first", "second")]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=10)
+    assert sorted(capfd.readouterr().err.splitlines()) == ["first", "second"]
+    assert len(panic_log.buffer) == 1
+
+
 @pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE as a stand-in for a full disk")
 def test_full_disk_gives_one_line_and_no_backtrace(lake: Path) -> None:
-    """Writes fail with EFBIG beyond a tiny file-size limit (as they fail with ENOSPC on a full disk):
-    the error line comes last and no Rust backtrace is printed even with RUST_BACKTRACE=1 (deltalake's
-    panic hook still prints its one-line panic message), no run is recorded as done, and the rerun
-    with room finishes."""
+    """Writes fail with EFBIG beyond a tiny file-size limit (as they fail with ENOSPC on a full disk)
+    and deltalake's Rust core panics: stderr is the one error line, even with RUST_BACKTRACE=1 (no
+    panic report, no backtrace), no run is recorded as done, and the rerun with room finishes."""
     put(lake, "drive_logs/date=2024-01-03/vehicle_id=v1/part-00000.parquet",
         straight("d", 60, yaw=0.2, start=T0 + 2 * DAY))  # new input: the run has states to write
     code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
@@ -132,8 +228,7 @@ def test_full_disk_gives_one_line_and_no_backtrace(lake: Path) -> None:
                        check=False, capture_output=True, text=True, env=env, timeout=300)
     assert p.returncode == 1, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert lines[-1].startswith("error: "), p.stderr
-    assert not any("stack backtrace" in ln or "<unknown>" in ln or "Traceback" in ln for ln in lines), p.stderr
+    assert len(lines) == 1 and lines[0].startswith("error: cannot write table "), p.stderr
     assert Lake(lake).version("runs") == 1
     assert main(["states", "--lake", str(lake), "-q"]) == 0
     assert "d" in Lake(lake).read("trajectory_states", columns=["log_id"]).column("log_id").to_pylist()

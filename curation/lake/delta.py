@@ -18,6 +18,7 @@ from deltalake.exceptions import DeltaError, TableNotFoundError
 
 from curation.errors import LakeError
 from curation.lake.locations import Location, join, name_of
+from curation.lake.panics import quiet_panics
 
 
 def open_table(uri: str, storage_options: dict[str, str] | None) -> DeltaTable | None:
@@ -53,19 +54,23 @@ def write_table(
     storage_options: dict[str, str] | None = None,
 ) -> None:
     """Write ``data`` (in its contract schema: :func:`conform`) to the table at ``uri`` as ONE Delta
-    commit. ``mode='overwrite'`` with a ``predicate`` replaces only the matching rows (replaceWhere)."""
-    write_deltalake(  # type: ignore[call-overload]
-        uri,
-        data,
-        mode=mode,
-        predicate=predicate,
-        partition_by=partition_by,
-        commit_properties=None,
-        configuration=None,
-        name=name,
-        description=description,
-        storage_options=storage_options,
-    )
+    commit. ``mode='overwrite'`` with a ``predicate`` replaces only the matching rows (replaceWhere).
+
+    A panic of deltalake's Rust core raises as usual, but its panic report is not printed
+    (:func:`~curation.lake.panics.quiet_panics`; other output to stderr still is)."""
+    with quiet_panics():
+        write_deltalake(  # type: ignore[call-overload]
+            uri,
+            data,
+            mode=mode,
+            predicate=predicate,
+            partition_by=partition_by,
+            commit_properties=None,
+            configuration=None,
+            name=name,
+            description=description,
+            storage_options=storage_options,
+        )
 
 
 def conform(data: pa.Table, schema: pa.Schema) -> pa.Table:
