@@ -4,11 +4,12 @@ When deltalake's Rust core panics (a full disk can make it), Rust's panic hook w
 (``thread '…' panicked at …``, the message, a ``note: run with `RUST_BACKTRACE=1` …`` line or a
 backtrace) straight to file descriptor 2, before Python sees the error; neither deltalake nor pyo3
 can turn that hook off from Python, and a ``sys.stderr`` swap does not see output written to the
-descriptor. :func:`quiet_panics` points descriptor 2 at an in-memory file for the duration of one
-call, then puts it back, writes everything captured that is not a panic report to descriptor 2 again
-(a real warning is only delayed to the end of the call, never lost) and logs the panic reports at
-debug level (``--debug`` shows them). The error itself reaches the caller as usual: a
-``PanicException`` carries the panic message, and the lake turns it into one-line ``LakeError``.
+descriptor. :func:`quiet_panics` points descriptor 2 at an in-memory file (a deleted temporary
+file where the system has no memfd) for the duration of one call, then puts it back, writes
+everything captured that is not a panic report to descriptor 2 again (a real warning is only
+delayed to the end of the call, never lost) and logs the panic reports at debug level (``--debug``
+shows them). The error itself reaches the caller as usual: a ``PanicException`` carries the panic
+message, and the lake turns it into a one-line ``LakeError``.
 
 Threads: descriptor 2 belongs to the process, so while a call is inside the window, output of other
 threads to it is captured too (and written out when the window closes). Calls of several threads
@@ -122,6 +123,8 @@ def _close_window() -> bytes:
     try:
         size = os.fstat(capture).st_size
         return os.pread(capture, size, 0) if size else b""
+    except OSError:  # not readable back: the call's own outcome matters more than its output
+        return b""
     finally:
         os.close(capture)
 
