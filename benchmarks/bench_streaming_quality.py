@@ -78,7 +78,8 @@ def stream(z: np.ndarray, cfg: StreamConfig, nights: int = 1, group: float | Non
         if cfg.linkage == "incremental" and remap is None and s.radius > 0 and m_before > 0:
             prev = np.full(s.m, -1, np.int64)
             prev[:m_before] = lab
-            lab, rep = cluster_summary_incremental(s, prev, cfg.tau, max_pairs=cfg.max_pairs)
+            lab, rep = cluster_summary_incremental(s, prev, cfg.tau, max_pairs=cfg.max_pairs,
+                                                   blob_min_states=cfg.blob_min_states)
             incremental += 1
         else:
             lab, rep = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs)

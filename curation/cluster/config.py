@@ -40,6 +40,8 @@ class StreamConfig:
                                           "micro-clusters with the existing clusters (one blob each; clusters may merge, "
                                           "never split; cost follows the night), 'full' re-links every micro-cluster "
                                           "(cost follows the summary)", choices=("incremental", "full"))
+    blob_min_states: int = setting(10, "incremental linkage: clusters of at least this many states enter as one blob; "
+                                       "the micro-clusters of smaller ones are re-linked one by one", ge=1)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -57,6 +59,6 @@ class StreamConfig:
         return StreamConfig(**self.to_dict())
 
 
-_FIELDS = ("tau", "exact_max_states", "exact_max_pairs", "resolution", "absorb_cap", "max_pairs", "linkage")
+_FIELDS = ("tau", "exact_max_states", "exact_max_pairs", "resolution", "absorb_cap", "max_pairs", "linkage", "blob_min_states")
 #: settings a run may change without rebuilding the summary (they only decide how tonight links it)
-RUN_ONLY = ("max_pairs", "linkage")
+RUN_ONLY = ("max_pairs", "linkage", "blob_min_states")

@@ -309,7 +309,8 @@ def run_cluster(
     prev_ids[: len(prev.cluster_id)] = prev.cluster_id
     if cfg.linkage == "incremental" and mode == "incremental" and history_remap is None and s.radius > 0 \
             and (prev_ids[:m_before] >= 0).all():
-        labels, macro = cluster_summary_incremental(s, prev_ids, cfg.tau, max_pairs=cfg.max_pairs, backend=backend)
+        labels, macro = cluster_summary_incremental(s, prev_ids, cfg.tau, max_pairs=cfg.max_pairs,
+                                                    blob_min_states=cfg.blob_min_states, backend=backend)
     else:
         labels, macro = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, backend=backend)
     timings["cluster_s"] = time.perf_counter() - t0
@@ -362,7 +363,8 @@ def run_cluster(
         "resolution": "exact" if macro.exact else (
             f"micro-clusters of radius {s.radius:.3g} (= {s.radius / cfg.tau:.3g} tau)"
             + (f", grouped to {macro.macro_radius:.3g} for this run" if macro.macro_radius else "")
-            + (f"; incremental linkage: {macro.blobs:,} clusters and {s.m - m_before:,} new micro-clusters"
+            + (f"; incremental linkage: {macro.blobs:,} clusters as blobs, {macro.macro_points - macro.blobs:,} "
+               "other points"
                if macro.linkage == "incremental" else "")),
         "absorb": absorbed, "linkage": {k: v for k, v in macro.to_dict().items() if k != "seconds"},
         **tag_counts,

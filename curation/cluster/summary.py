@@ -428,15 +428,17 @@ def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 30e6, backend:
 
 
 def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *, max_pairs: float = 30e6,
-                                backend: str = "local") -> tuple[np.ndarray, MacroReport]:
+                                blob_min_states: int = 10, backend: str = "local") -> tuple[np.ndarray, MacroReport]:
     """Average linkage cut at tau that continues from the previous night's clusters.
 
     ``previous`` (M,) is each micro-cluster's cluster in the previous run (any integer labels), -1
-    for the micro-clusters created since. Each previous cluster enters as one blob — its weight,
-    centroid and spread summed from its micro-clusters, so tonight's absorbed states count — and the
-    new micro-clusters (grouped for this run when their pairs exceed ``max_pairs``) as blobs of
-    their own; average linkage over these blobs, cut at tau, lets new micro-clusters join clusters
-    or form new ones and lets clusters merge, but never splits a cluster. The linkage's size follows
+    for the micro-clusters created since. Each previous cluster of at least ``blob_min_states``
+    states enters as one blob — its weight, centroid and spread summed from its micro-clusters, so
+    tonight's absorbed states count; the micro-clusters of smaller clusters (singletons, pairs: the
+    novel tail, where one blob would stand for too few states to model) and the new micro-clusters
+    (grouped for this run when their pairs exceed ``max_pairs``) enter as blobs of their own.
+    Average linkage over these blobs, cut at tau, lets new micro-clusters join clusters or form new
+    ones and lets clusters merge, but never splits a cluster of ``blob_min_states`` or more. The linkage's size follows
     the number of clusters and of the night's new micro-clusters, not the summary's
     (docs/decisions/0018).
 
@@ -448,6 +450,10 @@ def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *,
         return np.zeros(0, np.int64), rep
     t0 = time.perf_counter()
     old = previous >= 0
+    if blob_min_states > 1 and old.any():
+        _, inv = np.unique(previous[old], return_inverse=True)
+        small = np.bincount(inv.ravel(), weights=s.weight[old])[inv.ravel()] < blob_min_states
+        old[np.flatnonzero(old)[small]] = False
     _, blob = np.unique(previous[old], return_inverse=True)
     blob = blob.ravel()
     k = int(blob.max()) + 1 if len(blob) else 0

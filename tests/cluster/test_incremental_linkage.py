@@ -101,3 +101,22 @@ def test_night_by_night_stays_close_to_exact_and_to_at_once() -> None:
     ref = exact_labels(z, 10.0)
     assert adjusted_rand_score(ref, nightly) > 0.9
     assert adjusted_rand_score(once, nightly) > 0.9
+
+
+def test_clusters_below_blob_min_states_are_relinked_micro_cluster_by_micro_cluster(centres: np.ndarray) -> None:
+    """A cluster lighter than ``blob_min_states`` enters as its micro-clusters: with every cluster
+    below it, the incremental linkage is the full linkage of the summary."""
+    rng = np.random.default_rng(7)
+    s = absorb(Summary.empty(0.0), blobs(rng, centres, 2000, 0.4))
+    night1, _ = cluster_summary(s, 10.0)
+    m1 = s.m
+    s = absorb(s, blobs(rng, centres, 1000, 0.4))
+    prev = np.full(s.m, -1, np.int64)
+    prev[:m1] = night1
+    free, rep = cluster_summary_incremental(s, prev, 10.0, blob_min_states=10**9)
+    full, _ = cluster_summary(s, 10.0)
+    assert rep.blobs == 0 and rep.macro_points == s.m
+    assert np.array_equal(free, full)
+    sizes = np.bincount(night1)
+    _, rep10 = cluster_summary_incremental(s, prev, 10.0, blob_min_states=int(np.median(sizes)) + 1)
+    assert 0 < rep10.blobs < len(sizes)
