@@ -222,16 +222,24 @@ class DriveLogWriter:
 
     def write(self, date: dt.date, name: str, table: pa.Table, vehicle: str | None = None) -> Location:
         """Write ``table`` (already a :func:`drive_table`) atomically; returns the final path."""
+        return self.write_tables(date, name, table.schema, [table], vehicle)
+
+    def write_tables(self, date: dt.date, name: str, schema: pa.Schema, tables: Iterable[pa.Table],
+                     vehicle: str | None = None) -> Location:
+        """Write ``tables`` (drive-log tables of ``schema``, in file order) one after the other as
+        one file, atomically, holding one table at a time; returns the final path. Each table is
+        written as row groups of at most 2^20 rows."""
         self._index()  # snapshot before the first write
         path = self.path_for(date, name, vehicle)
         if is_url(path):
-            self.store.write_parquet(path, table, compression="snappy", row_group_size=1 << 20)
+            with self.store.open(path, "wb") as f:  # an object appears whole when it is closed
+                _write_parquet(f, schema, tables)
             self.written.append(path)
             return path
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.parent / f".{name}.{os.getpid()}.tmp"
         try:
-            pq.write_table(table, tmp, compression="snappy", row_group_size=1 << 20)
+            _write_parquet(tmp, schema, tables)
             os.replace(tmp, path)
         finally:
             if tmp.exists():
@@ -266,6 +274,16 @@ class DriveLogWriter:
                 removed.append(old)
                 _prune_empty(old.parent, self.root)
         return removed
+
+
+#: rows per row group of the drive-log files
+ROW_GROUP_ROWS = 1 << 20
+
+
+def _write_parquet(where: Any, schema: pa.Schema, tables: Iterable[pa.Table]) -> None:
+    with pq.ParquetWriter(where, schema, compression="snappy") as out:
+        for table in tables:
+            out.write_table(table, row_group_size=ROW_GROUP_ROWS)
 
 
 def _prune_empty(folder: Path, stop: Path) -> None:

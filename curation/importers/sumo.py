@@ -27,10 +27,13 @@ import gzip
 import io
 import math
 import os
+import shutil
+import tempfile
 import xml.etree.ElementTree as ET
 from array import array
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Iterator
 from typing import IO, Any
 
 import numpy as np
@@ -40,6 +43,7 @@ from curation.lake import Lake, location
 from curation.progress import ProgressFn, null_progress
 
 from ._common import (
+    ROW_GROUP_ROWS,
     DriveLogWriter,
     ImporterError,
     ImportSummary,
@@ -59,6 +63,13 @@ DEFAULT_START = dt.datetime(2024, 1, 1, tzinfo=dt.UTC)
 DEFAULT_GAP_S = 5.0
 FILE_PREFIX = "sumo-"
 _PROGRESS_EVERY = 200_000
+#: rows parsed before they are spilled to the bucket files on disk
+CHUNK_ROWS = 1 << 19
+#: (uncompressed) input bytes per bucket: one bucket's rows are split into logs in memory
+BUCKET_BYTES = 32 << 20
+MAX_BUCKETS = 256
+_GZIP_RATIO = 8  # a guess of the uncompressed size of a .gz FCD file, for the bucket count
+_BATCH_ROWS = 1 << 16
 
 _CSV_ALIASES = {
     "time": ("timestep_time", "time", "timestep"),
@@ -116,20 +127,34 @@ def _parse_time(value: str | None) -> float:
     raise ValueError(f"bad time {value!r}")
 
 
-@dataclass
-class _Columns:
-    """Rows as they are parsed: compact typed arrays."""
+_SPILL_SCHEMA = pa.schema([("vid", pa.int32()), ("t", pa.float64()), ("x", pa.float64()), ("y", pa.float64()),
+                           ("angle", pa.float64()), ("speed", pa.float64()), ("accel", pa.float64())])
+_SPILL_TYPES = {"vid": "i", "t": "d", "x": "d", "y": "d", "angle": "d", "speed": "d", "accel": "d"}
 
-    names: dict[str, int] = field(default_factory=dict)
-    vid: array = field(default_factory=lambda: array("i"))
-    t: array = field(default_factory=lambda: array("d"))
-    x: array = field(default_factory=lambda: array("d"))
-    y: array = field(default_factory=lambda: array("d"))
-    angle: array = field(default_factory=lambda: array("d"))
-    speed: array = field(default_factory=lambda: array("d"))
-    accel: array = field(default_factory=lambda: array("d"))
-    has_speed: bool = False
-    has_accel: bool = False
+
+def _bucket_count(size: int, gzipped: bool) -> int:
+    """Buckets for an input of ``size`` bytes: about BUCKET_BYTES of (uncompressed) input each."""
+    est = size * (_GZIP_RATIO if gzipped else 1)
+    return max(1, min(MAX_BUCKETS, -(-est // BUCKET_BYTES)))
+
+
+class _Spool:
+    """Rows as they are parsed: compact typed arrays for at most ``chunk_rows`` rows, then spilled
+    to ``buckets`` Arrow IPC files in ``folder`` by vehicle (vehicle number modulo ``buckets``), so
+    every vehicle's rows end up in one bucket file, in input order."""
+
+    def __init__(self, folder: Path, buckets: int, chunk_rows: int) -> None:
+        self.folder, self.buckets, self.chunk_rows = folder, buckets, max(1, chunk_rows)
+        self.names: dict[str, int] = {}
+        self.has_speed = False
+        self.has_accel = False
+        self.rows = 0  # rows added, spilled ones included
+        self.t_min, self.t_max = math.inf, -math.inf
+        self._writers: dict[int, tuple[Any, Any]] = {}  # bucket → (file, IPC writer)
+        self._new_chunk()
+
+    def _new_chunk(self) -> None:
+        self._cols = {name: array(code) for name, code in _SPILL_TYPES.items()}
 
     def add(self, t: float, vid: str, x: str | None, y: str | None, angle: str | None,
             speed: str | None, accel: str | None) -> bool:
@@ -143,18 +168,56 @@ class _Columns:
         fs, fc = _opt_float(speed), _opt_float(accel)
         self.has_speed |= speed not in (None, "")
         self.has_accel |= accel not in (None, "")
-        k = self.names.setdefault(vid, len(self.names))
-        self.vid.append(k)
-        self.t.append(t)
-        self.x.append(fx)
-        self.y.append(fy)
-        self.angle.append(fa)
-        self.speed.append(fs)
-        self.accel.append(fc)
+        c = self._cols
+        c["vid"].append(self.names.setdefault(vid, len(self.names)))
+        c["t"].append(t)
+        c["x"].append(fx)
+        c["y"].append(fy)
+        c["angle"].append(fa)
+        c["speed"].append(fs)
+        c["accel"].append(fc)
+        self.rows += 1
+        if len(c["t"]) >= self.chunk_rows:
+            self.flush()
         return True
 
     def __len__(self) -> int:
-        return len(self.t)
+        return self.rows
+
+    def flush(self) -> None:
+        """Spill the rows held to the bucket files."""
+        if not self._cols["t"]:
+            return
+        cols = {name: np.frombuffer(arr, dtype=np.int32 if arr.typecode == "i" else np.float64)
+                for name, arr in self._cols.items()}
+        self._new_chunk()
+        self.t_min = min(self.t_min, float(cols["t"].min()))
+        self.t_max = max(self.t_max, float(cols["t"].max()))
+        bucket = cols["vid"] % self.buckets
+        order = np.argsort(bucket, kind="stable")  # input order kept within a bucket
+        ends = np.searchsorted(bucket[order], np.arange(1, self.buckets + 1))
+        begin = 0
+        for b, end in enumerate(ends.tolist()):
+            if end > begin:
+                sel = order[begin:end]
+                batch = pa.record_batch([pa.array(cols[n][sel]) for n in _SPILL_SCHEMA.names], schema=_SPILL_SCHEMA)
+                self._writer(b).write_batch(batch)
+            begin = end
+
+    def _writer(self, b: int) -> Any:
+        if b not in self._writers:
+            f = pa.OSFile(str(self.folder / f"bucket-{b}.arrows"), "wb")
+            self._writers[b] = (f, pa.ipc.new_stream(f, _SPILL_SCHEMA))
+        return self._writers[b][1]
+
+    def close(self) -> list[tuple[int, Path]]:
+        """Close the bucket files; returns (bucket, file) of those with rows."""
+        for f, w in self._writers.values():
+            w.close()
+            f.close()
+        done = sorted(self._writers)
+        self._writers = {}
+        return [(b, self.folder / f"bucket-{b}.arrows") for b in done]
 
 
 def _opt_float(v: str | None) -> float:
@@ -184,7 +247,7 @@ def _sniff_xml(stream: IO[bytes]) -> bool:
     return text.startswith(b"<")
 
 
-def _read_xml(stream: IO[bytes], raw: IO[bytes], size: int, cols: _Columns, summary: ImportSummary,
+def _read_xml(stream: IO[bytes], raw: IO[bytes], size: int, cols: _Spool, summary: ImportSummary,
               progress: ProgressFn) -> None:
     t: float | None = None
     t_bad = False
@@ -229,7 +292,7 @@ def _read_xml(stream: IO[bytes], raw: IO[bytes], size: int, cols: _Columns, summ
         summary.skip("xml_parse_error", str(exc))
 
 
-def _read_csv(stream: IO[bytes], raw: IO[bytes], size: int, cols: _Columns, summary: ImportSummary,
+def _read_csv(stream: IO[bytes], raw: IO[bytes], size: int, cols: _Spool, summary: ImportSummary,
               progress: ProgressFn) -> None:
     text = io.TextIOWrapper(stream, encoding="utf-8-sig", newline="")
     header_line = text.readline()
@@ -314,6 +377,37 @@ def import_sumo(
                                                                        progress, gap_s=gap_s))
 
 
+@dataclass
+class _LogContext:
+    """What splitting a bucket into logs needs besides the bucket."""
+
+    names: list[str]  # vehicle number → prefixed vehicle id
+    start_us: int
+    fixed_day: dt.date | None
+    gap_s: float
+    has_speed: bool
+    has_accel: bool
+    vehicles: set[str] = field(init=False)
+    vehicle_ids: pa.Array = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.vehicles = set(self.names)
+        self.vehicle_ids = pa.array(self.names, pa.string())
+
+
+@dataclass
+class _Runs:
+    """The buckets' logs, per date partition (day ordinal): the run files (one per bucket, rows
+    sorted by (log_id, timestamp_us)) and the logs in them as (log_id, bucket, rows)."""
+
+    files: dict[int, dict[int, Path]] = field(default_factory=dict)
+    logs: dict[int, list[tuple[str, int, int]]] = field(default_factory=dict)
+    schema: pa.Schema | None = None
+    rows: int = 0
+    split_logs: int = 0
+    duplicates: int = 0
+
+
 def _import_sumo(
     fcd_path: str | os.PathLike[str],
     lake: str | os.PathLike[str],
@@ -324,7 +418,6 @@ def _import_sumo(
     *,
     gap_s: float = DEFAULT_GAP_S,
 ) -> ImportSummary:
-
     timer = Timer()
     progress = progress or null_progress
     path = Path(fcd_path).expanduser()
@@ -333,108 +426,43 @@ def _import_sumo(
     if not (gap_s > 0 and math.isfinite(gap_s)):
         raise ImporterError(f"gap_s must be a positive number of seconds, got {gap_s!r}")
     start_us = _start_us(start)
-    fixed_day: dt.date | None = None
-    if date is not None:
-        try:
-            fixed_day = date if isinstance(date, dt.date) else dt.date.fromisoformat(str(date))
-        except ValueError as exc:
-            raise ImporterError(f"date {date!r} is not YYYY-MM-DD") from exc
+    fixed_day = _fixed_day(date)
     summary = ImportSummary(source="sumo", lake=Lake(lake).url)
     size = path.stat().st_size
-    cols = _Columns()
-    progress(0, size, "sumo fcd")
-    stream, raw = _open(path)
-    try:
-        buffered = stream if hasattr(stream, "peek") else io.BufferedReader(stream)  # type: ignore[arg-type]
-        try:
-            is_xml = _sniff_xml(buffered)  # type: ignore[arg-type]
-        except (OSError, EOFError) as exc:
-            raise ImporterError(f"cannot read {path}: {exc}", path=path) from exc
-        try:
-            if is_xml:
-                _read_xml(buffered, raw, size, cols, summary, progress)  # type: ignore[arg-type]
-            else:
-                _read_csv(buffered, raw, size, cols, summary, progress)  # type: ignore[arg-type]
-        except ImporterError as exc:
-            raise ImporterError(f"{path}: {exc}", path=path) from exc
-        except (OSError, EOFError, UnicodeDecodeError) as exc:
-            if len(cols) == 0:
-                raise ImporterError(f"cannot read {path}: {exc}", path=path) from exc
-            summary.skip("read_error", str(exc)[:200])  # e.g. a truncated .gz: keep what was read
-    finally:
-        raw.close()
-    progress(size, size, "sumo fcd")
-    if len(cols) == 0:
-        detail = f" (skipped: {dict(sorted(summary.skipped.items()))})" if summary.skipped else ""
-        raise ImporterError(f"no vehicle rows in SUMO FCD file {path}{detail}; nothing was written", path=path)
-
     stem = path.name
     for suffix in (".gz", ".xml", ".csv"):
         stem = stem.removesuffix(suffix)
     key = safe_name(f"{vehicle_prefix}{stem}")
     file_name = f"{FILE_PREFIX}{key}.parquet"
-    writer = DriveLogWriter(lake, FILE_PREFIX)
-    columns_written: list[str] = []
-    vid = np.frombuffer(cols.vid, dtype=np.int32)
-    t = np.frombuffer(cols.t, dtype=np.float64)
-    order, seg, ndup = _segments(vid, t, gap_s)
-    summary.skip("duplicate_timestep", None, ndup)
-    names = [f"{vehicle_prefix}{n}" for n in cols.names]  # index → prefixed vehicle id
-    taken = set(names)
-    v_sorted = vid[order]
-    # one log id per (vehicle, segment)
-    starts = np.flatnonzero(np.r_[True, (v_sorted[1:] != v_sorted[:-1]) | (seg[1:] != seg[:-1])])
-    log_names = []
-    for a in starts:
-        base, k = names[v_sorted[a]], int(seg[a])
-        if k == 0:
-            log_names.append(base)
-            continue
-        cand = f"{base}-{k}"
-        while cand in taken:  # a vehicle literally named like a split log
-            cand += "~"
-        taken.add(cand)
-        log_names.append(cand)
-    lens = np.diff(np.r_[starts, len(order)])
-    log_idx = np.repeat(np.arange(len(starts)), lens)
-    ts = start_us + np.round(t[order] * 1e6).astype(np.int64)
-    data: dict[str, Any] = {
-        "timestamp_us": ts,
-        "x": np.frombuffer(cols.x, dtype=np.float64)[order],
-        "y": np.frombuffer(cols.y, dtype=np.float64)[order],
-        "yaw": sumo_yaw(np.frombuffer(cols.angle, dtype=np.float64)[order]),
-    }
-    if cols.has_speed:
-        data["speed"] = pa.array(np.frombuffer(cols.speed, dtype=np.float64)[order], from_pandas=True)
-    if cols.has_accel:
-        data["accel"] = pa.array(np.frombuffer(cols.accel, dtype=np.float64)[order], from_pandas=True)
-    log_day = (np.full(len(starts), fixed_day.toordinal()) if fixed_day is not None
-               else np.array([utc_date(int(ts[a])).toordinal() for a in starts]))
-    row_day = log_day[log_idx]
-    log_arr = pa.array(log_names, pa.string())
-    veh_arr = pa.array(names, pa.string())
-    for ordinal in np.unique(row_day):
-        sel = np.flatnonzero(row_day == ordinal)
-        part = {k: (v.take(pa.array(sel)) if isinstance(v, pa.Array) else v[sel]) for k, v in data.items()}
-        part["log_id"] = log_arr.take(pa.array(log_idx[sel]))
-        part["vehicle_id"] = veh_arr.take(pa.array(v_sorted[sel]))
-        table = drive_table(part)
-        columns_written = table.column_names
-        day = dt.date.fromordinal(int(ordinal))
-        p = writer.write(day, file_name, table)
-        summary.files.append(str(p))
-        summary.dates.append(day.isoformat())
-    summary.rows = int(len(order))
-    summary.logs = int(len(starts))
-    summary.notes["vehicles"] = len(names)
-    summary.notes["split_logs"] = int(np.sum(seg[starts] > 0))
-    summary.notes["sim_time_s"] = [float(t.min()), float(t.max())]
+    tmp = Path(tempfile.mkdtemp(prefix="curation-sumo-"))
+    try:
+        spool, is_xml = _read_input(path, size, tmp, summary, progress)
+        ctx = _LogContext([f"{vehicle_prefix}{n}" for n in spool.names], start_us, fixed_day, gap_s,
+                          spool.has_speed, spool.has_accel)
+        runs = _Runs()
+        for b, bucket_file in spool.close():
+            _bucket_logs(b, bucket_file, ctx, runs)
+        summary.skip("duplicate_timestep", None, runs.duplicates)
+        writer = DriveLogWriter(lake, FILE_PREFIX)
+        for ordinal in sorted(runs.logs):
+            day = dt.date.fromordinal(ordinal)
+            p = writer.write_tables(day, file_name, runs.schema,  # type: ignore[arg-type]
+                                    _merged(runs.files[ordinal], runs.logs[ordinal], runs.schema))  # type: ignore[arg-type]
+            summary.files.append(str(p))
+            summary.dates.append(day.isoformat())
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    summary.rows = runs.rows
+    summary.logs = sum(len(v) for v in runs.logs.values())
+    summary.notes["vehicles"] = len(ctx.names)
+    summary.notes["split_logs"] = runs.split_logs
+    summary.notes["sim_time_s"] = [spool.t_min, spool.t_max]
     # files of the same name elsewhere are stale (e.g. imported before with another start / date)
     summary.removed = [str(p) for p in writer.remove_stale([file_name])]
     summary.files.sort()
     summary.dates.sort()
     summary.notes.update(format="xml" if is_xml else "csv", start_us=start_us, gap_s=float(gap_s),
-                         columns=columns_written)
+                         columns=runs.schema.names)  # type: ignore[union-attr]
     record = {
         "source": "sumo", "fcd": str(path.resolve()), "fcd_bytes": size, "imported_at": now_iso(),
         "start_us": start_us, "date": fixed_day.isoformat() if fixed_day else None,
@@ -446,3 +474,151 @@ def _import_sumo(
     summary.record = str(write_record(lake, f"sumo_{key}", record))
     summary.seconds = timer()
     return summary
+
+
+def _fixed_day(date: dt.date | str | None) -> dt.date | None:
+    if date is None:
+        return None
+    try:
+        return date if isinstance(date, dt.date) else dt.date.fromisoformat(str(date))
+    except ValueError as exc:
+        raise ImporterError(f"date {date!r} is not YYYY-MM-DD") from exc
+
+
+def _read_input(path: Path, size: int, tmp: Path, summary: ImportSummary,
+                progress: ProgressFn) -> tuple[_Spool, bool]:
+    """Parse the FCD file into a spool of bucket files in ``tmp``; returns (spool, is XML)."""
+    progress(0, size, "sumo fcd")
+    stream, raw = _open(path)
+    spool = _Spool(tmp, _bucket_count(size, stream is not raw), CHUNK_ROWS)
+    try:
+        buffered = stream if hasattr(stream, "peek") else io.BufferedReader(stream)  # type: ignore[arg-type]
+        try:
+            is_xml = _sniff_xml(buffered)  # type: ignore[arg-type]
+        except (OSError, EOFError) as exc:
+            raise ImporterError(f"cannot read {path}: {exc}", path=path) from exc
+        try:
+            if is_xml:
+                _read_xml(buffered, raw, size, spool, summary, progress)  # type: ignore[arg-type]
+            else:
+                _read_csv(buffered, raw, size, spool, summary, progress)  # type: ignore[arg-type]
+        except ImporterError as exc:
+            raise ImporterError(f"{path}: {exc}", path=path) from exc
+        except (OSError, EOFError, UnicodeDecodeError) as exc:
+            if len(spool) == 0:
+                raise ImporterError(f"cannot read {path}: {exc}", path=path) from exc
+            summary.skip("read_error", str(exc)[:200])  # e.g. a truncated .gz: keep what was read
+        spool.flush()
+    except BaseException:
+        spool.close()
+        raise
+    finally:
+        raw.close()
+    progress(size, size, "sumo fcd")
+    if len(spool) == 0:
+        detail = f" (skipped: {dict(sorted(summary.skipped.items()))})" if summary.skipped else ""
+        raise ImporterError(f"no vehicle rows in SUMO FCD file {path}{detail}; nothing was written", path=path)
+    return spool, is_xml
+
+
+def _log_name(base: str, k: int, vehicles: set[str]) -> str:
+    """The log id of segment ``k`` of vehicle ``base``: ``base``, then ``base-1``, ``base-2``, …,
+    with ``~`` appended while that names a vehicle."""
+    if k == 0:
+        return base
+    cand = f"{base}-{k}"
+    while cand in vehicles:  # a vehicle literally named like a split log
+        cand += "~"
+    return cand
+
+
+def _bucket_logs(b: int, bucket_file: Path, ctx: _LogContext, runs: _Runs) -> None:
+    """One bucket in memory: split its vehicles' rows into logs and write them, per date
+    partition, to a run file sorted by (log_id, timestamp_us); the bucket file is deleted."""
+    with pa.OSFile(str(bucket_file), "rb") as f:
+        cols = pa.ipc.open_stream(f).read_all()
+    bucket_file.unlink()
+    vid = cols.column("vid").to_numpy()
+    t = cols.column("t").to_numpy()
+    order, seg, ndup = _segments(vid, t, ctx.gap_s)
+    runs.duplicates += ndup
+    v_sorted = vid[order]
+    # one log per (vehicle, segment)
+    starts = np.flatnonzero(np.r_[True, (v_sorted[1:] != v_sorted[:-1]) | (seg[1:] != seg[:-1])])
+    log_names = [_log_name(ctx.names[v_sorted[a]], int(seg[a]), ctx.vehicles) for a in starts]
+    lens = np.diff(np.r_[starts, len(order)])
+    log_idx = np.repeat(np.arange(len(starts)), lens)
+    ts = ctx.start_us + np.round(t[order] * 1e6).astype(np.int64)
+    data: dict[str, Any] = {"timestamp_us": ts, "x": cols.column("x").to_numpy()[order],
+                            "y": cols.column("y").to_numpy()[order],
+                            "yaw": sumo_yaw(cols.column("angle").to_numpy()[order])}
+    for name, present in (("speed", ctx.has_speed), ("accel", ctx.has_accel)):
+        if present:
+            data[name] = pa.array(cols.column(name).to_numpy()[order], from_pandas=True)
+    del cols
+    log_day = (np.full(len(starts), ctx.fixed_day.toordinal()) if ctx.fixed_day is not None
+               else np.array([utc_date(int(ts[a])).toordinal() for a in starts]))
+    row_day = log_day[log_idx]
+    log_arr = pa.array(log_names, pa.string())
+    for ordinal in np.unique(row_day).tolist():
+        sel = np.flatnonzero(row_day == ordinal)
+        part = {k: (v.take(pa.array(sel)) if isinstance(v, pa.Array) else v[sel]) for k, v in data.items()}
+        part["log_id"] = log_arr.take(pa.array(log_idx[sel]))
+        part["vehicle_id"] = ctx.vehicle_ids.take(pa.array(v_sorted[sel]))
+        table = drive_table(part)
+        runs.schema = table.schema
+        run = bucket_file.with_name(f"run-{ordinal}-{b}.arrows")
+        with pa.OSFile(str(run), "wb") as f, pa.ipc.new_stream(f, table.schema) as w:
+            for batch in table.to_batches(max_chunksize=_BATCH_ROWS):
+                w.write_batch(batch)
+        runs.files.setdefault(ordinal, {})[b] = run
+        in_day = np.flatnonzero(log_day == ordinal).tolist()
+        runs.logs.setdefault(ordinal, []).extend((log_names[i], b, int(lens[i])) for i in in_day)
+    runs.rows += len(order)
+    runs.split_logs += int(np.sum(seg[starts] > 0))
+
+
+class _RunReader:
+    """Reads a run file front to back, ``take(n)`` rows at a time."""
+
+    def __init__(self, path: Path) -> None:
+        self._file = pa.OSFile(str(path), "rb")
+        self._reader = pa.ipc.open_stream(self._file)
+        self._batch: pa.RecordBatch | None = None
+        self._pos = 0
+
+    def take(self, n: int) -> list[pa.RecordBatch]:
+        out = []
+        while n > 0:
+            if self._batch is None or self._pos >= self._batch.num_rows:
+                self._batch, self._pos = self._reader.read_next_batch(), 0
+            k = min(n, self._batch.num_rows - self._pos)
+            out.append(self._batch.slice(self._pos, k))
+            self._pos += k
+            n -= k
+        return out
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def _merged(files: dict[int, Path], logs: list[tuple[str, int, int]], schema: pa.Schema) -> Iterator[pa.Table]:
+    """The rows of one date partition sorted by (log_id, timestamp_us): the buckets' runs merged
+    log by log (a log is whole in one run), as tables of ROW_GROUP_ROWS rows (the last one fewer)."""
+    readers = {b: _RunReader(p) for b, p in files.items()}
+    try:
+        pending: list[pa.RecordBatch] = []
+        n = 0
+        for _log_id, b, rows in sorted(logs):
+            pending += readers[b].take(rows)
+            n += rows
+            while n >= ROW_GROUP_ROWS:
+                table = pa.Table.from_batches(pending, schema)
+                yield table.slice(0, ROW_GROUP_ROWS)
+                pending = table.slice(ROW_GROUP_ROWS).to_batches()
+                n -= ROW_GROUP_ROWS
+        if n:
+            yield pa.Table.from_batches(pending, schema)
+    finally:
+        for r in readers.values():
+            r.close()
