@@ -129,7 +129,7 @@ def _parse_time(value: str | None) -> float:
 
 _SPILL_SCHEMA = pa.schema([("vid", pa.int32()), ("t", pa.float64()), ("x", pa.float64()), ("y", pa.float64()),
                            ("angle", pa.float64()), ("speed", pa.float64()), ("accel", pa.float64())])
-_SPILL_TYPES = {"vid": "i", "t": "d", "x": "d", "y": "d", "angle": "d", "speed": "d", "accel": "d"}
+_isfinite = math.isfinite
 
 
 def _bucket_count(size: int, gzipped: bool) -> int:
@@ -154,7 +154,9 @@ class _Spool:
         self._new_chunk()
 
     def _new_chunk(self) -> None:
-        self._cols = {name: array(code) for name, code in _SPILL_TYPES.items()}
+        self.vid, self.t, self.x, self.y = array("i"), array("d"), array("d"), array("d")
+        self.angle, self.speed, self.accel = array("d"), array("d"), array("d")
+        self._flush_at = self.rows + self.chunk_rows
 
     def add(self, t: float, vid: str, x: str | None, y: str | None, angle: str | None,
             speed: str | None, accel: str | None) -> bool:
@@ -163,21 +165,20 @@ class _Spool:
             fx, fy, fa = float(x), float(y), float(angle)  # type: ignore[arg-type]
         except (TypeError, ValueError):
             return False
-        if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fa) and math.isfinite(t)):
+        if not (_isfinite(fx) and _isfinite(fy) and _isfinite(fa) and _isfinite(t)):
             return False
         fs, fc = _opt_float(speed), _opt_float(accel)
         self.has_speed |= speed not in (None, "")
         self.has_accel |= accel not in (None, "")
-        c = self._cols
-        c["vid"].append(self.names.setdefault(vid, len(self.names)))
-        c["t"].append(t)
-        c["x"].append(fx)
-        c["y"].append(fy)
-        c["angle"].append(fa)
-        c["speed"].append(fs)
-        c["accel"].append(fc)
+        self.vid.append(self.names.setdefault(vid, len(self.names)))
+        self.t.append(t)
+        self.x.append(fx)
+        self.y.append(fy)
+        self.angle.append(fa)
+        self.speed.append(fs)
+        self.accel.append(fc)
         self.rows += 1
-        if len(c["t"]) >= self.chunk_rows:
+        if self.rows >= self._flush_at:
             self.flush()
         return True
 
@@ -186,10 +187,10 @@ class _Spool:
 
     def flush(self) -> None:
         """Spill the rows held to the bucket files."""
-        if not self._cols["t"]:
+        if not self.t:
             return
-        cols = {name: np.frombuffer(arr, dtype=np.int32 if arr.typecode == "i" else np.float64)
-                for name, arr in self._cols.items()}
+        cols = {name: np.frombuffer(getattr(self, name), dtype=np.int32 if name == "vid" else np.float64)
+                for name in _SPILL_SCHEMA.names}
         self._new_chunk()
         self.t_min = min(self.t_min, float(cols["t"].min()))
         self.t_max = max(self.t_max, float(cols["t"].max()))
@@ -311,12 +312,12 @@ def _read_csv(stream: IO[bytes], raw: IO[bytes], size: int, cols: _Spool, summar
     width = len(header)
     n = 0
     for lineno, row in enumerate(csv.reader(text, delimiter=delim), start=2):
-        if not row or all(not c.strip() for c in row):
-            continue
         if len(row) < width:
             row = row + [""] * (width - len(row))
         vid = row[it].strip()  # type: ignore[index]
         if not vid:
+            if all(not c.strip() for c in row):
+                continue
             # timestep-only rows (no vehicle) and person / container rows
             if any(c.strip() for i, c in enumerate(row) if i != ix):
                 summary.skip("non_vehicle_rows")

@@ -286,3 +286,82 @@ def test_runs_record(fcd_xml: Path, lake: Path, tmp_path: Path):
     runs = [r for r in Lake(lake).read("runs").to_pylist() if r["command"] == "import"]
     assert [r["status"] for r in runs] == ["success", "success", "failed"]
     assert json.loads(runs[0]["counts"])["rows"] == 7 and json.loads(runs[0]["params"])["source"] == "sumo"
+
+
+def _lake_contents(lake: Path) -> tuple[dict[str, object], dict[str, object]]:
+    """(drive-log file → table, import records without their time stamp) of a lake."""
+    files = {p.relative_to(lake).as_posix(): pq.read_table(p) for p in sorted((lake / "drive_logs").rglob("*"))
+             if p.is_file()}
+    records = {}
+    for p in sorted((lake / "imports").glob("*.json")):
+        rec = json.loads(p.read_text())
+        rec.pop("imported_at")
+        rec["notes"].pop("run_id", None)
+        records[p.name] = rec
+    return files, records
+
+
+@pytest.mark.parametrize("fmt", ["xml", "csv"])
+def test_many_chunks_and_buckets_give_the_same_lake(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, fmt: str):
+    """A file of many parse chunks, spread over several buckets and written in many row groups
+    gives exactly the lake of the one-chunk, one-bucket import: the same rows in the same order,
+    the same logs (splits, a vehicle named like a split log), duplicates, bad rows and dates."""
+    from curation.importers import sumo
+
+    rng = np.random.default_rng(7)
+    vehicles = [f"v{k}" for k in range(9)] + ["v1-1", "v3-2"]
+    rows = []  # (time, id, x, y, angle, speed)
+    trips = {"v0": 1, "v1": 1, "v3": 2}  # later trips of an id, each after a 20 s gap
+    for k, v in enumerate(vehicles):
+        times = k + 0.5 * np.arange(40)
+        for _ in range(trips.get(v, 0)):
+            times = np.r_[times, times[-1] + 20 + 0.5 * np.arange(5)]
+        rows += [(float(tt), v, float(rng.normal(scale=50)), float(rng.normal(scale=50)),
+                  float(rng.uniform(0, 360)), float(rng.uniform(0, 15))) for tt in times]
+    order = rng.permutation(len(rows))
+    rows = [rows[i] for i in order]
+    rows += rows[:10]  # duplicated timesteps
+    rows.insert(17, (3.0, "v2", math.nan, 1.0, 0.0, 1.0))  # a bad row
+    rows.sort(key=lambda r: r[0])  # SUMO writes timestep by timestep; ties keep the order above
+    p = tmp_path / f"sim.{fmt}"
+    if fmt == "xml":
+        with open(p, "w") as fh:
+            fh.write("<fcd-export>\n")
+            for tt in sorted({r[0] for r in rows}):
+                fh.write(f'<timestep time="{tt:.2f}">\n')
+                for r in (r for r in rows if r[0] == tt):
+                    fh.write(f'<vehicle id="{r[1]}" x="{r[2]}" y="{r[3]}" angle="{r[4]}" speed="{r[5]}"/>\n')
+                fh.write("</timestep>\n")
+            fh.write("</fcd-export>\n")
+    else:
+        p.write_text("timestep_time;vehicle_id;vehicle_x;vehicle_y;vehicle_angle;vehicle_speed\n"
+                     + "".join(f"{r[0]};{r[1]};{r[2]};{r[3]};{r[4]};{r[5]}\n" for r in rows))
+    start = dt.datetime(2024, 5, 1, 23, 59, 30)  # logs start on two dates
+
+    one = import_sumo(p, tmp_path / "one", start=start)
+    monkeypatch.setattr(sumo, "CHUNK_ROWS", 7)
+    monkeypatch.setattr(sumo, "BUCKET_BYTES", -(-p.stat().st_size // 5))
+    monkeypatch.setattr(sumo, "_BATCH_ROWS", 3)
+    monkeypatch.setattr(sumo, "ROW_GROUP_ROWS", 50)
+    assert sumo._bucket_count(p.stat().st_size, False) == 5
+    many = import_sumo(p, tmp_path / "many", start=start)
+
+    assert one.dates == ["2024-05-01", "2024-05-02"] and one.skipped == {"bad_row": 1, "duplicate_timestep": 10}
+    assert one.notes["split_logs"] == 4 and one.logs == len(vehicles) + 4
+    assert many.rows == one.rows == len(rows) - 11
+    assert {k: v for k, v in many.to_dict().items() if k not in ("lake", "files", "record", "seconds", "notes")} \
+        == {k: v for k, v in one.to_dict().items() if k not in ("lake", "files", "record", "seconds", "notes")}
+    files_one, records_one = _lake_contents(tmp_path / "one")
+    files_many, records_many = _lake_contents(tmp_path / "many")
+    assert list(files_many) == list(files_one) == ["drive_logs/date=2024-05-01/sumo-sim.parquet",
+                                                   "drive_logs/date=2024-05-02/sumo-sim.parquet"]
+    for name, table in files_one.items():
+        assert files_many[name].equals(table, check_metadata=True), name
+    big = max(files_many, key=lambda n: files_many[n].num_rows)
+    assert pq.ParquetFile(tmp_path / "many" / big).num_row_groups > 1
+    assert pq.ParquetFile(tmp_path / "one" / big).num_row_groups == 1
+    for rec in (*records_one.values(), *records_many.values()):
+        rec.pop("fcd")
+    assert records_many == records_one
+    logs_day2 = set(files_one["drive_logs/date=2024-05-02/sumo-sim.parquet"].column("log_id").to_pylist())
+    assert logs_day2 == {"v0-1", "v1-1~", "v3-1", "v3-2~"}
