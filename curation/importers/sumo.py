@@ -15,8 +15,14 @@ than ``gap_s`` starts a new log ``<id>-1``, ``<id>-2``, … (SUMO reuses ids of 
 ``vehicle_id`` = prefix + vehicle id is written as a column (not a partition folder: simulations
 have thousands of vehicles and numeric ids). Persons and containers are skipped and counted.
 
-Parsed rows are kept in compact columns (about 60 bytes a row) until written, one Parquet file
-per date partition: ``<lake>/drive_logs/date=D/sumo-<prefix><stem>.parquet``.
+Memory follows the largest bucket, not the file: parsed rows are held in compact columns for ``CHUNK_ROWS``
+rows at a time, then spilled by vehicle to bucket files (Arrow IPC, in a temporary folder), about
+one bucket per ``BUCKET_BYTES`` of input (at most ``MAX_BUCKETS``), so that every vehicle's rows
+are whole in one bucket. Each bucket in turn is split into logs in memory and written, per date
+partition, to a run file sorted by (log_id, timestamp_us); each date partition's file is then
+written by merging the buckets' runs log by log, one row group (2^20 rows) at a time: one Parquet
+file per date partition, ``<lake>/drive_logs/date=D/sumo-<prefix><stem>.parquet``. The temporary
+folder needs about 60–70 bytes of disk a row.
 """
 
 from __future__ import annotations
