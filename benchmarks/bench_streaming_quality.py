@@ -109,7 +109,7 @@ def main() -> None:
     forced = StreamConfig(tau=a.tau, exact_max_states=0, exact_max_pairs=0)
     for n in a.sizes:
         key = f"{n}-{a.seed}"
-        if key in done and "nightly" in done[key]:
+        if key in done and done[key].get("nightly", {}).get("blob_min_states") == forced.blob_min_states:
             continue
         z = synth_states(n, a.seed)
         ref_file = a.json.with_name(f"{a.json.stem}-ref-{key}.npy")
@@ -134,10 +134,10 @@ def main() -> None:
         if "grouped" not in done[key]:
             g_lab, g_rep = stream(z, forced, group=a.group * a.tau)
             done[key]["grouped"] = stats(ref, g_lab) | g_rep
-        if "nightly" not in done[key]:
+        if done[key].get("nightly", {}).get("blob_min_states") != forced.blob_min_states:
             f_lab, _ = stream(z, forced)
             i_lab, i_rep = stream(z, forced, a.nights, nightly_linkage=True)
-            done[key]["nightly"] = stats(ref, i_lab) | i_rep
+            done[key]["nightly"] = stats(ref, i_lab) | i_rep | {"blob_min_states": forced.blob_min_states}
             done[key]["nightly_vs_once"] = stats(f_lab, i_lab)
         a.json.write_text(json.dumps(done, indent=1))
         print(json.dumps(done[key]), flush=True)
@@ -148,7 +148,8 @@ def main() -> None:
         "",
         f"Command: `python benchmarks/bench_streaming_quality.py --sizes {' '.join(map(str, a.sizes))}`; machine: {machine()}; "
         f"commit {commit()}; {dt.date.today().isoformat()}; load average {min(r['load'] for r in rows):.1f}–"
-        f"{max(r['load'] for r in rows):.1f}. τ = {a.tau:g}; {a.nights} nights; 1 mm band over {a.noise_seeds} draws.",
+        f"{max(r['load'] for r in rows):.1f}. τ = {a.tau:g}; {a.nights} nights; 1 mm band over {a.noise_seeds} draws; "
+        f"incremental linkage with blob_min_states = {forced.blob_min_states}.",
         "",
         "| states | exact path (s) | exact vs exact+1 mm: ARI (min) / singletons (min) | job: ARI / singletons (resolution) "
         f"| 0.1 τ, at once: ARI / singletons (micro-clusters) | 0.1 τ grouped at {a.group:g} τ: ARI / singletons "
