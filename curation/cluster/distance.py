@@ -12,6 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+from .arrays import FloatArray
 
 N_POINTS = 12
 DIM = 2 * N_POINTS + 3  # 27
@@ -24,7 +27,8 @@ class DistanceWeights:
     k_h: float = 1.0
 
 
-def state_vectors(fut_xy, v, a, h, weights: DistanceWeights | None = None) -> np.ndarray:
+def state_vectors(fut_xy: ArrayLike, v: ArrayLike, a: ArrayLike, h: ArrayLike,
+                  weights: DistanceWeights | None = None) -> FloatArray:
     """Build z (n, 27) float64 from future points (n, 12, 2), speed, accel, heading rate."""
     w = weights or DistanceWeights()
     fut_xy = np.asarray(fut_xy, dtype=np.float64)
@@ -39,12 +43,13 @@ def state_vectors(fut_xy, v, a, h, weights: DistanceWeights | None = None) -> np
     return z
 
 
-def norm_of_diff(diff: np.ndarray) -> np.ndarray:
+def norm_of_diff(diff: np.ndarray) -> FloatArray:
     """d-norm of difference vectors (..., 27)."""
     p = diff[..., :24]
     sq = p * p
     pts = np.sqrt(sq[..., 0::2] + sq[..., 1::2]).sum(axis=-1)
-    return pts + np.abs(diff[..., 24:]).sum(axis=-1)
+    out: FloatArray = pts + np.abs(diff[..., 24:]).sum(axis=-1)
+    return out
 
 
 def distance_to_point(z: np.ndarray, c: np.ndarray) -> np.ndarray:

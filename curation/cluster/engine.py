@@ -20,21 +20,23 @@ from __future__ import annotations
 import logging
 import resource
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
 from . import kernels as K
+from .arrays import BoolArray, FloatArray, IntArray, Pairs
 from .levels import LevelsOverBudget, levels_upgma
-from .sparse_upgma import build_rows, sparse_upgma
+from .sparse_upgma import Rows, SparseOut, build_rows, sparse_upgma
 from .radius_pairs import Grid, radius_pairs_d, estimate_edges
 from .exact import exact_labels, DEFAULT_MEMORY_LIMIT
 
 log = logging.getLogger(__name__)
 
-Progress = Optional[Callable[[int, int, str], None]]
+ProgressFn = Callable[[int, int, str], None]
+Progress = Optional[ProgressFn]
 
 # above this many unique states the exact tau-pairs are counted on a random subset of this size
 _EXACT_COUNT_SUBSET = 100_000
@@ -95,17 +97,21 @@ class ClusterConfig:
 
 @dataclass
 class ClusterResult:
-    labels: np.ndarray          # (n,) int64, 0..k-1
-    exact: np.ndarray           # (n,) bool
-    report: dict = field(default_factory=dict)
-    component: Optional[np.ndarray] = None  # (n,) int64 component id (conservative tau-graph)
+    labels: IntArray            # (n,) int64, 0..k-1
+    exact: BoolArray            # (n,) bool
+    report: dict[str, Any] = field(default_factory=dict)
+    component: Optional[IntArray] = None  # (n,) int64 component id (conservative tau-graph)
 
 
 def _peak_rss_bytes() -> int:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 
 
-def dedup(z: np.ndarray):
+def _no_progress(done: int, total: int, what: str) -> None:
+    """The progress callback when none is given."""
+
+
+def dedup(z: np.ndarray) -> tuple[FloatArray, IntArray, FloatArray]:
     """unique rows, inverse (n,), counts."""
     zc = np.ascontiguousarray(z)
     v = zc.view(np.dtype((np.void, zc.dtype.itemsize * zc.shape[1]))).ravel()
@@ -113,7 +119,9 @@ def dedup(z: np.ndarray):
     return zc[first], inv.ravel().astype(np.int64), cnt.astype(np.float64)
 
 
-def _ladder(U, w, eps, nv, noise_sigma, max_points, eps_max, max_edges, tau):
+def _ladder(U: FloatArray, w: FloatArray, eps: float, nv: float, noise_sigma: float, max_points: int | None,
+            eps_max: float | None, max_edges: float | None,
+            tau: float) -> tuple[IntArray, int, float, bool]:
     """Cut one bisection tree (noise groups when nv > 0) at the smallest radius on the eps ladder
     (x1.25 per step, at most eps_max) that meets the budget. Returns (leaf, nleaf, eps, fits)."""
     tree = K.snap_tree_full(U, w, float(max(eps, 0.0)), float(nv), float(max(eps, 0.0)), 12 * 2.5 * noise_sigma)
@@ -135,8 +143,9 @@ def _ladder(U, w, eps, nv, noise_sigma, max_points, eps_max, max_edges, tau):
 
 def micro_clusters(U: np.ndarray, w: np.ndarray, eps: float, noise_sigma: float = 0.0,
                    noise_factor: float = 1.5, max_points: int | None = None, eps_max: float | None = None,
-                   max_edges: float | None = None, tau: float = 10.0, info: dict | None = None,
-                   noise_fallback: bool = True):
+                   max_edges: float | None = None, tau: float = 10.0, info: dict[str, bool] | None = None,
+                   noise_fallback: bool = True
+                   ) -> tuple[IntArray, FloatArray, FloatArray, FloatArray, FloatArray, float]:
     """Micro-clusters of the unique points: leaves of a bisection tree with max d-radius <= eps
     (or pure-noise groups, noise_sigma > 0). Density control (max_edges given): eps grows
     (x1.25 per step, at most eps_max) until there are at most max_points leaves and the
@@ -175,17 +184,20 @@ def micro_clusters(U: np.ndarray, w: np.ndarray, eps: float, noise_sigma: float 
     return leaf.astype(np.int64), R, W, rmax, V, eps
 
 
-def _pairs_piece(positions: tuple[int, int], grid: Grid):
+def _pairs_piece(positions: tuple[int, int], grid: Grid) -> Pairs:
     """Ray task: the neighbour pairs found from one contiguous range of grid-sorted positions (one thread)."""
     return grid.pairs(*positions)
 
 
-def _exact_piece(batch: list[np.ndarray], z: np.ndarray, tau: float, memory_limit: int) -> list[np.ndarray]:
+def _exact_piece(batch: list[IntArray], z: FloatArray, tau: float, memory_limit: int) -> list[IntArray]:
     """Ray task: the exact reference on a batch of small components (state index arrays)."""
     return [exact_labels(z[idx], tau, memory_limit) for idx in batch]
 
 
-def _sparse_piece(piece: tuple, tau: float):
+SparsePiece = tuple[FloatArray, FloatArray, FloatArray, IntArray, IntArray, FloatArray]
+
+
+def _sparse_piece(piece: SparsePiece, tau: float) -> SparseOut:
     """Ray task: sparse weighted UPGMA of one large component (its points and tau-edges)."""
     P, V, w, li, lj, ld = piece
     return sparse_upgma(P, V, w, li, lj, ld, tau)
@@ -197,7 +209,7 @@ def _ray_pieces(backend: str) -> int:
     return 4 * ray_workers() if backend == "ray" else 1
 
 
-def _batches(sizes: np.ndarray, pieces: int) -> list[np.ndarray]:
+def _batches(sizes: IntArray, pieces: int) -> list[IntArray]:
     """Split items (in order) into at most ``pieces`` contiguous batches of about equal size**2 work."""
     work = np.cumsum(sizes.astype(np.float64) ** 2)
     if len(work) == 0:
@@ -207,7 +219,8 @@ def _batches(sizes: np.ndarray, pieces: int) -> list[np.ndarray]:
     return [np.arange(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
 
 
-def _sparse_on_ray(P, V, w, li, lj, ld, tau, comp, backend):
+def _sparse_on_ray(P: FloatArray, V: FloatArray, w: FloatArray, li: IntArray, lj: IntArray, ld: FloatArray,
+                   tau: float, comp: IntArray, backend: str) -> SparseOut:
     """sparse_upgma per large component, one Ray task each; roots mapped back to global ids."""
     from curation.backends import map_pieces
 
@@ -233,7 +246,7 @@ def _sparse_on_ray(P, V, w, li, lj, ld, tau, comp, backend):
     return root, nmerge, nres, rpairs
 
 
-def _canonical(labels: np.ndarray, exact: np.ndarray, rep: dict) -> np.ndarray:
+def _canonical(labels: IntArray, exact: BoolArray, rep: dict[str, Any]) -> IntArray:
     """Labels 0..k-1 by first appearance; cluster counts into the report."""
     _, first, inv_l = np.unique(labels, return_index=True, return_inverse=True)
     rank = np.empty(len(first), np.int64)
@@ -247,59 +260,38 @@ def _canonical(labels: np.ndarray, exact: np.ndarray, rep: dict) -> np.ndarray:
     return labels
 
 
-def _cluster_levels(z, U, inv, w, tau, cfg, rep, prog, t0) -> ClusterResult:
-    """The exact levels path (decision 0003, step 1b): every state exact. The tau-components are not
-    computed (that would hold the tau-pairs), so the whole set counts as one component: an
-    incremental run then re-clusters all of it, which equals a full run by construction."""
-    n = len(z)
-    sec = rep["seconds"]
-    sec["plan"] = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    lab_u, lrep = levels_upgma(U, w, tau, cfg.max_edges, progress=prog)
-    sec["levels"] = time.perf_counter() - t1
-    rep.update(scale_mode=False, mode="levels", levels=lrep["levels"], points=len(U), snap_radius=0.0,
-               edges=int(lrep["peak_edges"]), components=1, largest_component=n, sparse_components=0,
-               sparse_states=0, exact_reference_components=0, shards=len(lrep["levels"]),
-               noise_groups=False)
-    exact = np.ones(n, bool)
-    labels = _canonical(lab_u[inv], exact, rep)
-    rep["peak_rss_bytes"] = _peak_rss_bytes()
-    rep["edge_bytes_estimate"] = int(rep["edges"] * 64)
-    prog(6, 6, "done")
-    log.info("clustered %d states exactly in %d levels: %s", n, len(lrep["levels"]),
-             {k: v for k, v in rep.items() if k not in ("seconds", "levels")})
-    return ClusterResult(labels, exact, rep, np.zeros(n, np.int64))
+# ---- the steps of cluster(), in the order it runs them ------------------------------------------
+
+@dataclass(frozen=True)
+class _Unique:
+    """The distinct rows of the states: state s is ``U[inv[s]]``; ``w[u]`` states share row u."""
+    U: FloatArray
+    inv: IntArray
+    w: FloatArray
 
 
-def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | None = None,
-            progress: Progress = None, backend: str = "local") -> ClusterResult:
-    """Flat UPGMA clusters of the rows of ``z`` cut at ``tau``.
-
-    ``backend='ray'`` runs the shards as Ray tasks: the neighbour search in contiguous ranges of
-    grid-sorted points, the small components in batches through the exact reference, and each large
-    component's sparse UPGMA as its own task. The pieces share nothing and are merged in a fixed
-    order, so the result equals the local one (up to exact ties between merge heights, which
-    exact UPGMA itself leaves open)."""
-    cfg = config or ClusterConfig()
-    if cfg.noise_groups not in ("fallback", "always"):
-        raise ValueError(f"ClusterConfig.noise_groups must be 'fallback' or 'always', got {cfg.noise_groups!r}")
-    if tau is None:
-        tau = cfg.tau
-    tau = float(tau)
-    z = np.ascontiguousarray(z, dtype=np.float64)
-    n = len(z)
-    rep: dict = {"n": n, "tau": tau, "seconds": {}}
-    sec = rep["seconds"]
-    prog = progress or (lambda done, total, what: None)
-    if n == 0:
-        return ClusterResult(np.zeros(0, np.int64), np.zeros(0, bool), rep, np.zeros(0, np.int64))
-
+def _unique_states(z: FloatArray, rep: dict[str, Any], prog: ProgressFn) -> _Unique:
+    """Exact duplicates become one weighted point (pipeline step 1: exact, DESIGN fact 3)."""
     t0 = time.perf_counter()
     U, inv, w = dedup(z)
-    sec["dedup"] = time.perf_counter() - t0
+    rep["seconds"]["dedup"] = time.perf_counter() - t0
     rep["unique"] = len(U)
     prog(1, 6, "dedup")
+    return _Unique(U, inv, w)
 
+
+@dataclass(frozen=True)
+class _Plan:
+    """How the run clusters: exact or scale mode, and whether exact levels are tried first."""
+    scale: bool     # scale mode (micro-clusters under density control) unless the levels run
+    levels: bool    # too many tau-pairs to hold, few enough to sum: try exact by levels
+    started: float  # perf_counter() when planning began (the micro-clusters' seconds count from it)
+
+
+def _plan(U: FloatArray, n: int, tau: float, cfg: ClusterConfig, rep: dict[str, Any]) -> _Plan:
+    """The mode: exact up to ``scale_above`` states; above it, exact while the estimated tau-pairs
+    between the unique states fit ``exact_max_edges``, exact by levels while they are at most
+    ``levels_max_pairs``, else the scale mode. The estimate goes into the report."""
     t0 = time.perf_counter()
     scale = n > cfg.scale_above
     est = None
@@ -316,176 +308,326 @@ def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | Non
         rep["exact_pairs_estimate"] = float(est)
         if cfg.exact_max_edges > 0:
             scale = est > cfg.exact_max_edges
-    if scale and cfg.levels_max_pairs > 0 and est is not None and est <= cfg.levels_max_pairs:
-        # too many tau-pairs to hold, few enough to sum: exact by levels, in bounded memory
-        try:
-            return _cluster_levels(z, U, inv, w, tau, cfg, rep, prog, t0)
-        except LevelsOverBudget as e:
-            log.warning("exact levels do not fit the edge budget, scale mode instead: %s", e)
-            rep["levels_fallback"] = str(e)
+    levels = scale and cfg.levels_max_pairs > 0 and est is not None and est <= cfg.levels_max_pairs
+    return _Plan(scale, levels, t0)
+
+
+def _cluster_levels(unique: _Unique, tau: float, cfg: ClusterConfig, rep: dict[str, Any], prog: ProgressFn,
+                    t0: float) -> ClusterResult:
+    """The exact levels path (decision 0003, step 1b): every state exact. The tau-components are not
+    computed (that would hold the tau-pairs), so the whole set counts as one component: an
+    incremental run then re-clusters all of it, which equals a full run by construction."""
+    n = len(unique.inv)
+    sec = rep["seconds"]
+    sec["plan"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    lab_u, lrep = levels_upgma(unique.U, unique.w, tau, cfg.max_edges, progress=prog)
+    sec["levels"] = time.perf_counter() - t1
+    rep.update(scale_mode=False, mode="levels", levels=lrep["levels"], points=len(unique.U), snap_radius=0.0,
+               edges=int(lrep["peak_edges"]), components=1, largest_component=n, sparse_components=0,
+               sparse_states=0, exact_reference_components=0, shards=len(lrep["levels"]),
+               noise_groups=False)
+    exact = np.ones(n, bool)
+    labels = _canonical(lab_u[unique.inv], exact, rep)
+    rep["peak_rss_bytes"] = _peak_rss_bytes()
+    rep["edge_bytes_estimate"] = int(rep["edges"] * 64)
+    prog(6, 6, "done")
+    log.info("clustered %d states exactly in %d levels: %s", n, len(lrep["levels"]),
+             {k: v for k, v in rep.items() if k not in ("seconds", "levels")})
+    return ClusterResult(labels, exact, rep, np.zeros(n, np.int64))
+
+
+@dataclass(frozen=True)
+class _Points:
+    """The weighted points the linkage runs on: the micro-clusters of the unique states."""
+    leaf: IntArray    # (u,) point of each unique state
+    P: FloatArray     # (m, 27) weighted centroids
+    W: FloatArray     # (m,) weights (states per point)
+    rmax: FloatArray  # (m,) max d-radius of each point's states (0: one unique state)
+    V: FloatArray     # (m, 15) spread of each point's states
+    eps: float        # snap radius used
+
+
+def _points(unique: _Unique, tau: float, cfg: ClusterConfig, plan: _Plan, rep: dict[str, Any],
+            prog: ProgressFn) -> _Points:
+    """Micro-clusters of the unique states (pipeline step 2): in exact mode at ``snap_fraction``,
+    in scale mode from ``scale_snap_fraction`` under the density control, noise groups included."""
+    scale = plan.scale
     rep["scale_mode"] = scale
     rep["mode"] = "scale" if scale else "exact"
     eps = (cfg.scale_snap_fraction if scale else cfg.snap_fraction) * tau
     noise = cfg.noise_sigma if scale else 0.0
-    mc_info: dict = {}
-    leaf, P, W, rmax, V, eps = micro_clusters(U, w, eps, noise, cfg.noise_factor,
+    mc_info: dict[str, bool] = {}
+    leaf, P, W, rmax, V, eps = micro_clusters(unique.U, unique.w, eps, noise, cfg.noise_factor,
                                               cfg.max_points if scale else None,
                                               cfg.max_snap_fraction * tau if scale else None,
                                               cfg.max_edges if scale else None, tau, mc_info,
                                               cfg.noise_groups != "always")
     rep["noise_groups"] = bool(mc_info.get("noise_groups", False))
-    sec["micro_clusters"] = time.perf_counter() - t0
-    m = len(P)
-    rep["points"] = m
+    rep["seconds"]["micro_clusters"] = time.perf_counter() - plan.started
+    rep["points"] = len(P)
     rep["snap_radius"] = eps
     prog(2, 6, "micro-clusters")
+    return _Points(leaf, P, W, rmax, V, eps)
 
+
+def _neighbours(points: _Points, tau: float, backend: str, rep: dict[str, Any], prog: ProgressFn) -> Pairs:
+    """Every point pair with d <= tau + R_a + R_b (pipeline step 3: radius search, exact d filter),
+    as (i, j, d); with Ray, contiguous ranges of the grid-sorted points are searched as tasks."""
     t0 = time.perf_counter()
-    if backend == "ray" and m >= 2:
+    if backend == "ray" and len(points.P) >= 2:
         from curation.backends import map_pieces
 
-        grid = Grid(P, tau, rmax)
+        grid = Grid(points.P, tau, points.rmax)
         parts = map_pieces(_pairs_piece, grid.split(_ray_pieces(backend)), {"grid": grid}, backend)
         ii, jj, dd = (np.concatenate([p[k] for p in parts]) for k in range(3))
         del grid, parts
     else:
-        ii, jj, dd = radius_pairs_d(P, tau, rmax)
-    sec["neighbours"] = time.perf_counter() - t0
+        ii, jj, dd = radius_pairs_d(points.P, tau, points.rmax)
+    rep["seconds"]["neighbours"] = time.perf_counter() - t0
     rep["edges"] = int(len(ii))
     prog(3, 6, "neighbours")
+    return ii, jj, dd
 
+
+@dataclass(frozen=True)
+class _Components:
+    """Connected components of the conservative graph over the points (pipeline step 4)."""
+    count: int
+    of_point: IntArray     # (m,) component of each point
+    states: IntArray       # (count,) states in each component
+    state_point: IntArray  # (n,) point of each state
+    of_state: IntArray     # (n,) component of each state
+    small: BoolArray       # (count,) at most exact_max_states states: the exact reference solves it
+
+
+def _components(points: _Points, pairs: Pairs, inv: IntArray, cfg: ClusterConfig, rep: dict[str, Any],
+                prog: ProgressFn) -> _Components:
+    """Components of d(c_a, c_b) <= tau + R_a + R_b: a superset of the state-level tau-graph, so each
+    is a union of true components and is clustered on its own."""
     t0 = time.perf_counter()
-    ncomp, comp_p = K.components_nb(m, np.asarray(ii, np.int64), np.asarray(jj, np.int64))
+    ii, jj, _ = pairs
+    ncomp, comp_p = K.components_nb(len(points.P), np.asarray(ii, np.int64), np.asarray(jj, np.int64))
     ncomp = int(ncomp)
-    comp_states = np.bincount(comp_p, weights=W, minlength=ncomp).astype(np.int64)
-    state_point = leaf[inv]
+    comp_states = np.bincount(comp_p, weights=points.W, minlength=ncomp).astype(np.int64)
+    state_point = points.leaf[inv]
     state_comp = comp_p[state_point]
-    sec["components"] = time.perf_counter() - t0
+    rep["seconds"]["components"] = time.perf_counter() - t0
     rep["components"] = int(ncomp)
     rep["largest_component"] = int(comp_states.max())
     prog(4, 6, "components")
-
-    labels = -np.ones(n, np.int64)
-    exact = np.zeros(n, bool)
     small = comp_states <= cfg.exact_max_states
+    return _Components(ncomp, comp_p, comp_states, state_point, state_comp, small)
 
-    # ---- large components: sparse weighted UPGMA on the weighted points, in a thread (numba
-    # releases the GIL) while this thread runs the small components through the reference
-    large = np.flatnonzero(~small)
+
+@dataclass(frozen=True)
+class _SparseJob:
+    """The sparse UPGMA of the large components, running in a thread."""
+    future: Future[SparseOut]
+    points: IntArray   # the points in large components, in the order the job numbers them
+
+
+def _large_edges(points: _Points, pairs: Pairs, comps: _Components, tau: float,
+                 cfg: ClusterConfig) -> tuple[IntArray, FloatArray, FloatArray, Pairs]:
+    """The points in large components (pl, their centroids and spreads) and the edges between them
+    that can be within tau, with d as the sparse UPGMA needs it. May overwrite ``pairs``."""
+    P, V, rmax = points.P, points.V, points.rmax
+    m = len(P)
+    ii, jj, dd = pairs
+    pl = np.flatnonzero(~comps.small[comps.of_point])   # points in large components
+    pure = not (rmax > 0).any()                         # every point is one unique state
+    # the spread model's distance is >= the centroids' (Jensen: E|X| >= |E X|), so only the
+    # edges whose centroids are within tau can be within tau
+    dmax = np.inf if not (rmax[pl] > 0).any() else tau
+    if len(pl) == m and dmax == np.inf:                 # all of them, nothing to drop: no copy
+        li, lj, ld, Pl, Vl = ii, jj, dd, P, V
+    else:
+        loc = -np.ones(m, np.int64)
+        loc[pl] = np.arange(len(pl))
+        # in place: the pairs are not needed after this (the components are done)
+        ii = np.asarray(ii, np.int64); jj = np.asarray(jj, np.int64); dd = np.asarray(dd, np.float64)
+        q = K.edges_within_inplace(ii, jj, dd, loc, dmax)
+        li, lj, ld = ii[:q], jj[:q], dd[:q]
+        Pl = np.ascontiguousarray(P[pl]); Vl = np.ascontiguousarray(V[pl])
+    if pure:
+        # the edges are exactly the pairs within tau, and the search summed d in the
+        # reference's order (Grid.reference_distances)
+        pass
+    elif dmax == np.inf:
+        # the large components' points are unique states: d again in the summation order of
+        # the reference's matrix (the search sums with an early exit, in another order)
+        ld = np.empty(len(li)); K.pairs_nb(Pl, li, lj, ld)
+    elif cfg.spread_correction:
+        K.pairs_c_nb(Pl, Vl, li, lj, ld)
+        k2 = ld <= tau
+        li, lj, ld = li[k2], lj[k2], ld[k2]
+    else:
+        Vl = np.zeros_like(Vl)
+    return pl, Pl, Vl, (li, lj, ld)
+
+
+def _run_sparse(Pl: FloatArray, Vl: FloatArray, Wl: FloatArray, edges: Pairs, comp: IntArray,
+                rows: Rows | None, tau: float, backend: str, sec: dict[str, float], t0: float) -> SparseOut:
+    """The sparse UPGMA job: one run over all large components, or one Ray task per component."""
+    li, lj, ld = edges
+    if backend == "ray":
+        out = _sparse_on_ray(Pl, Vl, Wl, li, lj, ld, tau, comp, backend)
+    else:
+        out = sparse_upgma(Pl, Vl, Wl, li, lj, ld, tau, rows)
+    sec["sparse_upgma"] = time.perf_counter() - t0
+    return out
+
+
+def _start_sparse(points: _Points, pairs: Pairs, comps: _Components, tau: float, cfg: ClusterConfig,
+                  backend: str, rep: dict[str, Any], prog: ProgressFn) -> _SparseJob | None:
+    """Pipeline step 5, large components: the sparse weighted UPGMA on their weighted points, started
+    in a thread (numba releases the GIL) while the caller runs the small components. None when
+    there are none. ``pairs`` may be overwritten: the caller drops it after this."""
+    large = np.flatnonzero(~comps.small)
     rep["sparse_components"] = int(len(large))
-    rep["sparse_states"] = int(comp_states[large].sum()) if len(large) else 0
-    sparse_job = None
-    if len(large):
-        t0 = time.perf_counter()
-        pl = np.flatnonzero(~small[comp_p])           # points in large components
-        pure = not (rmax > 0).any()                   # every point is one unique state
-        # the spread model's distance is >= the centroids' (Jensen: E|X| >= |E X|), so only the
-        # edges whose centroids are within tau can be within tau
-        dmax = np.inf if not (rmax[pl] > 0).any() else tau
-        if len(pl) == m and dmax == np.inf:           # all of them, nothing to drop: no copy
-            li, lj, ld, Pl, Vl = ii, jj, dd, P, V
-        else:
-            loc = -np.ones(m, np.int64)
-            loc[pl] = np.arange(len(pl))
-            # in place: ii / jj / dd are not needed after this (components are done)
-            ii = np.asarray(ii, np.int64); jj = np.asarray(jj, np.int64); dd = np.asarray(dd, np.float64)
-            q = K.edges_within_inplace(ii, jj, dd, loc, dmax)
-            li, lj, ld = ii[:q], jj[:q], dd[:q]
-            Pl = np.ascontiguousarray(P[pl]); Vl = np.ascontiguousarray(V[pl])
-        if pure:
-            # the edges are exactly the pairs within tau, and the search summed d in the
-            # reference's order (Grid.reference_distances)
-            pass
-        elif dmax == np.inf:
-            # the large components' points are unique states: d again in the summation order of
-            # the reference's matrix (the search sums with an early exit, in another order)
-            ld = np.empty(len(li)); K.pairs_nb(Pl, li, lj, ld)
-        elif cfg.spread_correction:
-            K.pairs_c_nb(Pl, Vl, li, lj, ld)
-            k2 = ld <= tau
-            li, lj, ld = li[k2], lj[k2], ld[k2]
-        else:
-            Vl = np.zeros_like(Vl)
-        rep["sparse_points"] = int(len(pl))
-        rep["sparse_edges"] = int(len(li))
-        prog(5, 6, "sparse upgma")
-
-        # the rows are built here, on all threads, before the merge loop goes to its thread
-        rows = build_rows(li, lj, len(Pl)) if backend != "ray" else None
-
-        def run_sparse(Pl=Pl, Vl=Vl, Wl=W[pl], li=li, lj=lj, ld=ld, comp=comp_p[pl], t0=t0, rows=rows):
-            if backend == "ray":
-                out = _sparse_on_ray(Pl, Vl, Wl, li, lj, ld, tau, comp, backend)
-            else:
-                out = sparse_upgma(Pl, Vl, Wl, li, lj, ld, tau, rows)
-            sec["sparse_upgma"] = time.perf_counter() - t0
-            return out
-
-        del li, lj, ld, Pl, Vl, rows
-        pool = ThreadPoolExecutor(max_workers=1)
-        sparse_job = pool.submit(run_sparse)
-        pool.shutdown(wait=False)
-    del ii, jj, dd     # free the conservative edge list during the merge loop
-
-    # ---- small components: the exact reference on the original states
+    rep["sparse_states"] = int(comps.states[large].sum()) if len(large) else 0
+    if not len(large):
+        return None
     t0 = time.perf_counter()
-    order = np.argsort(state_comp, kind="stable")
-    starts = np.searchsorted(state_comp[order], np.arange(ncomp + 1))
-    next_label = 0
-    # components of one state: singletons (vectorised)
-    one = np.flatnonzero(small & (comp_states == 1))
+    pl, Pl, Vl, edges = _large_edges(points, pairs, comps, tau, cfg)
+    del pairs
+    rep["sparse_points"] = int(len(pl))
+    rep["sparse_edges"] = int(len(edges[0]))
+    prog(5, 6, "sparse upgma")
+    # the rows are built here, on all threads, before the merge loop goes to its thread
+    rows = build_rows(edges[0], edges[1], len(Pl)) if backend != "ray" else None
+    pool = ThreadPoolExecutor(max_workers=1)
+    # the job holds the only references to the edges: they are freed when it ends
+    future = pool.submit(_run_sparse, Pl, Vl, points.W[pl], edges, comps.of_point[pl], rows, tau, backend,
+                         rep["seconds"], t0)
+    pool.shutdown(wait=False)
+    return _SparseJob(future, pl)
+
+
+@dataclass
+class _Labels:
+    """Labels being filled in, component by component (-1: not yet), and which states are exact."""
+    labels: IntArray
+    exact: BoolArray
+    next_label: int = 0
+
+    def put(self, idx: IntArray, lab: IntArray) -> None:
+        """States ``idx`` get the component-local labels ``lab`` (0..k-1), shifted past those given."""
+        self.labels[idx] = lab + self.next_label
+        self.next_label += int(lab.max()) + 1
+
+
+def _solve_small(z: FloatArray, inv: IntArray, comps: _Components, tau: float, cfg: ClusterConfig,
+                 backend: str, rep: dict[str, Any], prog: ProgressFn) -> _Labels:
+    """Pipeline step 5, small components: the exact reference on their original states (singletons
+    vectorised; with Ray, in batches of about equal work). Their states are exact."""
+    n = len(z)
+    out = _Labels(-np.ones(n, np.int64), np.zeros(n, bool))
+    t0 = time.perf_counter()
+    order = np.argsort(comps.of_state, kind="stable")
+    starts = np.searchsorted(comps.of_state[order], np.arange(comps.count + 1))
+    one = np.flatnonzero(comps.small & (comps.states == 1))
     if len(one):
         idx = order[starts[one]]
-        labels[idx] = np.arange(len(one)) + next_label
-        next_label += len(one)
-    multi = np.flatnonzero(small & (comp_states > 1))
+        out.labels[idx] = np.arange(len(one)) + out.next_label
+        out.next_label += len(one)
+    multi = np.flatnonzero(comps.small & (comps.states > 1))
     rep["exact_reference_components"] = int(len(multi))
     if backend == "ray" and len(multi):
         from curation.backends import map_pieces
 
-        comps = [order[starts[c]:starts[c + 1]] for c in multi]
-        batches = _batches(comp_states[multi], _ray_pieces(backend))
-        parts = map_pieces(_exact_piece, [[comps[q] for q in b] for b in batches],
+        members = [order[starts[c]:starts[c + 1]] for c in multi]
+        batches = _batches(comps.states[multi], _ray_pieces(backend))
+        parts = map_pieces(_exact_piece, [[members[q] for q in b] for b in batches],
                            {"z": z, "tau": tau, "memory_limit": cfg.memory_limit}, backend)
         for b, labs in zip(batches, parts, strict=True):
             for q, lab in zip(b, labs, strict=True):
-                labels[comps[q]] = lab + next_label
-                next_label += int(lab.max()) + 1
+                out.put(members[q], lab)
     for q, c in enumerate(multi if backend != "ray" else ()):
         idx = order[starts[c]:starts[c + 1]]
         if len(np.unique(inv[idx])) == 1:
             lab = np.zeros(len(idx), np.int64)
         else:
             lab = exact_labels(z[idx], tau, cfg.memory_limit)
-        labels[idx] = lab + next_label
-        next_label += int(lab.max()) + 1
+        out.put(idx, lab)
         if q % 1000 == 0:
             prog(q, len(multi), "exact components")
-    exact[small[state_comp]] = True
-    sec["exact_components"] = time.perf_counter() - t0
+    out.exact[comps.small[comps.of_state]] = True
+    rep["seconds"]["exact_components"] = time.perf_counter() - t0
+    return out
 
-    if sparse_job is not None:
-        root, nmerge, nres, rpairs = sparse_job.result()
-        rep["sparse_merges"] = int(nmerge)
-        rep["sparse_resolved_pairs"] = int(nres)
-        rep["sparse_resolved_point_pairs"] = float(rpairs)
-        _, root_lab = np.unique(root, return_inverse=True)
-        point_lab = -np.ones(m, np.int64)
-        point_lab[pl] = root_lab.ravel() + next_label
-        st = np.flatnonzero(~small[state_comp])
-        labels[st] = point_lab[state_point[st]]
-        # exact where the component's weighted points are all single unique points
-        pure = np.bincount(leaf, minlength=m) == 1   # point = one unique state vector
-        comp_pure = np.ones(ncomp, bool)
-        np.logical_and.at(comp_pure, comp_p, pure)
-        exact[st] = comp_pure[state_comp[st]]
-    else:
-        sec["sparse_upgma"] = 0.0
 
-    labels = _canonical(labels, exact, rep)
-    rep["shards"] = int(len(large))
+def _join_sparse(job: _SparseJob | None, points: _Points, comps: _Components, out: _Labels,
+                 rep: dict[str, Any]) -> None:
+    """Waits for the sparse job and labels the large components' states after the small ones'.
+    They are exact where all of their component's weighted points are single unique states."""
+    if job is None:
+        rep["seconds"]["sparse_upgma"] = 0.0
+        return
+    root, nmerge, nres, rpairs = job.future.result()
+    rep["sparse_merges"] = int(nmerge)
+    rep["sparse_resolved_pairs"] = int(nres)
+    rep["sparse_resolved_point_pairs"] = float(rpairs)
+    m = len(points.P)
+    _, root_lab = np.unique(root, return_inverse=True)
+    point_lab = -np.ones(m, np.int64)
+    point_lab[job.points] = root_lab.ravel() + out.next_label
+    st = np.flatnonzero(~comps.small[comps.of_state])
+    out.labels[st] = point_lab[comps.state_point[st]]
+    pure = np.bincount(points.leaf, minlength=m) == 1   # point = one unique state vector
+    comp_pure = np.ones(comps.count, bool)
+    np.logical_and.at(comp_pure, comps.of_point, pure)
+    out.exact[st] = comp_pure[comps.of_state[st]]
+
+
+def _result(out: _Labels, comps: _Components, rep: dict[str, Any], prog: ProgressFn) -> ClusterResult:
+    """Pipeline step 6: labels 0..k-1 by first appearance and the report's totals."""
+    labels = _canonical(out.labels, out.exact, rep)
+    rep["shards"] = rep["sparse_components"]
     rep["peak_rss_bytes"] = _peak_rss_bytes()
     rep["edge_bytes_estimate"] = int(rep["edges"] * 24 + rep.get("sparse_edges", 0) * 48)
     prog(6, 6, "done")
-    log.info("clustered %d states: %s", n, {k: v for k, v in rep.items() if k != "seconds"})
-    return ClusterResult(labels, exact, rep, state_comp)
+    log.info("clustered %d states: %s", len(labels), {k: v for k, v in rep.items() if k != "seconds"})
+    return ClusterResult(labels, out.exact, rep, comps.of_state)
+
+
+def cluster(z: np.ndarray, tau: float | None = None, config: ClusterConfig | None = None,
+            progress: Progress = None, backend: str = "local") -> ClusterResult:
+    """Flat UPGMA clusters of the rows of ``z`` cut at ``tau``.
+
+    The steps (module docstring): unique states -> plan (exact, levels or scale mode) -> weighted
+    points -> neighbour pairs -> components -> solve (large components by the sparse UPGMA in a
+    thread, small ones by the exact reference meanwhile) -> labels.
+
+    ``backend='ray'`` runs the shards as Ray tasks: the neighbour search in contiguous ranges of
+    grid-sorted points, the small components in batches through the exact reference, and each large
+    component's sparse UPGMA as its own task. The pieces share nothing and are merged in a fixed
+    order, so the result equals the local one (up to exact ties between merge heights, which
+    exact UPGMA itself leaves open)."""
+    cfg = config or ClusterConfig()
+    if cfg.noise_groups not in ("fallback", "always"):
+        raise ValueError(f"ClusterConfig.noise_groups must be 'fallback' or 'always', got {cfg.noise_groups!r}")
+    tau = float(cfg.tau if tau is None else tau)
+    z = np.ascontiguousarray(z, dtype=np.float64)
+    n = len(z)
+    rep: dict[str, Any] = {"n": n, "tau": tau, "seconds": {}}
+    prog: ProgressFn = progress or _no_progress
+    if n == 0:
+        return ClusterResult(np.zeros(0, np.int64), np.zeros(0, bool), rep, np.zeros(0, np.int64))
+
+    unique = _unique_states(z, rep, prog)
+    plan = _plan(unique.U, n, tau, cfg, rep)
+    if plan.levels:
+        try:
+            return _cluster_levels(unique, tau, cfg, rep, prog, plan.started)
+        except LevelsOverBudget as e:
+            log.warning("exact levels do not fit the edge budget, scale mode instead: %s", e)
+            rep["levels_fallback"] = str(e)
+    points = _points(unique, tau, cfg, plan, rep, prog)
+    pairs = _neighbours(points, tau, backend, rep, prog)
+    comps = _components(points, pairs, unique.inv, cfg, rep, prog)
+    job = _start_sparse(points, pairs, comps, tau, cfg, backend, rep, prog)
+    del pairs          # free the conservative edge list during the merge loop
+    out = _solve_small(z, unique.inv, comps, tau, cfg, backend, rep, prog)
+    _join_sparse(job, points, comps, out, rep)
+    return _result(out, comps, rep, prog)

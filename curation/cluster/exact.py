@@ -5,6 +5,7 @@ import logging
 
 import numpy as np
 
+from .arrays import IntArray
 from .distance import condensed
 
 log = logging.getLogger(__name__)
@@ -22,7 +23,7 @@ def exact_memory_bytes(n: int) -> int:
     return 8 * n * (n - 1) // 2 + 64 * n
 
 
-def exact_labels(z: np.ndarray, tau: float = 10.0, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> np.ndarray:
+def exact_labels(z: np.ndarray, tau: float = 10.0, memory_limit: int = DEFAULT_MEMORY_LIMIT) -> IntArray:
     """Flat clusters of exact average linkage cut at cophenetic distance tau.
 
     Labels are 0..k-1 (scipy's fcluster labels minus one)."""
@@ -44,4 +45,5 @@ def exact_labels(z: np.ndarray, tau: float = 10.0, memory_limit: int = DEFAULT_M
     Z = fastcluster.linkage(D, method="average", preserve_input=False)
     del D
     lab = fcluster(Z, tau, criterion="distance")
-    return (lab - 1).astype(np.int64)
+    out: IntArray = (lab - 1).astype(np.int64)
+    return out

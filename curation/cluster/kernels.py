@@ -3,15 +3,20 @@ from __future__ import annotations
 
 import numba as nb
 import math
+from typing import SupportsIndex
 
 import numpy as np
 
-_opts = dict(nogil=True, cache=True, fastmath=False)
+from .arrays import BoolArray, FloatArray, IntArray
+
+#: a bisection tree (:func:`snap_tree_full`): row permutation, then per node start, end, max d-radius,
+#: terminal, left and right child
+Tree = tuple[IntArray, IntArray, IntArray, FloatArray, BoolArray, IntArray, IntArray]
 
 
-@nb.njit(inline="always", **_opts)
-def dist(z, i, y, j):
-    s = 0.0
+@nb.njit(inline="always", nogil=True, cache=True, fastmath=False)
+def dist(z: FloatArray, i: SupportsIndex, y: FloatArray, j: SupportsIndex) -> float:
+    s: float = 0.0
     for k in range(12):
         dx = z[i, 2 * k] - y[j, 2 * k]
         dy = z[i, 2 * k + 1] - y[j, 2 * k + 1]
@@ -20,8 +25,9 @@ def dist(z, i, y, j):
     return s
 
 
-@nb.njit(inline="always", **_opts)
-def _block_sum(U, w, x0, x1, T, off, v, y0, ny, s, acc):
+@nb.njit(inline="always", nogil=True, cache=True, fastmath=False)
+def _block_sum(U: FloatArray, w: FloatArray, x0: int, x1: int, T: FloatArray, off: int, v: FloatArray, y0: int,
+               ny: int, s: float, acc: FloatArray) -> float:
     """s + the sum over x in [x0, x1), y in [y0, y0 + ny) of w_x v_y d(U_x, row y), the y rows
     given transposed at T[off + c ny + t] (row y0 + t, coordinate c), each d summed in
     :func:`dist`'s order and the pairs added one by one (x, then y). Call it with ``off`` 0."""
@@ -51,22 +57,24 @@ def _block_sum(U, w, x0, x1, T, off, v, y0, ny, s, acc):
     return s
 
 
-@nb.njit(inline="always", **_opts)
-def _small(nx, ny):
+@nb.njit(inline="always", nogil=True, cache=True, fastmath=False)
+def _small(nx: int, ny: int) -> bool:
     """Blocks summed by the scalar double loop (the vectorised one does not pay off)."""
     return ny < 8 or nx * ny < 64
 
 
-@nb.njit(inline="always", **_opts)
-def _scalar_sum(U, w, x0, x1, Y, v, y0, y1, s):
+@nb.njit(inline="always", nogil=True, cache=True, fastmath=False)
+def _scalar_sum(U: FloatArray, w: FloatArray, x0: int, x1: int, Y: FloatArray, v: FloatArray, y0: int, y1: int,
+                s: float) -> float:
     for x in range(x0, x1):
         for y in range(y0, y1):
             s += w[x] * v[y] * dist(U, x, Y, y)
     return s
 
 
-@nb.njit(**_opts)
-def range_sum(U, w, x0, x1, Y, v, y0, y1, s, acc, T):
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def range_sum(U: FloatArray, w: FloatArray, x0: int, x1: int, Y: FloatArray, v: FloatArray, y0: int, y1: int,
+              s: float, acc: FloatArray, T: FloatArray) -> float:
     """s + the sum over x in [x0, x1), y in [y0, y1) (in that order) of w_x v_y d(U_x, Y_y).
     Small blocks take the scalar double loop. Larger ones copy the y rows transposed into ``T``
     (scratch of >= 27 (y1 - y0)) so that the inner loops run over y and vectorise; each d is still
@@ -88,8 +96,8 @@ def transposed_blocks(Y: np.ndarray, ss: np.ndarray) -> np.ndarray:
     return _transposed_blocks(np.ascontiguousarray(Y, dtype=np.float64), np.asarray(ss, np.int64))
 
 
-@nb.njit(parallel=True, **_opts)
-def _transposed_blocks(Y, ss):
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def _transposed_blocks(Y: FloatArray, ss: IntArray) -> FloatArray:
     out = np.empty(Y.shape[0] * 27)
     for g in nb.prange(len(ss) - 1):
         y0 = ss[g]
@@ -100,8 +108,9 @@ def _transposed_blocks(Y, ss):
     return out
 
 
-@nb.njit(**_opts)
-def range_sum_blocks(U, w, x0, x1, Y, TB, v, y0, y1, s, acc):
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def range_sum_blocks(U: FloatArray, w: FloatArray, x0: int, x1: int, Y: FloatArray, TB: FloatArray, v: FloatArray,
+                     y0: int, y1: int, s: float, acc: FloatArray) -> float:
     """:func:`range_sum` where [y0, y1) is one whole group of :func:`transposed_blocks` ``TB``: no
     copy per call (with few x rows the copy cost as much as the sums). The same value bit for bit.
     ``acc``: scratch of >= y1 - y0."""
@@ -112,8 +121,8 @@ def range_sum_blocks(U, w, x0, x1, Y, TB, v, y0, y1, s, acc):
     return _block_sum(U, w, x0, x1, TB[27 * y0:27 * y1], 0, v, y0, ny, s, acc)
 
 
-@nb.njit(parallel=True, **_opts)
-def condensed_nb(z, out):
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def condensed_nb(z: FloatArray, out: FloatArray) -> None:
     n = z.shape[0]
     for i in nb.prange(n - 1):
         base = i * n - i * (i + 1) // 2
@@ -121,8 +130,8 @@ def condensed_nb(z, out):
             out[base + j - i - 1] = dist(z, i, z, j)
 
 
-@nb.njit(**_opts)
-def condensed_serial_nb(z, out):
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def condensed_serial_nb(z: FloatArray, out: FloatArray) -> None:
     """condensed_nb on one thread: for small sets, where starting the threads costs more."""
     n = z.shape[0]
     for i in range(n - 1):
@@ -131,21 +140,22 @@ def condensed_serial_nb(z, out):
             out[base + j - i - 1] = dist(z, i, z, j)
 
 
-@nb.njit(parallel=True, **_opts)
-def block_nb(za, zb, out):
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def block_nb(za: FloatArray, zb: FloatArray, out: FloatArray) -> None:
     for i in nb.prange(za.shape[0]):
         for j in range(zb.shape[0]):
             out[i, j] = dist(za, i, zb, j)
 
 
-@nb.njit(parallel=True, **_opts)
-def pairs_nb(z, ii, jj, out):
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def pairs_nb(z: FloatArray, ii: IntArray, jj: IntArray, out: FloatArray) -> None:
     for k in nb.prange(ii.shape[0]):
         out[k] = dist(z, ii[k], z, jj[k])
 
 
-@nb.njit(parallel=True, **_opts)
-def nearest_by_group_nb(z, order, starts, gcen, fcen, out):
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def nearest_by_group_nb(z: FloatArray, order: IntArray, starts: IntArray, gcen: FloatArray, fcen: FloatArray,
+                        out: FloatArray) -> None:
     """out[i] = min over f of d(z[i], fcen[f]) for every state i, exactly, by the triangle inequality
     over groups of nearby states: order[starts[g]:starts[g + 1]] are the states of group g, gcen[g]
     a point near them (their centroid). With a = d(z_i, gcen_g) ≤ r (the group's radius) and
@@ -157,9 +167,9 @@ def nearest_by_group_nb(z, order, starts, gcen, fcen, out):
         lo, hi = starts[g], starts[g + 1]
         dgf = np.empty(nf)
         dmin = np.inf
-        for f in range(nf):
-            dgf[f] = dist(gcen, g, fcen, f)
-            dmin = min(dmin, dgf[f])
+        for q in range(nf):
+            dgf[q] = dist(gcen, g, fcen, q)
+            dmin = min(dmin, dgf[q])
         a = np.empty(hi - lo)
         r = 0.0
         for t in range(lo, hi):
@@ -183,8 +193,8 @@ def nearest_by_group_nb(z, order, starts, gcen, fcen, out):
             out[i] = best
 
 
-@nb.njit(parallel=True, **_opts)
-def to_point_nb(z, c, out):
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def to_point_nb(z: FloatArray, c: FloatArray, out: FloatArray) -> None:
     for i in nb.prange(z.shape[0]):
         s = 0.0
         for k in range(12):
@@ -199,8 +209,8 @@ def to_point_nb(z, c, out):
 # expected distance between two micro-clusters modelled as isotropic Gaussian blobs
 # (per future point: Rice mean; per scalar: folded-normal mean). Equals dist() when both
 # variances are 0, so it is exact on unmerged points.
-@nb.njit(inline="always", **_opts)
-def _i0e_i1e(x):
+@nb.njit(inline="always", nogil=True, cache=True, fastmath=False)
+def _i0e_i1e(x: float) -> tuple[float, float]:
     if x < 3.75:
         y = (x / 3.75) ** 2
         i0 = 1.0 + y * (3.5156229 + y * (3.0899424 + y * (1.2067492 + y * (0.2659732 + y * (0.0360768 + y * 0.0045813)))))
@@ -214,28 +224,30 @@ def _i0e_i1e(x):
     return i0, i1
 
 
-@nb.njit(inline="always", **_opts)
-def rice_mean(nu, s2):
+@nb.njit(inline="always", nogil=True, cache=True, fastmath=False)
+def rice_mean(nu: float, s2: float) -> float:
     if s2 <= 0.0:
         return nu
     t = nu * nu / (2.0 * s2)
     if t > 30.0:
         return nu + s2 / (2.0 * nu)
     a, b = _i0e_i1e(0.5 * t)
-    return np.sqrt(s2) * 1.2533141373155003 * ((1.0 + t) * a + t * b)
+    r: float = np.sqrt(s2) * 1.2533141373155003 * ((1.0 + t) * a + t * b)
+    return r
 
 
-@nb.njit(inline="always", **_opts)
-def folded_mean(mu, s2):
+@nb.njit(inline="always", nogil=True, cache=True, fastmath=False)
+def folded_mean(mu: float, s2: float) -> float:
     mu = abs(mu)
     if s2 <= 0.0:
         return mu
     sg = np.sqrt(s2)
-    return sg * 0.7978845608028654 * np.exp(-mu * mu / (2.0 * s2)) + mu * math.erf(mu / (sg * 1.4142135623730951))
+    r: float = sg * 0.7978845608028654 * np.exp(-mu * mu / (2.0 * s2)) + mu * math.erf(mu / (sg * 1.4142135623730951))
+    return r
 
 
-@nb.njit(inline="always", **_opts)
-def dist_c(z, V, i, y, W, j):
+@nb.njit(inline="always", nogil=True, cache=True, fastmath=False)
+def dist_c(z: FloatArray, V: FloatArray, i: int, y: FloatArray, W: FloatArray, j: int) -> float:
     s = 0.0
     for k in range(12):
         dx = z[i, 2 * k] - y[j, 2 * k]
@@ -246,16 +258,17 @@ def dist_c(z, V, i, y, W, j):
     return s
 
 
-@nb.njit(parallel=True, **_opts)
-def pairs_c_nb(z, V, ii, jj, out):
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def pairs_c_nb(z: FloatArray, V: FloatArray, ii: IntArray, jj: IntArray, out: FloatArray) -> None:
     for k in nb.prange(ii.shape[0]):
         out[k] = dist_c(z, V, ii[k], z, V, jj[k])
 
 
 # ----------------------------------------------------------------------------------------
 # one bisection tree, cut at any radius (density control without rebuilding)
-@nb.njit(**_opts)
-def snap_tree_full(P, w, eps_min, noise_var, scal_eps, noise_rad):  # noqa: C901 — one numba loop over the tree; helpers would be calls inside a JIT hot loop
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def snap_tree_full(P: FloatArray, w: FloatArray, eps_min: float, noise_var: float, scal_eps: float,  # noqa: C901 — one numba loop over the tree; helpers would be calls inside a JIT hot loop
+                   noise_rad: float) -> Tree:
     """Bisection tree down to terminal nodes (one row, max d-radius <= eps_min, or a pure
     noise group). Returns perm, node arrays (start, end, rad, terminal, left, right)."""
     n = P.shape[0]
@@ -356,8 +369,8 @@ def snap_tree_full(P, w, eps_min, noise_var, scal_eps, noise_rad):  # noqa: C901
     return perm, ns[:nn], ne[:nn], nr[:nn], term[:nn], left[:nn], right[:nn]
 
 
-@nb.njit(**_opts)
-def weighted_centroids(leaf, k, w, U):
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def weighted_centroids(leaf: IntArray, k: int, w: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:
     """(W (k,), R (k, D)): the weight and weighted centroid of each group ``leaf`` of the rows of
     U. Sums in row order, as ``np.bincount`` makes them (the same values, one pass)."""
     D = U.shape[1]
@@ -374,8 +387,8 @@ def weighted_centroids(leaf, k, w, U):
     return W, R
 
 
-@nb.njit(**_opts)
-def group_spreads(leaf, k, w, U, R, W):
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def group_spreads(leaf: IntArray, k: int, w: FloatArray, U: FloatArray, R: FloatArray, W: FloatArray) -> FloatArray:
     """(k, 15): per group, the weighted isotropic variance of each future point about its centroid
     and the variance of each scalar (sums in row order, as ``np.bincount`` makes them)."""
     V = np.zeros((k, 15))
@@ -395,8 +408,9 @@ def group_spreads(leaf, k, w, U, R, W):
     return V
 
 
-@nb.njit(**_opts)
-def cut_tree(perm, ns, ne, nr, term, left, right, eps, assign):
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def cut_tree(perm: IntArray, ns: IntArray, ne: IntArray, nr: FloatArray, term: BoolArray, left: IntArray,
+             right: IntArray, eps: float, assign: bool) -> tuple[IntArray, int]:
     """Leaves of the tree at radius eps: maximal nodes with rad <= eps or terminal."""
     n = perm.shape[0]
     leaf = np.empty(n if assign else 1, np.int64)
@@ -414,8 +428,8 @@ def cut_tree(perm, ns, ne, nr, term, left, right, eps, assign):
     return leaf, k
 
 
-@nb.njit(**_opts)
-def edges_within_inplace(ii, jj, dd, loc, dmax):
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def edges_within_inplace(ii: IntArray, jj: IntArray, dd: FloatArray, loc: IntArray, dmax: float) -> int:
     """The edges (ii[k], jj[k], dd[k]) whose first point has a local index (loc >= 0) and whose
     dd <= dmax, re-indexed by loc, in their order, written over the front of (ii, jj, dd): returns
     their count q; they are ii[:q], jj[:q], dd[:q]. One pass, and no second copy of the edge list
@@ -431,8 +445,8 @@ def edges_within_inplace(ii, jj, dd, loc, dmax):
     return q
 
 
-@nb.njit(**_opts)
-def components_nb(m, ii, jj):
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def components_nb(m: int, ii: IntArray, jj: IntArray) -> tuple[int, IntArray]:
     """Connected components of the graph on m nodes with edges (ii[k], jj[k]): union-find with
     path halving, O(E α(m)). Labels 0..k-1 in order of each component's smallest node."""
     parent = np.arange(m)

@@ -23,19 +23,18 @@ from __future__ import annotations
 
 import logging
 import time
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import numba as nb
 import numpy as np
 
 from . import kernels as K
+from .arrays import FloatArray, Int32Array, IntArray
 from .kernels import range_sum_blocks, transposed_blocks
 from .radius_pairs import estimate_edges, radius_pairs_d
-from .sparse_upgma import build_rows, sparse_upgma_members
+from .sparse_upgma import Rows, build_rows, sparse_upgma_members
 
 log = logging.getLogger(__name__)
-
-_opts = dict(nogil=True, cache=True)
 
 # the smallest level step (×) when no larger one fits the budget, and how far a level may then
 # exceed the budget before the run gives up (the engine falls back to its scale mode)
@@ -52,8 +51,8 @@ class LevelsOverBudget(RuntimeError):
     """No level step fits the edge budget (even the smallest step would exceed it by ``_OVER_BUDGET``)."""
 
 
-@nb.njit(inline="always", **_opts)
-def _owns(ss, b, a):
+@nb.njit(inline="always", nogil=True, cache=True)
+def _owns(ss: IntArray, b: int, a: int) -> bool:
     """Whether node b's row does the sum of the edge (a, b): b has more member rows (ties: the
     larger id). The owner's rows are the inner loop."""
     na = ss[a + 1] - ss[a]
@@ -61,8 +60,8 @@ def _owns(ss, b, a):
     return na < nb_ or (na == nb_ and a < b)
 
 
-@nb.njit(parallel=True, **_opts)
-def _row_costs(ss, pstart, plen, pn):
+@nb.njit(parallel=True, nogil=True, cache=True)
+def _row_costs(ss: IntArray, pstart: IntArray, plen: IntArray, pn: Int32Array) -> FloatArray:
     k = len(ss) - 1
     cost = np.empty(k)
     for b in nb.prange(k):
@@ -75,8 +74,8 @@ def _row_costs(ss, pstart, plen, pn):
     return cost
 
 
-@nb.njit(**_opts)
-def _pieces(cost, pstart, plen, nch):
+@nb.njit(nogil=True, cache=True)
+def _pieces(cost: FloatArray, pstart: IntArray, plen: IntArray, nch: int) -> tuple[IntArray, IntArray, IntArray, IntArray]:
     """Cut the rows into pieces (node, first entry, end entry) and the pieces into ``nch`` chunks
     of about equal cost. A row costlier than a chunk (the blob's node owns all its edges) is split
     into equal entry ranges, so that no thread is left with it alone."""
@@ -116,8 +115,9 @@ def _pieces(cost, pstart, plen, nch):
     return pb, p0, p1, cstart
 
 
-@nb.njit(parallel=True, **_opts)
-def _edge_sums(U, TB, w, ss, pn, ps, pb, p0, p1, cstart, corder, big, out):
+@nb.njit(parallel=True, nogil=True, cache=True)
+def _edge_sums(U: FloatArray, TB: FloatArray, w: FloatArray, ss: IntArray, pn: Int32Array, ps: Int32Array, pb: IntArray,
+               p0: IntArray, p1: IntArray, cstart: IntArray, corder: IntArray, big: int, out: FloatArray) -> None:
     """out[e] = sum over member rows x of node a, y of node b of w_x w_y d(x, y), for every edge
     e = (a, b) in the adjacency rows (pn, ps: :func:`sparse_upgma.build_rows`); node a holds rows
     ss[a]:ss[a + 1] of U, and ``TB`` the same rows transposed node by node
@@ -138,7 +138,7 @@ def _edge_sums(U, TB, w, ss, pn, ps, pb, p0, p1, cstart, corder, big, out):
                                                   0.0, acc)
 
 
-def member_sums(U: np.ndarray, w: np.ndarray, ss: np.ndarray, rows, E: int, seed: int = 0) -> np.ndarray:
+def member_sums(U: FloatArray, w: FloatArray, ss: IntArray, rows: Rows, E: int, seed: int = 0) -> FloatArray:
     """The exact member-pair sums of the E edges of the adjacency ``rows`` (nodes: row groups
     ``ss`` of the weighted rows U, w), on all threads; see :func:`_edge_sums`."""
     pstart, _, plen, pn, ps = rows
@@ -190,7 +190,7 @@ def _next_cut(C: np.ndarray, lo: float, tau: float, max_edges: float,
 
 
 def levels_upgma(U: np.ndarray, w: np.ndarray, tau: float, max_edges: float,
-                 progress: Optional[Callable[[int, int, str], None]] = None) -> tuple[np.ndarray, dict]:
+                 progress: Optional[Callable[[int, int, str], None]] = None) -> tuple[IntArray, dict[str, Any]]:
     """Exact flat UPGMA clusters at ``tau`` of the weighted rows ``U`` (weights ``w``), level by level.
 
     Returns (cluster 0..k-1 of each row, report: ``levels`` (per level: cut, nodes, edges, clusters,
@@ -199,7 +199,7 @@ def levels_upgma(U: np.ndarray, w: np.ndarray, tau: float, max_edges: float,
     w = np.ascontiguousarray(w, dtype=np.float64)
     m = len(U)
     tau = float(tau)
-    rep: dict = {"levels": [], "peak_edges": 0}
+    rep: dict[str, Any] = {"levels": [], "peak_edges": 0}
     if m <= 1:
         return np.zeros(m, np.int64), rep
     lab = np.arange(m, dtype=np.int64)

@@ -13,12 +13,12 @@ from concurrent.futures import ThreadPoolExecutor
 import numba as nb
 import numpy as np
 
-_opts = dict(nogil=True, cache=True)
+from .arrays import AnyArray, BoolArray, FloatArray, IntArray, Pairs
 
 
-@nb.njit(inline="always", **_opts)
-def _d_cut(P, i, j, thr):
-    s = abs(P[i, 24] - P[j, 24]) + abs(P[i, 25] - P[j, 25]) + abs(P[i, 26] - P[j, 26])
+@nb.njit(inline="always", nogil=True, cache=True)
+def _d_cut(P: FloatArray, i: int, j: int, thr: float) -> float:
+    s: float = abs(P[i, 24] - P[j, 24]) + abs(P[i, 25] - P[j, 25]) + abs(P[i, 26] - P[j, 26])
     for k in range(11, -1, -1):   # far points first: they differ most -> earlier exit
         dx = P[i, 2 * k] - P[j, 2 * k]
         dy = P[i, 2 * k + 1] - P[j, 2 * k + 1]
@@ -28,11 +28,11 @@ def _d_cut(P, i, j, thr):
     return s
 
 
-@nb.njit(inline="always", **_opts)
-def _d_ref_cut(P, i, j, thr):
+@nb.njit(inline="always", nogil=True, cache=True)
+def _d_ref_cut(P: FloatArray, i: int, j: int, thr: float) -> float:
     """d with an early exit, summed in the order of ``kernels.dist`` (the reference's matrix): when
     it does not exit, the value is bit for bit the reference's."""
-    s = 0.0
+    s: float = 0.0
     for k in range(12):
         dx = P[i, 2 * k] - P[j, 2 * k]
         dy = P[i, 2 * k + 1] - P[j, 2 * k + 1]
@@ -43,8 +43,8 @@ def _d_ref_cut(P, i, j, thr):
     return s
 
 
-@nb.njit(inline="always", **_opts)
-def _lower(ys, lo, hi, v):
+@nb.njit(inline="always", nogil=True, cache=True)
+def _lower(ys: AnyArray, lo: int, hi: int, v: float) -> int:
     """First index in [lo, hi) with ys[index] >= v (ys sorted on that range)."""
     while lo < hi:
         mid = (lo + hi) >> 1
@@ -55,8 +55,8 @@ def _lower(ys, lo, hi, v):
     return lo
 
 
-@nb.njit(inline="always", **_opts)
-def _far(Y, a, b, thr):
+@nb.njit(inline="always", nogil=True, cache=True)
+def _far(Y: FloatArray, a: int, b: int, thr: float) -> bool:
     """Whether a bounding coordinate other than the first already puts a and b beyond thr."""
     for t in range(1, Y.shape[1]):
         if abs(Y[b, t] - Y[a, t]) > thr:
@@ -64,8 +64,9 @@ def _far(Y, a, b, thr):
     return False
 
 
-@nb.njit(inline="always", **_opts)
-def _stencil(cells, dims, ukeys, ustart, a, myk, upper_only, st0, st1, same):
+@nb.njit(inline="always", nogil=True, cache=True)
+def _stencil(cells: IntArray, dims: IntArray, ukeys: IntArray, ustart: IntArray, a: int, myk: int, upper_only: bool,
+             st0: IntArray, st1: IntArray, same: BoolArray) -> int:
     """The occupied cells around point ``a``'s cell (of key ``myk``), as ranges of sorted positions
     st0[q]..st1[q] (``same``: the point's own cell); only the cells of key >= myk when
     ``upper_only``. Returns their number."""
@@ -94,8 +95,8 @@ def _stencil(cells, dims, ukeys, ustart, a, myk, upper_only, st0, st1, same):
 _VEC_MIN = 24
 
 
-@nb.njit(inline="always", **_opts)
-def _window_end(ys, lo, hi, ya, lim):
+@nb.njit(inline="always", nogil=True, cache=True)
+def _window_end(ys: FloatArray, lo: int, hi: int, ya: float, lim: float) -> int:
     """First b in [lo, hi) with ys[b] - ya > lim (the sweep's stopping test; ys sorted there)."""
     while lo < hi:
         mid = (lo + hi) >> 1
@@ -106,8 +107,8 @@ def _window_end(ys, lo, hi, ya, lim):
     return lo
 
 
-@nb.njit(inline="always", **_opts)
-def _window_point(P, PT, a, k, b0, b1, acc):
+@nb.njit(inline="always", nogil=True, cache=True)
+def _window_point(P: FloatArray, PT: FloatArray, a: int, k: int, b0: int, b1: int, acc: FloatArray) -> None:
     """acc[t] += the distance of future point k of a and of b0 + t, over the window b0..b1-1."""
     ax = P[a, 2 * k]
     ay = P[a, 2 * k + 1]
@@ -119,8 +120,8 @@ def _window_point(P, PT, a, k, b0, b1, acc):
         acc[t] += np.sqrt(dx * dx + dy * dy)
 
 
-@nb.njit(**_opts)
-def _window_d(P, PT, ref_order, a, b0, b1, acc):
+@nb.njit(nogil=True, cache=True)
+def _window_d(P: FloatArray, PT: FloatArray, ref_order: bool, a: int, b0: int, b1: int, acc: FloatArray) -> None:
     """acc[t] = d(a, b0 + t) for the window b0..b1-1, in vectorised passes over the transposed rows
     ``PT``, each summed in the scalar loop's order (the same value bit for bit, when that loop does
     not exit early). The columns are sliced to the window: with b0 as an offset in the index the
@@ -142,8 +143,8 @@ def _window_d(P, PT, ref_order, a, b0, b1, acc):
             _window_point(P, PT, a, k, b0, b1, acc)
 
 
-@nb.njit(inline="always", **_opts)
-def _dense(Y, rad, thr_base, a, b0, b1):
+@nb.njit(inline="always", nogil=True, cache=True)
+def _dense(Y: FloatArray, rad: FloatArray, thr_base: float, a: int, b0: int, b1: int) -> bool:
     """Whether most of the window's first candidates pass the bounding coordinates (then the
     window is done vectorised: in the stopped-vehicle blob they reject nothing)."""
     n = 0
@@ -155,9 +156,10 @@ def _dense(Y, rad, thr_base, a, b0, b1):
     return 2 * n >= e - b0
 
 
-@nb.njit(**_opts)
-def _grid_fill(P, PT, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, a_from, p_hi, ref_order,
-               oi, oj, od, pos):
+@nb.njit(nogil=True, cache=True)
+def _grid_fill(P: FloatArray, PT: FloatArray, Y: FloatArray, order: IntArray, ukeys: IntArray, ustart: IntArray,
+               cells: IntArray, dims: IntArray, thr_base: float, rad: FloatArray, radmax: float, a_from: int, p_hi: int,
+               ref_order: bool, oi: IntArray, oj: IntArray, od: FloatArray, pos: int) -> tuple[int, int]:
     """The pass of :func:`_grid_block` from sorted position ``a_from``, writing pairs at ``pos`` of
     the output arrays. It stops before a position whose candidates might not fit; returns (pairs
     written so far, the next position to do: ``p_hi`` when done). The arrays are never replaced
@@ -224,8 +226,10 @@ def _grid_fill(P, PT, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radma
     return pos, p_hi
 
 
-@nb.njit(**_opts)
-def _grid_block(P, PT, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radmax, p_lo, p_hi, cap, ref_order):
+@nb.njit(nogil=True, cache=True)
+def _grid_block(P: FloatArray, PT: FloatArray, Y: FloatArray, order: IntArray, ukeys: IntArray, ustart: IntArray,
+                cells: IntArray, dims: IntArray, thr_base: float, rad: FloatArray, radmax: float, p_lo: int, p_hi: int,
+                cap: int, ref_order: bool) -> Pairs:
     """Pairs (i < j, d) of the points at sorted positions p_lo..p_hi-1 with the points after them
     in their own cell and in the neighbour cells of higher key, in one pass on one thread (the
     output grows by doubling from ``cap``). Ordered by position, then neighbour cell: any split
@@ -254,11 +258,12 @@ def _grid_block(P, PT, Y, order, ukeys, ustart, cells, dims, thr_base, rad, radm
     return oi[:pos].copy(), oj[:pos].copy(), od[:pos].copy()
 
 
-def bounding_directions(V: np.ndarray) -> np.ndarray:
+def bounding_directions(V: np.ndarray) -> FloatArray:
     """Rows of V scaled so that |<u, a - b>| <= d(a, b) (block norm of each row <= 1)."""
     V = np.atleast_2d(np.asarray(V, dtype=np.float64))
     blocks = np.concatenate([np.sqrt(V[:, 0:24:2] ** 2 + V[:, 1:24:2] ** 2), np.abs(V[:, 24:27])], axis=1)
-    return V / np.maximum(blocks.max(1, keepdims=True), 1e-300)
+    out: FloatArray = V / np.maximum(blocks.max(1, keepdims=True), 1e-300)
+    return out
 
 
 class Grid:
@@ -305,14 +310,14 @@ class Grid:
     def ncells(self) -> int:
         return len(self.ukeys)
 
-    def pairs(self, p_lo: int = 0, p_hi: int | None = None):
+    def pairs(self, p_lo: int = 0, p_hi: int | None = None) -> Pairs:
         """(i, j, d) of the pairs found from the sorted positions p_lo..p_hi-1, on one thread."""
         p_hi = len(self.order) if p_hi is None else p_hi
         return _grid_block(self.P, self.PT, self.Y, self.order, self.ukeys, self.ustart, self.cells, self.dims,
                            self.thr, self.rad, self.radmax, int(p_lo), int(p_hi), 8 * max(p_hi - p_lo, 1),
                            self.reference_distances)
 
-    def pairs_threaded(self, threads: int | None = None):
+    def pairs_threaded(self, threads: int | None = None) -> Pairs:
         """All pairs, the position ranges of :meth:`split` run in threads (the kernel releases the
         GIL), concatenated in order: the same arrays as :meth:`pairs`."""
         threads = threads or nb.get_num_threads()
@@ -321,7 +326,8 @@ class Grid:
             return self.pairs()
         with ThreadPoolExecutor(max_workers=threads) as pool:
             parts = list(pool.map(lambda pr: self.pairs(*pr), pieces))
-        return tuple(np.concatenate([p[k] for p in parts]) for k in range(3))
+        return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]),
+                np.concatenate([p[2] for p in parts]))
 
     def split(self, pieces: int) -> list[tuple[int, int]]:
         """Contiguous ranges of sorted positions of about equal work (a point's work: the points
@@ -334,7 +340,7 @@ class Grid:
         return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
 
 
-def radius_pairs_d(P: np.ndarray, thr: float, rad: np.ndarray | None = None):
+def radius_pairs_d(P: np.ndarray, thr: float, rad: np.ndarray | None = None) -> Pairs:
     """All pairs i<j with d(P_i, P_j) <= thr + rad_i + rad_j. Returns (i, j, d)."""
     if len(P) < 2:
         e = np.zeros(0, np.int64)
@@ -342,8 +348,9 @@ def radius_pairs_d(P: np.ndarray, thr: float, rad: np.ndarray | None = None):
     return Grid(P, thr, rad).pairs_threaded()
 
 
-@nb.njit(parallel=True, **_opts)
-def _grid_count(P, Y, ukeys, ustart, cells, dims, thr, pos, out):
+@nb.njit(parallel=True, nogil=True, cache=True)
+def _grid_count(P: FloatArray, Y: FloatArray, ukeys: IntArray, ustart: IntArray, cells: IntArray, dims: IntArray, thr: float,
+                pos: IntArray, out: IntArray) -> None:
     """For each sorted position in ``pos``: the number of other points within d <= thr, over the
     full 27-cell stencil (the same count as a comparison with every point: the bounding
     coordinates reject no pair within thr, and d is computed as :func:`_count_within` does)."""
@@ -365,8 +372,8 @@ def _grid_count(P, Y, ukeys, ustart, cells, dims, thr, pos, out):
         out[q] = cnt
 
 
-@nb.njit(parallel=True, **_opts)
-def _count_within(P, sample, thr, out):
+@nb.njit(parallel=True, nogil=True, cache=True)
+def _count_within(P: FloatArray, sample: IntArray, thr: float, out: IntArray) -> None:
     m = P.shape[0]
     for a in nb.prange(sample.shape[0]):
         i = sample[a]

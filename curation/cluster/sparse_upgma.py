@@ -18,21 +18,26 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .arrays import FloatArray, Int32Array, IntArray
 from .kernels import _block_sum, _small, dist, dist_c, range_sum
 
-_opts = dict(nogil=True, cache=True)
+#: the rows a merge loop starts from (:func:`build_rows`): pstart, pcap, plen, pn, ps
+Rows = tuple[IntArray, IntArray, IntArray, Int32Array, Int32Array]
+#: (root point of each point's cluster, merges, lower bounds resolved, point pairs summed for them)
+SparseOut = tuple[IntArray, int, int, float]
 
 
-@nb.njit(inline="always", **_opts)
-def _find(fwd, x):
+@nb.njit(inline="always", nogil=True, cache=True)
+def _find(fwd: IntArray, x: int) -> int:
     while fwd[x] != x:
         fwd[x] = fwd[fwd[x]]
         x = fwd[x]
     return x
 
 
-@nb.njit(**_opts)
-def _brute_sum(U, VU, wU, ss, spread, head, nxt, a, b, acc, T):
+@nb.njit(nogil=True, cache=True)
+def _brute_sum(U: FloatArray, VU: FloatArray, wU: FloatArray, ss: IntArray, spread: bool, head: IntArray,
+               nxt: IntArray, a: int, b: int, acc: FloatArray, T: FloatArray) -> float:
     """Sum of member-pair distances of clusters a and b: over their points (head / nxt), and
     over each point's member rows ``U[ss[i]:ss[i + 1]]`` (weights ``wU``). With ``spread``: spreads
     ``VU`` and the blob distance; else the plain distance, summed by :func:`range_sum` (``acc``,
@@ -53,8 +58,9 @@ def _brute_sum(U, VU, wU, ss, spread, head, nxt, a, b, acc, T):
     return s
 
 
-@nb.njit(**_opts)
-def _gather(U, wU, ss, head, nxt, a, G, g):
+@nb.njit(nogil=True, cache=True)
+def _gather(U: FloatArray, wU: FloatArray, ss: IntArray, head: IntArray, nxt: IntArray, a: int, G: FloatArray,
+            g: FloatArray) -> tuple[FloatArray, FloatArray, int]:
     """Copy the member rows of cluster a (its points' ranges, in chain order) into G / g, grown if
     needed. Returns (G, g, rows)."""
     r = 0
@@ -77,8 +83,8 @@ def _gather(U, wU, ss, head, nxt, a, G, g):
     return G, g, r
 
 
-@nb.njit(**_opts)
-def _rows_of(ss, head, nxt, a):
+@nb.njit(nogil=True, cache=True)
+def _rows_of(ss: IntArray, head: IntArray, nxt: IntArray, a: int) -> int:
     """The number of member rows of cluster a."""
     r = 0
     i = head[a]
@@ -88,8 +94,9 @@ def _rows_of(ss, head, nxt, a):
     return r
 
 
-@nb.njit(**_opts)
-def _gather_t(U, wU, ss, head, nxt, a, r, TB, g):
+@nb.njit(nogil=True, cache=True)
+def _gather_t(U: FloatArray, wU: FloatArray, ss: IntArray, head: IntArray, nxt: IntArray, a: int, r: int,
+              TB: FloatArray, g: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Cluster a's ``r`` member rows (as :func:`_gather` orders them) transposed into TB: row q,
     coordinate c at c r + q (the layout of :func:`kernels._block_sum`); weights into g. Both grown
     if needed. Returns (TB, g)."""
@@ -109,8 +116,9 @@ def _gather_t(U, wU, ss, head, nxt, a, r, TB, g):
     return TB, g
 
 
-@nb.njit(**_opts)
-def _nearest(x, prev, pn, ps, pstart, plen, fwd, sval, size):
+@nb.njit(nogil=True, cache=True)
+def _nearest(x: int, prev: int, pn: Int32Array, ps: Int32Array, pstart: IntArray, plen: IntArray, fwd: IntArray,
+             sval: FloatArray, size: FloatArray) -> tuple[int, float, int]:
     """x's closest neighbour by (lower-bound) average: (neighbour, key, slot). Ties go to
     ``prev``, the chain element below x, then to the smaller id. Compacts x's row."""
     bk = np.inf
@@ -135,7 +143,7 @@ def _nearest(x, prev, pn, ps, pstart, plen, fwd, sval, size):
 
 
 @nb.njit(parallel=True, cache=True)
-def _rows(ei, ej, m, T):
+def _rows(ei: IntArray, ej: IntArray, m: int, T: int) -> Rows:
     """The adjacency rows of the edges, built on all threads: each thread counts its range of
     edges per point, then writes them at its own offsets (the order of a serial pass).
     Returns (pstart, pcap, plen, pn, ps): row x is pn/ps[pstart[x]:pstart[x] + plen[x]]
@@ -176,7 +184,7 @@ def _rows(ei, ej, m, T):
     return pstart, pcap, plen, pn, ps
 
 
-def build_rows(ei: np.ndarray, ej: np.ndarray, m: int):
+def build_rows(ei: np.ndarray, ej: np.ndarray, m: int) -> Rows:
     """The rows :func:`sparse_upgma` starts from (parallel; call it outside other threads)."""
     if len(ei) >= 2**31 - 1 or m >= 2**31 - 1:
         raise ValueError("sparse_upgma: more than 2**31 - 1 points or edges")
@@ -184,15 +192,16 @@ def build_rows(ei: np.ndarray, ej: np.ndarray, m: int):
     return _rows(np.asarray(ei, np.int64), np.asarray(ej, np.int64), int(m), threads)
 
 
-@nb.njit(**_opts)
-def _point_sums(w, ei, ej, ed):
+@nb.njit(nogil=True, cache=True)
+def _point_sums(w: FloatArray, ei: IntArray, ej: IntArray, ed: FloatArray) -> FloatArray:
     out = np.empty(len(ei))
     for t in range(len(ei)):
         out[t] = np.nan if ei[t] == ej[t] else w[ei[t]] * w[ej[t]] * ed[t]
     return out
 
 
-def sparse_upgma(P, V, w, ei, ej, ed, tau, rows=None):
+def sparse_upgma(P: FloatArray, V: FloatArray, w: np.ndarray, ei: np.ndarray, ej: np.ndarray, ed: np.ndarray, tau: float,
+                 rows: Rows | None = None) -> SparseOut:
     """Exact average linkage of the weighted points ``P`` (weights ``w``, spreads ``V``) cut at
     ``tau``, given every point pair with dist_c <= tau (``ei``, ``ej``, ``ed``); ``rows``: from
     :func:`build_rows` (built here if not given).
@@ -208,7 +217,8 @@ def sparse_upgma(P, V, w, ei, ej, ed, tau, rows=None):
     return _upgma(P, w, ei, ej, sums, P, V, w, ss, True, float(tau), *rows)
 
 
-def sparse_upgma_members(C, W, ei, ej, sums, U, wU, ss, tau, rows=None):
+def sparse_upgma_members(C: FloatArray, W: np.ndarray, ei: np.ndarray, ej: np.ndarray, sums: FloatArray, U: FloatArray,
+                         wU: np.ndarray, ss: np.ndarray, tau: float, rows: Rows | None = None) -> SparseOut:
     """:func:`sparse_upgma` on nodes that are groups of rows: node x holds ``U[ss[x]:ss[x + 1]]``
     (weights ``wU``; weight ``W[x]``, weighted centroid ``C[x]``), ``sums`` the exact sums of
     member-pair distances of the edges (NaN for a self edge; ``sums`` is used as the slot array
@@ -223,8 +233,10 @@ def sparse_upgma_members(C, W, ei, ej, sums, U, wU, ss, tau, rows=None):
                   U, VU, np.asarray(wU, np.float64), np.asarray(ss, np.int64), False, float(tau), *rows)
 
 
-@nb.njit(**_opts)
-def _upgma(P, w, ei, ej, sval, U, VU, wU, ss, spread, tau, pstart, pcap, plen, pn, ps):  # noqa: C901 — the numba merge loop (nearest pair, merge, row update) stays one compiled loop
+@nb.njit(nogil=True, cache=True)
+def _upgma(P: FloatArray, w: FloatArray, ei: IntArray, ej: IntArray, sval: FloatArray, U: FloatArray,  # noqa: C901 — the numba merge loop (nearest pair, merge, row update) stays one compiled loop
+           VU: FloatArray, wU: FloatArray, ss: IntArray, spread: bool, tau: float, pstart: IntArray, pcap: IntArray,
+           plen: IntArray, pn: Int32Array, ps: Int32Array) -> SparseOut:
     m = P.shape[0]
     D = P.shape[1]
     E = len(ei)

@@ -7,7 +7,10 @@ reversing. GPS-like noise (~3 cm) on every future point.
 """
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+from numpy.typing import NDArray
 
 from .distance import DistanceWeights, state_vectors
 
@@ -29,7 +32,7 @@ MIX = {
 }
 
 
-def generate_raw(n: int, seed: int = 0, noise: float = 0.03):
+def generate_raw(n: int, seed: int = 0, noise: float = 0.03) -> dict[str, NDArray[Any]]:
     """Return dict fut_xy (n,12,2), v, a, h, kind (n,) str codes."""
     rng = np.random.default_rng(seed)
     kinds = np.array(list(MIX.keys()))
@@ -43,7 +46,7 @@ def generate_raw(n: int, seed: int = 0, noise: float = 0.03):
     om_per = np.full(n, 6.0)
     reverse = np.zeros(n, dtype=bool)
 
-    def sel(name):
+    def sel(name: str) -> NDArray[np.intp]:
         return np.flatnonzero(kind == list(MIX).index(name))
 
     i = sel("creep"); v0[i] = rng.uniform(0, 2, len(i)); acc[i] = rng.uniform(-1.0, 1.5, len(i))
