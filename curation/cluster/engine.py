@@ -581,7 +581,7 @@ def _join_sparse(job: _SparseJob | None, points: _Points, comps: _Components, ou
 
 
 def _result(out: _Labels, comps: _Components, rep: dict[str, Any], prog: ProgressFn) -> ClusterResult:
-    """Pipeline step 6: labels 0..k-1 by first appearance and the report's totals."""
+    """The last step: labels 0..k-1 by first appearance, and the report's totals."""
     labels = _canonical(out.labels, out.exact, rep)
     rep["shards"] = rep["sparse_components"]
     rep["peak_rss_bytes"] = _peak_rss_bytes()
