@@ -49,14 +49,14 @@ def nearest_familiar_distance(z: np.ndarray, inv: np.ndarray, centroids: np.ndar
     centroid (the triangle inequality bounds the rest; d is a norm)."""
     out = np.full(len(z), np.nan)
     if rows.size == 0 or not familiar.any():
-        return out[rows]
+        return np.asarray(out[rows], np.float64)
     order = rows[np.argsort(inv[rows], kind="stable")]
     groups, starts = np.unique(inv[order], return_index=True)
     starts = np.append(starts, order.size).astype(np.int64)
     nearest_by_group_nb(np.ascontiguousarray(z, dtype=np.float64), order.astype(np.int64), starts,
                         np.ascontiguousarray(centroids[groups], dtype=np.float64),
                         np.ascontiguousarray(centroids[familiar], dtype=np.float64), out)
-    return out[rows]
+    return np.asarray(out[rows], np.float64)
 
 
 def compute_tags(z: np.ndarray, cluster_ids: np.ndarray, labeled: np.ndarray) -> Tags:

@@ -79,7 +79,7 @@ class Summary:
 
     def centroids(self) -> np.ndarray:
         """(M, 27) weighted centroids."""
-        return self.linear / np.maximum(self.weight, 1e-300)[:, None]
+        return np.asarray(self.linear / np.maximum(self.weight, 1e-300)[:, None], np.float64)
 
     def spreads(self) -> np.ndarray:
         """(M, 15) per future point the isotropic variance per coordinate about the centroid, per
@@ -110,7 +110,7 @@ def spreads_of(weight: np.ndarray, linear: np.ndarray, square: np.ndarray) -> np
     V = square / W - c2
     V[:, :N_POINTS] *= 0.5            # x and y share the point's variance
     V[weight <= 1] = 0.0
-    return np.maximum(V, 0.0)
+    return np.asarray(np.maximum(V, 0.0), np.float64)
 
 
 def _group_sum(idx: np.ndarray, k: int, values: np.ndarray) -> np.ndarray:
@@ -304,7 +304,7 @@ class MacroReport:
         return dict(self.__dict__)
 
 
-def _sparse_piece(piece: tuple, tau: float) -> np.ndarray:
+def _sparse_piece(piece: tuple[np.ndarray, ...], tau: float) -> np.ndarray:
     """Ray task: sparse UPGMA over a group of whole τ-components (no pair joins two groups)."""
     P, V, w, li, lj, ld = piece
     return sparse_upgma(P, V, w, li, lj, ld, tau, build_rows(li, lj, len(P)))[0]
@@ -492,9 +492,9 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) 
     idx = np.asarray(idx).reshape(len(rows), kk)
     ii = np.repeat(rows, kk)
     jj = idx.reshape(-1)
-    d = np.empty(len(ii))
-    K.pairs_c_nb(C, V, ii.astype(np.int64), jj.astype(np.int64), d)
-    d = d.reshape(len(rows), kk)
+    flat = np.empty(len(ii))
+    K.pairs_c_nb(C, V, ii.astype(np.int64), jj.astype(np.int64), flat)
+    d = flat.reshape(len(rows), kk)
     wt = W[idx].copy()
     wt[idx == rows[:, None]] -= 1.0        # a state is not its own neighbour
     order = np.argsort(d, axis=1, kind="stable")
