@@ -75,12 +75,27 @@ def _positive_int(value: str) -> int:
     return n
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from curation.nightly.config import ClusterSection
-    from curation.select.algorithm import SelectConfig
-    from curation.settings import add_arguments
-    from curation.states.config import StatesConfig
+_Subparsers = argparse._SubParsersAction  # the object ``add_subparsers`` returns
 
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``curation`` parser: the options every command shares, then one sub-command per
+    ``_add_*`` function below, in the order ``--help`` lists them."""
+    common = _common_options()
+    p = argparse.ArgumentParser(
+        prog="curation",
+        description="Nightly data-lake curation for autonomous-driving fleets.",
+    )
+    p.add_argument("--version", action=_Version, nargs=0, help="show the version and the allocator tunables in effect")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in (_add_synth, _add_import, _add_states, _add_cluster, _add_tag, _add_select, _add_labels,
+                _add_sql, _add_nightly, _add_retrain, _add_experiment, _add_report, _add_export, _add_demo):
+        add(sub, common)
+    return p
+
+
+def _common_options() -> argparse.ArgumentParser:
+    """The parent parser of every command: output, logging and object-store options."""
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--json", action="store_true", help="print one JSON summary line last")
     common.add_argument("--debug", action="store_true", help="show tracebacks and debug logs")
@@ -90,14 +105,10 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--storage-option", type=_storage_option, action="append", dest="storage_options",
                         metavar="KEY=VALUE", help="object-store setting for an s3://, gs://, … lake, in deltalake's "
                         "spelling (e.g. AWS_ENDPOINT_URL=http://localhost:9000); repeatable; completes the environment")
+    return common
 
-    p = argparse.ArgumentParser(
-        prog="curation",
-        description="Nightly data-lake curation for autonomous-driving fleets.",
-    )
-    p.add_argument("--version", action=_Version, nargs=0, help="show the version and the allocator tunables in effect")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
+def _add_synth(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser("synth", parents=[common], help="generate a simulated fleet's drive logs")
     s.add_argument("--lake", required=True, type=_location,
                    help="lake folder or URL (s3://bucket/prefix; drive_logs/ is written there)")
@@ -112,56 +123,78 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--hours-per-day", type=float, default=1.0, help="with --engine sumo: simulated hours per day")
     s.set_defaults(handler=cmd_synth)
 
+
+def _add_import(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
+    """``curation import SOURCE``: one sub-command per source."""
     s = sub.add_parser("import", parents=[common],
                        help="turn nuScenes, Argoverse 2, SUMO output or any tracks file into drive logs")
     isub = s.add_subparsers(dest="import_source", required=True, metavar="SOURCE")
-    n = isub.add_parser("nuscenes", parents=[common], help="nuScenes ego poses (+ CAN bus) → one log per scene")
-    n.add_argument("--dataroot", required=True, type=Path)
-    n.add_argument("--version", default="v1.0-trainval")
-    n.add_argument("--lake", required=True, type=_location)
-    n.add_argument("--scenes", nargs="+", default=None, help="scene names, tokens or numbers (default: all)")
-    n.add_argument("--no-can", action="store_true", help="ignore the CAN bus expansion")
-    n.add_argument("--splits", type=Path, default=None, help="JSON: split name -> scene names")
-    n.add_argument("--agents", action="store_true",
+    for add in (_add_import_nuscenes, _add_import_argoverse2, _add_import_tracks, _add_import_sumo):
+        add(isub, common)
+
+
+def _add_import_nuscenes(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
+    s = sub.add_parser("nuscenes", parents=[common], help="nuScenes ego poses (+ CAN bus) → one log per scene")
+    s.add_argument("--dataroot", required=True, type=Path)
+    s.add_argument("--version", default="v1.0-trainval")
+    s.add_argument("--lake", required=True, type=_location)
+    s.add_argument("--scenes", nargs="+", default=None, help="scene names, tokens or numbers (default: all)")
+    s.add_argument("--no-can", action="store_true", help="ignore the CAN bus expansion")
+    s.add_argument("--splits", type=Path, default=None, help="JSON: split name -> scene names")
+    s.add_argument("--agents", action="store_true",
                    help="the tracked agents (sample_annotation): one log per instance_token, instead of the ego poses")
-    n.add_argument("--categories", nargs="+", default=None, metavar="PATTERN",
+    s.add_argument("--categories", nargs="+", default=None, metavar="PATTERN",
                    help="with --agents: category name patterns (default vehicle.*; '*' for all)")
-    n.set_defaults(handler=cmd_import_nuscenes)
-    a = isub.add_parser("argoverse2", parents=[common],
+    s.set_defaults(handler=cmd_import_nuscenes)
+
+
+def _add_import_argoverse2(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
+    s = sub.add_parser("argoverse2", parents=[common],
                         help="Argoverse 2 motion-forecasting scenarios → one log per (scenario, track)")
-    a.add_argument("paths", nargs="+", type=Path, help="scenario_*.parquet files or folders holding them")
-    a.add_argument("--lake", required=True, type=_location)
-    a.add_argument("--object-types", nargs="+", default=None, help="keep only these object types (e.g. vehicle bus)")
-    a.add_argument("--date", type=_date, default=None,
+    s.add_argument("paths", nargs="+", type=Path, help="scenario_*.parquet files or folders holding them")
+    s.add_argument("--lake", required=True, type=_location)
+    s.add_argument("--object-types", nargs="+", default=None, help="keep only these object types (e.g. vehicle bus)")
+    s.add_argument("--date", type=_date, default=None,
                    help="place every scenario on this day (relative clocks) instead of its own timestamps")
-    a.add_argument("--name", default=None, help="import name (a re-import under the same name replaces it)")
-    a.set_defaults(handler=cmd_import_argoverse2)
-    t = isub.add_parser("tracks", parents=[common], help="any CSV / Parquet tracks file, columns mapped by name")
-    t.add_argument("files", nargs="+", type=Path)
-    t.add_argument("--lake", required=True, type=_location)
-    t.add_argument("--map", default=None, metavar="FIELD=COLUMN,...",
+    s.add_argument("--name", default=None, help="import name (a re-import under the same name replaces it)")
+    s.set_defaults(handler=cmd_import_argoverse2)
+
+
+def _add_import_tracks(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
+    s = sub.add_parser("tracks", parents=[common], help="any CSV / Parquet tracks file, columns mapped by name")
+    s.add_argument("files", nargs="+", type=Path)
+    s.add_argument("--lake", required=True, type=_location)
+    s.add_argument("--map", default=None, metavar="FIELD=COLUMN,...",
                    help="log_id=…,time=…,x=…,y=…[,yaw=…,speed=…,vx=…,vy=…,accel=…,yaw_rate=…,vehicle_id=…]")
-    t.add_argument("--preset", choices=["highD", "INTERACTION", "NGSIM"], default=None,
+    s.add_argument("--preset", choices=["highD", "INTERACTION", "NGSIM"], default=None,
                    help="a published layout (its mapping; --map entries override it)")
-    t.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], default=None)
-    t.add_argument("--fps", type=float, default=None, help="the time column counts frames at this rate")
-    t.add_argument("--units", choices=["m", "ft"], default=None, help="of x, y, speed, accel")
-    t.add_argument("--latlon", action="store_true", help="x is longitude, y latitude (degrees): projected to metres")
-    t.add_argument("--origin", default=None, metavar="LAT,LON", help="with --latlon: centre of the local frame")
-    t.add_argument("--date", type=_date, default=None, help="relative clocks: the UTC day their zero is on")
-    t.add_argument("--yaw-convention", default=None,
+    s.add_argument("--time-unit", choices=["s", "ms", "us", "ns"], default=None)
+    s.add_argument("--fps", type=float, default=None, help="the time column counts frames at this rate")
+    s.add_argument("--units", choices=["m", "ft"], default=None, help="of x, y, speed, accel")
+    s.add_argument("--latlon", action="store_true", help="x is longitude, y latitude (degrees): projected to metres")
+    s.add_argument("--origin", default=None, metavar="LAT,LON", help="with --latlon: centre of the local frame")
+    s.add_argument("--date", type=_date, default=None, help="relative clocks: the UTC day their zero is on")
+    s.add_argument("--yaw-convention", default=None,
                    choices=["ccw-east-rad", "ccw-east-deg", "cw-north-deg", "cw-north-rad"])
-    t.add_argument("--log-prefix", default=None, help="put before every log id ({stem} = the file's name)")
-    t.add_argument("--keep", default=None, metavar="COL,...", help="further columns to carry along")
-    t.add_argument("--name", default=None, help="import name (a re-import under the same name replaces it)")
-    t.set_defaults(handler=cmd_import_tracks)
-    u = isub.add_parser("sumo", parents=[common], help="SUMO floating-car data (XML or CSV) → one log per vehicle trip")
-    u.add_argument("--fcd", required=True, type=Path)
-    u.add_argument("--lake", required=True, type=_location)
-    u.add_argument("--start", default=None, help="UTC time of simulation t=0 (ISO; default 2024-01-01T00:00:00Z)")
-    u.add_argument("--prefix", default="", help="prefix for log ids")
-    u.add_argument("--gap-s", type=float, default=5.0, help="a gap longer than this starts a new log")
-    u.set_defaults(handler=cmd_import_sumo)
+    s.add_argument("--log-prefix", default=None, help="put before every log id ({stem} = the file's name)")
+    s.add_argument("--keep", default=None, metavar="COL,...", help="further columns to carry along")
+    s.add_argument("--name", default=None, help="import name (a re-import under the same name replaces it)")
+    s.set_defaults(handler=cmd_import_tracks)
+
+
+def _add_import_sumo(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
+    s = sub.add_parser("sumo", parents=[common], help="SUMO floating-car data (XML or CSV) → one log per vehicle trip")
+    s.add_argument("--fcd", required=True, type=Path)
+    s.add_argument("--lake", required=True, type=_location)
+    s.add_argument("--start", default=None, help="UTC time of simulation t=0 (ISO; default 2024-01-01T00:00:00Z)")
+    s.add_argument("--prefix", default="", help="prefix for log ids")
+    s.add_argument("--gap-s", type=float, default=5.0, help="a gap longer than this starts a new log")
+    s.set_defaults(handler=cmd_import_sumo)
+
+
+def _add_states(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
+    from curation.settings import add_arguments
+    from curation.states.config import StatesConfig
 
     s = sub.add_parser("states", parents=[common], help="build trajectory-states from new partitions")
     s.add_argument("--lake", required=True, type=_location)
@@ -176,6 +209,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="remove curated states whose drive-log input is gone (default: keep and count them)")
     s.set_defaults(handler=cmd_states)
 
+
+def _add_cluster(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
+    from curation.nightly.config import ClusterSection
+    from curation.settings import add_arguments
+
     s = sub.add_parser("cluster", parents=[common], help="cluster the trajectory-states (UPGMA cut at tau)")
     s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--full", action="store_true", help="rebuild the summary from every date instead of absorbing "
@@ -186,11 +224,18 @@ def build_parser() -> argparse.ArgumentParser:
                         "tasks (ray; RAY_ADDRESS selects the cluster)")
     s.set_defaults(handler=cmd_cluster)
 
+
+def _add_tag(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser("tag", parents=[common], help="recompute the novelty tags (after labels changed)")
     s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--typicality", action="store_true",
                    help="also recompute typicality (it depends on the states only, and is computed by `cluster`)")
     s.set_defaults(handler=cmd_tag)
+
+
+def _add_select(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
+    from curation.select.algorithm import SelectConfig
+    from curation.settings import add_arguments
 
     s = sub.add_parser("select", parents=[common],
                        help="select states to annotate under a budget (the paper's Algorithm 1)")
@@ -198,6 +243,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_arguments(s, SelectConfig, required=("budget", "alpha", "beta"))
     s.set_defaults(handler=cmd_select)
 
+
+def _add_labels(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
+    """``curation labels add`` and ``curation labels import``."""
     s = sub.add_parser("labels", parents=[common], help="record annotations that came back")
     lsub = s.add_subparsers(dest="labels_command", required=True, metavar="ACTION")
     a = lsub.add_parser("add", parents=[common], help="a manifest (or part of it) was annotated")
@@ -213,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--no-retag", action="store_true", help="do not recompute the novelty tags afterwards")
     i.set_defaults(handler=cmd_labels_import)
 
+
+def _add_sql(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser("sql", parents=[common], help="query the lake's tables with DuckDB")
     s.add_argument("--lake", required=True, type=_location)
     s.add_argument("query", nargs="?", help="one SQL query; without it, an interactive session")
@@ -223,12 +273,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "without it the session is read-only and reads files under the lake only")
     s.set_defaults(handler=cmd_sql)
 
+
+def _add_nightly(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser("nightly", parents=[common], help="the nightly job: states → cluster → tags → select")
     s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--date", type=_date, default=None, help="only consider this drive-log date partition")
     s.add_argument("--config", type=Path, default=None, help="TOML config (see jobs/nightly.toml)")
     s.set_defaults(handler=cmd_nightly)
 
+
+def _add_retrain(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser("retrain", parents=[common], help="train the predictor on the labeled pool and evaluate it")
     s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--manifest", type=_location, default=None, help="the manifest whose labels triggered this run")
@@ -238,6 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(handler=cmd_retrain)
 
+
+def _add_experiment(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser("experiment", parents=[common], help="active learning vs random at equal annotation cost")
     s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--quick", action="store_true", help="a reduced sweep that runs in a few minutes")
@@ -256,6 +312,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "split (default); official: require it; hash: the log-hash split")
     s.set_defaults(handler=cmd_experiment)
 
+
+def _add_report(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser("report", parents=[common], help="write the HTML report of a run")
     s.add_argument("--lake", required=True, type=_location)
     s.add_argument("--run", default=None, help="run id (default: the latest run)")
@@ -265,6 +323,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=0, help="seed of what the page samples")
     s.set_defaults(handler=cmd_report)
 
+
+def _add_export(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser("export", parents=[common],
                        help="a selection as scenes (CSV/JSON) and MCAP cuts for annotation and extraction jobs")
     s.add_argument("--lake", required=True, type=_location)
@@ -274,13 +334,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder of the raw recordings, <log_id>.mcap: cut one MCAP per scene into <out>/mcap/")
     s.set_defaults(handler=cmd_export)
 
+
+def _add_demo(sub: _Subparsers, common: argparse.ArgumentParser) -> None:
     s = sub.add_parser("demo", parents=[common], help="generate a demo lake and run the job on it")
     s.add_argument("--lake", type=_location, default=Path("demo-lake"))
     s.add_argument("--vehicles", type=_positive_int, default=8)
     s.add_argument("--days", type=_positive_int, default=2)
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(handler=cmd_demo)
-    return p
 
 
 # ---- commands ------------------------------------------------------------------------------------

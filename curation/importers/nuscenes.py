@@ -38,7 +38,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from curation.lake import Lake
+from curation.lake import Lake, Location
 from curation.progress import ProgressFn, null_progress
 
 from ._common import (
@@ -437,7 +437,7 @@ def _import_nuscenes(
     *,
     split_scenes: Mapping[str, Sequence[str]] | str | os.PathLike[str] | None = None,
 ) -> ImportSummary:
-
+    """Read the tables, write one drive log per scene, then the notes and the import record."""
     if lake is None:
         raise ImporterError("import_nuscenes needs lake=<folder>")
     timer = Timer()
@@ -445,13 +445,7 @@ def _import_nuscenes(
     root = Path(dataroot).expanduser().resolve()
     paths = _table_paths(root, version)
     summary = ImportSummary(source="nuscenes", lake=Lake(lake).url)
-
-    scene_recs = _load_json_list(paths["scene"], "nuScenes table scene.json")
-    _require(scene_recs, ("token", "name", "log_token"), paths["scene"])
-    log_recs = _load_json_list(paths["log"], "nuScenes table log.json")
-    _require(log_recs, ("token",), paths["log"])
-    logs = {str(r["token"]): r for r in log_recs}
-    chosen = _select_scenes(scene_recs, scenes, summary)
+    chosen, logs = _read_scenes(paths, scenes, summary)
 
     con = duckdb.connect()
     try:
@@ -462,42 +456,48 @@ def _import_nuscenes(
     can_dir = root / "can_bus"
     if use_can and not can_dir.is_dir():
         summary.notes["can_bus_folder"] = f"not found: {can_dir}"
-    missing_pose: list[str] = []
-    missing_monitor: list[str] = []
-    sources: dict[str, str] = {}
+    done = _write_scenes(lake, chosen, logs, poses, can_dir if use_can else None, summary, progress)
+    _note_scenes(summary, done, version, use_can)
+    split = _prediction_split(root, split_scenes, done.scene_info, summary)
+    summary.record = str(_write_import_record(lake, root, version, use_can, done, split, summary))
+    summary.seconds = timer()
+    return summary
+
+
+def _read_scenes(paths: dict[str, Path], scenes: Iterable[str] | None, summary: ImportSummary
+                 ) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]]]:
+    """(the chosen scene records, sorted by name; the log records by token)."""
+    scene_recs = _load_json_list(paths["scene"], "nuScenes table scene.json")
+    _require(scene_recs, ("token", "name", "log_token"), paths["scene"])
+    log_recs = _load_json_list(paths["log"], "nuScenes table log.json")
+    _require(log_recs, ("token",), paths["log"])
+    logs = {str(r["token"]): r for r in log_recs}
+    return _select_scenes(scene_recs, scenes, summary), logs
+
+
+@dataclass
+class _WrittenScenes:
+    """What the scene loop wrote: per scene its entry in the import record and its pose source,
+    the dates written, and the scenes whose CAN bus files are missing."""
+
+    scene_info: dict[str, dict[str, Any]] = field(default_factory=dict)
+    sources: dict[str, str] = field(default_factory=dict)
+    dates: set[str] = field(default_factory=set)
+    missing_pose: list[str] = field(default_factory=list)
+    missing_monitor: list[str] = field(default_factory=list)
+
+
+def _write_scenes(lake: str | os.PathLike[str], chosen: list[dict[str, Any]], logs: dict[str, dict[str, Any]],
+                  poses: dict[str, _ScenePoses], can_dir: Path | None, summary: ImportSummary,
+                  progress: ProgressFn) -> _WrittenScenes:
+    """One drive-log file per chosen scene that has poses; then the files of earlier imports that
+    were not rewritten are removed. can_dir: the CAN bus folder, None to ignore the CAN bus."""
     writer = DriveLogWriter(lake, FILE_PREFIX)
-    scene_info: dict[str, dict[str, Any]] = {}
-    dates: set[str] = set()
+    done = _WrittenScenes()
     progress(0, len(chosen), "nuscenes scenes")
     for i, rec in enumerate(chosen):
         name = str(rec["name"])
-        ego = poses.get(str(rec["token"]))
-        span = (int(ego.ts[0]), int(ego.ts[-1])) if ego is not None else None
-        cols: dict[str, Any] | None = None
-        source = "ego_pose"
-        if use_can:
-            pose_msgs = _read_can(can_dir / f"{name}_pose.json", summary, name)
-            if pose_msgs is not None:
-                cols = _can_pose_rows(pose_msgs, span, summary, name)
-                if cols is not None:
-                    source = "can_pose"
-            if pose_msgs is None:
-                missing_pose.append(name)
-            monitor_path = can_dir / f"{name}_vehicle_monitor.json"
-            if not monitor_path.is_file():
-                missing_monitor.append(name)
-            if cols is None and ego is not None:
-                mon = _read_can(monitor_path, summary, name)
-                series = _monitor_series(mon, summary, name) if mon is not None else None
-                cols = {"timestamp_us": ego.ts, "x": ego.x, "y": ego.y, "yaw": ego.yaw}
-                if series is not None:
-                    t, v, w = series
-                    tq = ego.ts.astype(np.float64)
-                    cols["speed"] = np.interp(tq, t.astype(np.float64), v)
-                    cols["yaw_rate"] = np.interp(tq, t.astype(np.float64), w)
-                    source = "ego_pose+vehicle_monitor"
-        if cols is None and ego is not None:
-            cols = {"timestamp_us": ego.ts, "x": ego.x, "y": ego.y, "yaw": ego.yaw}
+        cols, source = _scene_columns(name, poses.get(str(rec["token"])), can_dir, summary, done)
         if cols is None:
             summary.skip("no_poses", name)
             progress(i + 1, len(chosen), "nuscenes scenes")
@@ -515,26 +515,68 @@ def _import_nuscenes(
         summary.rows += n
         summary.logs += 1
         summary.files.append(str(path))
-        dates.add(day.isoformat())
-        sources[name] = source
-        scene_info[name] = {
+        done.dates.add(day.isoformat())
+        done.sources[name] = source
+        done.scene_info[name] = {
             "rows": n, "date": day.isoformat(), "vehicle_id": vehicle, "pose_source": source,
             "file": writer.store.relative(path),
             "first_us": int(table.column("timestamp_us")[0].as_py()),
             "last_us": int(table.column("timestamp_us")[-1].as_py()),
         }
         progress(i + 1, len(chosen), "nuscenes scenes")
-
     summary.removed = [str(p) for p in writer.remove_stale()]
-    summary.files.sort()
-    summary.dates = sorted(dates)
-    summary.notes["version"] = version
-    summary.notes["pose_source"] = {k: sum(1 for v in sources.values() if v == k)
-                                    for k in sorted(set(sources.values()))}
-    if use_can:
-        summary.notes["missing_can_pose"] = missing_pose
-        summary.notes["missing_vehicle_monitor"] = missing_monitor
+    return done
 
+
+def _scene_columns(name: str, ego: _ScenePoses | None, can_dir: Path | None, summary: ImportSummary,
+                   done: _WrittenScenes) -> tuple[dict[str, Any] | None, str]:
+    """(the drive-log columns of a scene, their pose source): the CAN poses inside the scene's
+    span when there are any, else its ego poses (with the vehicle monitor's speed and yaw rate
+    when that file is there); None when it has neither. Missing CAN files are listed in ``done``."""
+    span = (int(ego.ts[0]), int(ego.ts[-1])) if ego is not None else None
+    cols: dict[str, Any] | None = None
+    source = "ego_pose"
+    if can_dir is not None:
+        pose_msgs = _read_can(can_dir / f"{name}_pose.json", summary, name)
+        if pose_msgs is not None:
+            cols = _can_pose_rows(pose_msgs, span, summary, name)
+            if cols is not None:
+                source = "can_pose"
+        if pose_msgs is None:
+            done.missing_pose.append(name)
+        monitor_path = can_dir / f"{name}_vehicle_monitor.json"
+        if not monitor_path.is_file():
+            done.missing_monitor.append(name)
+        if cols is None and ego is not None:
+            mon = _read_can(monitor_path, summary, name)
+            series = _monitor_series(mon, summary, name) if mon is not None else None
+            cols = {"timestamp_us": ego.ts, "x": ego.x, "y": ego.y, "yaw": ego.yaw}
+            if series is not None:
+                t, v, w = series
+                tq = ego.ts.astype(np.float64)
+                cols["speed"] = np.interp(tq, t.astype(np.float64), v)
+                cols["yaw_rate"] = np.interp(tq, t.astype(np.float64), w)
+                source = "ego_pose+vehicle_monitor"
+    if cols is None and ego is not None:
+        cols = {"timestamp_us": ego.ts, "x": ego.x, "y": ego.y, "yaw": ego.yaw}
+    return cols, source
+
+
+def _note_scenes(summary: ImportSummary, done: _WrittenScenes, version: str, use_can: bool) -> None:
+    summary.files.sort()
+    summary.dates = sorted(done.dates)
+    summary.notes["version"] = version
+    summary.notes["pose_source"] = {k: sum(1 for v in done.sources.values() if v == k)
+                                    for k in sorted(set(done.sources.values()))}
+    if use_can:
+        summary.notes["missing_can_pose"] = done.missing_pose
+        summary.notes["missing_vehicle_monitor"] = done.missing_monitor
+
+
+def _prediction_split(root: Path, split_scenes: Mapping[str, Sequence[str]] | str | os.PathLike[str] | None,
+                      scene_info: dict[str, dict[str, Any]], summary: ImportSummary) -> PredictionSplit | None:
+    """The prediction split when the map expansion has one (unreadable: counted, None); each
+    imported scene's entry gets its split and number of prediction instances."""
     split: PredictionSplit | None = None
     split_file = root / "maps" / "prediction" / "prediction_scenes.json"
     if split_file.is_file():
@@ -550,24 +592,28 @@ def _import_nuscenes(
             "split_source": split.split_source,
             "imported_by_split": {k: sum(1 for s in v if s in scene_info) for k, v in split.scenes.items()},
         }
+    return split
 
+
+def _write_import_record(lake: str | os.PathLike[str], root: Path, version: str, use_can: bool,
+                         done: _WrittenScenes, split: PredictionSplit | None, summary: ImportSummary) -> Location:
+    """``imports/nuscenes_<version>.json``, merged with the earlier record: scenes imported before
+    and not now stay listed."""
     record_name = f"nuscenes_{version}"
     old = read_record(lake, record_name) or {}
     merged = dict(old.get("scenes", {})) if isinstance(old.get("scenes"), dict) else {}
-    merged.update(scene_info)
+    merged.update(done.scene_info)
     record = {
         "source": "nuscenes", "version": version, "dataroot": str(root), "imported_at": now_iso(),
         "use_can": bool(use_can), "scenes": dict(sorted(merged.items())),
         "rows": int(sum(int(v.get("rows", 0)) for v in merged.values())),
-        "last_import": {"scenes": sorted(scene_info), "rows": summary.rows,
+        "last_import": {"scenes": sorted(done.scene_info), "rows": summary.rows,
                         "skipped": dict(sorted(summary.skipped.items())),
-                        "missing_can_pose": sorted(missing_pose) if use_can else None,
-                        "missing_vehicle_monitor": sorted(missing_monitor) if use_can else None},
+                        "missing_can_pose": sorted(done.missing_pose) if use_can else None,
+                        "missing_vehicle_monitor": sorted(done.missing_monitor) if use_can else None},
         "prediction_split": split.to_dict() if split is not None else None,
     }
-    summary.record = str(write_record(lake, record_name, record))
-    summary.seconds = timer()
-    return summary
+    return write_record(lake, record_name, record)
 
 
 # ---- tracked agents (sample_annotation) ------------------------------------------------------------

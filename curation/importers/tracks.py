@@ -164,80 +164,118 @@ _NUMERIC = ("TINYINT", "SMALLINT", "INTEGER", "BIGINT", "HUGEINT", "UTINYINT", "
             "UBIGINT", "FLOAT", "DOUBLE", "DECIMAL")
 
 
-def _file_query(con: duckdb.DuckDBPyConnection, path: Path, m: TrackMapping, summary: ImportSummary,  # noqa: C901 — one SQL projection built from the mapping, a branch per optional column or unit
+@dataclass(frozen=True)
+class _FileColumns:
+    """The columns of one input file, looked up by name in any case."""
+
+    types: dict[str, tuple[str, str]]  # lower-case name → (name as the file spells it, DuckDB type)
+
+    def name(self, c: str) -> str | None:
+        hit = self.types.get(c.lower())
+        return None if hit is None else hit[0]
+
+    def ref(self, c: str) -> str:
+        return f"src.{_q(self.name(c))}"  # type: ignore[arg-type]
+
+    def num(self, c: str) -> str:
+        return f"TRY_CAST({self.ref(c)} AS DOUBLE)"
+
+
+def _file_query(con: duckdb.DuckDBPyConnection, path: Path, m: TrackMapping, summary: ImportSummary,
                 origin_holder: list[tuple[float, float]], problems: list[dict[str, Any]]) -> Query | None:
+    """The query that reads one input file as drive-log rows; None (counted, and recorded in
+    ``problems``) when the file cannot be read or lacks a column the mapping names. With
+    ``m.latlon`` the first file also fixes the projection's origin (``origin_holder``)."""
     try:
-        cols = _columns(con, path)
+        cols = _FileColumns(_columns(con, path))
     except _Unreadable as exc:
         summary.skip("unreadable_file", f"{path}: {exc}")
         problems.append({"source_file": str(path), "reason": "unreadable_file", "detail": str(exc)[:500]})
         return None
+    mapping = _file_mapping(m, cols)
+    missing = _missing_columns(m, mapping, cols)
+    if missing:
+        detail = f"lacks {missing} (has {sorted(v[0] for v in cols.types.values())})"
+        summary.skip("missing_columns", f"{path}: {detail}")
+        problems.append({"source_file": str(path), "reason": "missing_columns", "detail": detail})
+        return None
+    exprs = {f: _rebind(e, cols.name) for f, e in m.exprs.items()}
+    prefix = m.log_prefix.replace("{stem}", safe_name(path.name.split(".")[0]))
+    sel = [f"{_log_id_expr(mapping, exprs, cols)} AS log_id",
+           f"{_time_us_expr(path, m, mapping, exprs, cols)} AS timestamp_us"]
+    sel += _value_columns(m, mapping, exprs, cols)
+    sel += _kept_columns(path, m, cols, summary)
+    if m.latlon and not origin_holder:
+        origin_holder.append(m.origin or _first_latlon(con, path, mapping, exprs, cols.ref))
+    sql = f"SELECT {', '.join(sel)} FROM {_reader(path)} AS src"
+    # the log prefix is bound (it comes from a file name); it is the first placeholder in the text
+    return Query(sql, [prefix, str(path)], label=str(path), size_bytes=path.stat().st_size)
 
-    def col(name: str) -> str | None:
-        hit = cols.get(name.lower())
-        return None if hit is None else hit[0]
 
+def _file_mapping(m: TrackMapping, cols: _FileColumns) -> dict[str, str]:
+    """The mapping's columns, adjusted to what an INTERACTION file has."""
     mapping = dict(m.columns)
     if m.preset == "INTERACTION":
-        if col("case_id") is not None:
+        if cols.name("case_id") is not None:
             mapping["log_id"] = "case_id+track_id"
-        if col("psi_rad") is None:
+        if cols.name("psi_rad") is None:
             mapping.pop("yaw", None)  # pedestrian files have no heading
+    return mapping
+
+
+def _missing_columns(m: TrackMapping, mapping: Mapping[str, str], cols: _FileColumns) -> list[str]:
+    """The input columns that the mapping and the preset's expressions name and the file lacks."""
     needed: list[str] = []
     for f, c in mapping.items():
         needed += c.split("+") if f == "log_id" else [c]
     for e in m.exprs.values():
         needed += [c for c in _expr_columns(e)]
-    missing = sorted({c for c in needed if col(c) is None})
-    if missing:
-        detail = f"lacks {missing} (has {sorted(v[0] for v in cols.values())})"
-        summary.skip("missing_columns", f"{path}: {detail}")
-        problems.append({"source_file": str(path), "reason": "missing_columns", "detail": detail})
-        return None
+    return sorted({c for c in needed if cols.name(c) is None})
 
-    def ref(c: str) -> str:
-        return f"src.{_q(col(c))}"  # type: ignore[arg-type]
 
-    def num(c: str) -> str:
-        return f"TRY_CAST({ref(c)} AS DOUBLE)"
-
-    exprs = {f: _rebind(e, col) for f, e in m.exprs.items()}
-    scale = FT if m.units == "ft" else 1.0
-    params: list[Any] = [str(path)]
-
-    parts = [f"CAST({ref(c)} AS VARCHAR)" for c in mapping["log_id"].split("+")] if "log_id" in mapping else \
+def _log_id_expr(mapping: Mapping[str, str], exprs: Mapping[str, str], cols: _FileColumns) -> str:
+    """The log id: the bound prefix, then the log_id column (several joined by ``/``)."""
+    parts = [f"CAST({cols.ref(c)} AS VARCHAR)" for c in mapping["log_id"].split("+")] if "log_id" in mapping else \
         [f"CAST({exprs['log_id']} AS VARCHAR)"]
-    prefix = m.log_prefix.replace("{stem}", safe_name(path.name.split(".")[0]))
     log_id = "concat_ws('/', " + ", ".join(parts) + ")" if len(parts) > 1 else parts[0]
-    log_id = f"(? || {log_id})"
-    params_log = [prefix]
+    return f"(? || {log_id})"
 
-    # time → µs
+
+def _time_us_expr(path: Path, m: TrackMapping, mapping: Mapping[str, str], exprs: Mapping[str, str],
+                  cols: _FileColumns) -> str:
+    """The time in µs since the epoch: a timestamp column as it is; numbers scaled by the time
+    unit (or frame rate) and offset by ``m.date`` for relative clocks; NULL when not finite."""
     if "time" in exprs:
         t_raw, t_type = f"TRY_CAST({exprs['time']} AS DOUBLE)", "DOUBLE"
     else:
-        t_type = cols[mapping["time"].lower()][1].upper()
-        t_raw = ref(mapping["time"])
+        t_type = cols.types[mapping["time"].lower()][1].upper()
+        t_raw = cols.ref(mapping["time"])
     if t_type.startswith("TIMESTAMP") or t_type == "DATE":
-        t_us = f"epoch_us(CAST({t_raw} AS TIMESTAMPTZ))"
         if m.date is not None:
             raise ValueError(f"{path}: the time column {mapping['time']!r} holds timestamps; --date is for "
                              "relative clocks")
-    else:
-        sec = (1.0 / m.fps) if m.fps else TIME_UNITS[m.time_unit]
-        t_num = t_raw if t_type.startswith(_NUMERIC) and "time" not in exprs else f"TRY_CAST({t_raw} AS DOUBLE)"
-        base = 0 if m.date is None else int(dt.datetime(m.date.year, m.date.month, m.date.day,
-                                                        tzinfo=dt.UTC).timestamp() * 1_000_000)
-        t_us = (f"CASE WHEN isfinite(CAST({t_num} AS DOUBLE)) AND abs(CAST({t_num} AS DOUBLE)) < 1e19 "
-                f"THEN {base} + CAST(round(CAST({t_num} AS DOUBLE) * {sec!r} * 1e6) AS BIGINT) END")
+        return f"epoch_us(CAST({t_raw} AS TIMESTAMPTZ))"
+    sec = (1.0 / m.fps) if m.fps else TIME_UNITS[m.time_unit]
+    t_num = t_raw if t_type.startswith(_NUMERIC) and "time" not in exprs else f"TRY_CAST({t_raw} AS DOUBLE)"
+    base = 0 if m.date is None else int(dt.datetime(m.date.year, m.date.month, m.date.day,
+                                                    tzinfo=dt.UTC).timestamp() * 1_000_000)
+    return (f"CASE WHEN isfinite(CAST({t_num} AS DOUBLE)) AND abs(CAST({t_num} AS DOUBLE)) < 1e19 "
+            f"THEN {base} + CAST(round(CAST({t_num} AS DOUBLE) * {sec!r} * 1e6) AS BIGINT) END")
+
+
+def _value_columns(m: TrackMapping, mapping: Mapping[str, str], exprs: Mapping[str, str],
+                   cols: _FileColumns) -> list[str]:
+    """The select items of x, y, yaw and, where mapped, speed, accel, yaw_rate and vehicle_id, in
+    metres, radians (wrapped to (−π, π]) and seconds."""
 
     def field_expr(f: str) -> str | None:
         if f in exprs:
             return f"TRY_CAST({exprs[f]} AS DOUBLE)"
         if f in mapping:
-            return num(mapping[f])
+            return cols.num(mapping[f])
         return None
 
+    scale = FT if m.units == "ft" else 1.0
     x, y = field_expr("x"), field_expr("y")
     if not m.latlon:
         x, y = f"({x}) * {scale!r}", f"({y}) * {scale!r}"
@@ -249,29 +287,30 @@ def _file_query(con: duckdb.DuckDBPyConnection, path: Path, m: TrackMapping, sum
         yaw = f"(pi() - ((pi() - ({yaw})) - 2 * pi() * floor((pi() - ({yaw})) / (2 * pi()))))"
     speed = field_expr("speed")
     if speed is None and "vx" in mapping:
-        speed = f"sqrt({num(mapping['vx'])} ^ 2 + {num(mapping['vy'])} ^ 2)"
+        speed = f"sqrt({cols.num(mapping['vx'])} ^ 2 + {cols.num(mapping['vy'])} ^ 2)"
     if speed is not None:
         speed = f"({speed}) * {scale!r}"
     accel = field_expr("accel")
     if accel is not None:
         accel = f"({accel}) * {scale!r}"
-    sel = [f"{log_id} AS log_id", f"{t_us} AS timestamp_us", f"{x} AS x", f"{y} AS y",
-           f"{yaw if yaw is not None else 'NULL::DOUBLE'} AS yaw"]
+    sel = [f"{x} AS x", f"{y} AS y", f"{yaw if yaw is not None else 'NULL::DOUBLE'} AS yaw"]
     for f, e in (("speed", speed), ("accel", accel), ("yaw_rate", field_expr("yaw_rate"))):
         if e is not None:
             sel.append(f"{e} AS {f}")
     if "vehicle_id" in mapping:
-        sel.append(f"CAST({ref(mapping['vehicle_id'])} AS VARCHAR) AS vehicle_id")
+        sel.append(f"CAST({cols.ref(mapping['vehicle_id'])} AS VARCHAR) AS vehicle_id")
+    return sel
+
+
+def _kept_columns(path: Path, m: TrackMapping, cols: _FileColumns, summary: ImportSummary) -> list[str]:
+    """The select items of the further columns kept (``m.keep``); those the file lacks are noted."""
+    sel: list[str] = []
     for k in m.keep:
-        if col(k) is not None and k.lower() not in {"log_id", "timestamp_us", "x", "y", "yaw"}:
-            sel.append(f"{ref(k)} AS {_q(col(k))}")  # type: ignore[arg-type]
-        elif col(k) is None:
+        if cols.name(k) is not None and k.lower() not in {"log_id", "timestamp_us", "x", "y", "yaw"}:
+            sel.append(f"{cols.ref(k)} AS {_q(cols.name(k))}")  # type: ignore[arg-type]
+        elif cols.name(k) is None:
             summary.notes.setdefault("kept_columns_absent", []).append(f"{path.name}: {k}")
-    if m.latlon and not origin_holder:
-        origin_holder.append(m.origin or _first_latlon(con, path, mapping, exprs, ref))
-    sql = f"SELECT {', '.join(sel)} FROM {_reader(path)} AS src"
-    # the log prefix is bound (it comes from a file name); it is the first placeholder in the text
-    return Query(sql, params_log + params, label=str(path), size_bytes=path.stat().st_size)
+    return sel
 
 
 def _expr_columns(expr: str) -> list[str]:
