@@ -16,7 +16,7 @@ import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from curation import __version__
 from curation.errors import EXIT_FAILURE, EXIT_OK, EXIT_USAGE, CurationError
@@ -75,7 +75,8 @@ def _positive_int(value: str) -> int:
     return n
 
 
-_Subparsers = argparse._SubParsersAction  # the object ``add_subparsers`` returns
+if TYPE_CHECKING:  # argparse's class is generic only to the type checker
+    _Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]
 
 
 def build_parser() -> argparse.ArgumentParser:

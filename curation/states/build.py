@@ -29,7 +29,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import duckdb
 import numpy as np
@@ -526,9 +526,54 @@ def _states_kernels(
     check, de-duplication, buckets, grid and keyframes are linear passes over the fetched columns
     (``_kernels``). Same results and same relations left in ``con`` as :func:`_states_sql`."""
     total_steps = 4
-    step = GRID_STEP_US
     t0 = time.perf_counter()
     absent = _absent_columns(files)
+    rows = _scan_rows(con, files, partitions, absent)
+    timings["scan_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    counts["rows_read"] = int(rows.ok.size)
+    n_bad = int(rows.ok.size - np.count_nonzero(rows.ok))
+    use, dirty = _rows_in_order(con, rows, n_bad)
+    counts["logs_reordered_or_duplicated"] = int(dirty.size)
+    timings["check_rows_s"] = time.perf_counter() - t0
+    progress(1, total_steps, "states")
+
+    t0 = time.perf_counter()
+    buckets = _register_intervals(con, rows, use, config)
+    timings["buckets_s"] = time.perf_counter() - t0
+    progress(2, total_steps, "states")
+
+    t0 = time.perf_counter()
+    states = _keyframe_states(con, rows, partitions, absent, buckets)
+    timings["keyframes_s"] = time.perf_counter() - t0
+    progress(3, total_steps, "states")
+    return states, n_bad, dirty
+
+
+@dataclass
+class _ScannedRows:
+    """``pose_rows.sql`` fetched: one entry per raw row in scan order, numpy arrays without a copy
+    where the column is one chunk; a column that no file has is filled with its constant."""
+
+    table: pa.Table  # the fetched rows (log_id, extra, vehicle_id_file and file_row_number are read from it)
+    h: np.ndarray  # uint64, identifies the log
+    ts: np.ndarray
+    ok: np.ndarray
+    findex: np.ndarray  # int32, the file's position in the list read
+    frank: np.ndarray  # int32, the file's rank by name
+    x: np.ndarray
+    y: np.ndarray
+    yaw: np.ndarray
+    speed: np.ndarray
+    accel: np.ndarray
+    yaw_rate: np.ndarray
+    nbo: np.ndarray  # int32, n_bad_optional
+    day: np.ndarray  # int32, by file rank (not by row): the date of the file, as days since the epoch
+
+
+def _scan_rows(con: duckdb.DuckDBPyConnection, files: list[DriveFile], partitions: pa.Table,
+               absent: list[str]) -> _ScannedRows:
     sql = sqlfiles.load("states/pose_rows")
     # columns no file has are constants: not fetched per row (the optimizer drops them); row
     # numbers in 4 bytes when every file has fewer than 2^32 rows (their footers say)
@@ -543,11 +588,7 @@ def _states_kernels(
     except duckdb.Error as exc:
         raise _CorruptFile(_probe_files(con, files, exc)) from exc
     n_rows = rows.num_rows
-    h = _column(rows, "h", np.uint64)
-    ts = _column(rows, "ts", np.int64)
-    ok = _column(rows, "ok", np.bool_)
     findex = _column(rows, "file_index", np.int32)
-    frank = partitions.column("file_rank").to_numpy().astype(np.int32)[findex]
     x, y, yaw = (_column(rows, c, np.float64) for c in ("x", "y", "yaw"))
     speed, accel, yaw_rate = (np.full(n_rows, np.nan) if c in absent else _column(rows, c, np.float64)
                               for c in ("speed", "accel", "yaw_rate"))
@@ -555,22 +596,28 @@ def _states_kernels(
     # day of each file, by rank (the dates of the partitions table)
     day = np.empty(partitions.num_rows, dtype=np.int32)
     day[partitions.column("file_rank").to_numpy()] = partitions.column("date").cast(pa.int32()).to_numpy()
-    timings["scan_s"] = time.perf_counter() - t0
+    return _ScannedRows(
+        table=rows, h=_column(rows, "h", np.uint64), ts=_column(rows, "ts", np.int64), ok=_column(rows, "ok", np.bool_),
+        findex=findex, frank=partitions.column("file_rank").to_numpy().astype(np.int32)[findex],
+        x=x, y=y, yaw=yaw, speed=speed, accel=accel, yaw_rate=yaw_rate, nbo=nbo, day=day,
+    )
 
-    # order check: a log whose good rows are not one strictly increasing run in scan order is
-    # sorted and de-duplicated like clean_rows_dedup.sql (first by file name and row number)
-    t0 = time.perf_counter()
-    counts["rows_read"] = int(ok.size)
-    n_bad = int(ok.size - np.count_nonzero(ok))
+
+def _rows_in_order(con: duckdb.DuckDBPyConnection, rows: _ScannedRows, n_bad: int) -> tuple[np.ndarray, np.ndarray]:
+    """(the indices of the rows to use, in time order within each log; the hashes of the logs that
+    were sorted and de-duplicated, registered in ``con`` as ``dirty_logs`` when there are any).
+
+    The order check: a log whose good rows are not one strictly increasing run in scan order is
+    sorted and de-duplicated like clean_rows_dedup.sql (first by file name and row number)."""
+    h, ts, ok, frank = rows.h, rows.ts, rows.ok, rows.frank
     run_h, bad_h = _kernels.order_runs(h, ts, ok)
     uniq, n_runs = np.unique(run_h, return_counts=True)
     dirty = np.union1d(np.unique(bad_h), uniq[n_runs > 1]).astype(np.uint64)
-    counts["logs_reordered_or_duplicated"] = int(dirty.size)
     if dirty.size:
         in_dirty = np.isin(h, dirty) & ok
         sel = np.flatnonzero(in_dirty)
-        frn = _column(rows, "file_row_number", np.int64)[sel]
-        sel_day = day[frank[sel]]
+        frn = _column(rows.table, "file_row_number", np.int64)[sel]
+        sel_day = rows.day[frank[sel]]
         order = np.lexsort((frn, frank[sel], ts[sel], h[sel], sel_day))
         sel, sel_day = sel[order], sel_day[order]
         first = np.ones(sel.size, dtype=bool)
@@ -581,15 +628,30 @@ def _states_kernels(
         use = np.flatnonzero(ok)
     else:
         use = np.arange(ok.size, dtype=np.int64)
-    timings["check_rows_s"] = time.perf_counter() - t0
-    progress(1, total_steps, "states")
+    return use, dirty
 
-    # buckets and the intervals between them (pose_buckets.sql, pose_intervals.sql)
-    t0 = time.perf_counter()
+
+class _Buckets(NamedTuple):
+    """What the grid pass reads of the buckets: one entry per (date, log, 500-ms bucket)."""
+
+    group_start: np.ndarray
+    b: np.ndarray
+    f_row: np.ndarray
+    l_row: np.ndarray
+    pb: np.ndarray
+    prev_inner: np.ndarray
+    interval_ok: np.ndarray
+
+
+def _register_intervals(con: duckdb.DuckDBPyConnection, rows: _ScannedRows, use: np.ndarray,
+                        config: StatesConfig) -> _Buckets:
+    """The buckets and the intervals between them (pose_buckets.sql, pose_intervals.sql); the
+    columns of ``pose_intervals`` that the checks read are registered in ``con``."""
+    ts, x, y = rows.ts, rows.x, rows.y
     (group_start, b, n, f_row, l_row, rss, _vx, _vy, nbad, pb, gap_us, inner, prev_inner, boundary,
-     interval_ok) = _kernels.pose_buckets(use, h, day, frank, ts, x, y, nbo, step, config.max_gap_us,
-                                          float(config.jump_m), float(config.max_speed_mps))
-    log_ids = rows.column("log_id")
+     interval_ok) = _kernels.pose_buckets(use, rows.h, rows.day, rows.frank, ts, x, y, rows.nbo, GRID_STEP_US,
+                                          config.max_gap_us, float(config.jump_m), float(config.max_speed_mps))
+    log_ids = rows.table.column("log_id")
     group = np.cumsum(group_start, dtype=np.int64) - 1  # (date, log) group of each bucket
     first_rows = f_row[group_start]
     l_ts, l_x, l_y = ts[l_row], x[l_row], y[l_row]
@@ -598,7 +660,7 @@ def _states_kernels(
         return pa.array(np.r_[v[:1], v[:-1]], mask=group_start)
 
     con.register("pose_interval_rows", pa.table({
-        "date": pa.array(day[frank[first_rows]][group], pa.int32()).cast(pa.date32()),
+        "date": pa.array(rows.day[rows.frank[first_rows]][group], pa.int32()).cast(pa.date32()),
         "log_id": pa.DictionaryArray.from_arrays(pa.array(group, pa.int32()), log_ids.take(pa.array(first_rows))),
         "b": b, "n": n, "pb": pa.array(pb, mask=group_start),
         "f_ts": ts[f_row], "l_ts": l_ts, "p_ts": prev(l_ts),
@@ -610,35 +672,35 @@ def _states_kernels(
     # the columns of pose_intervals.sql that the checks read
     con.execute("CREATE TEMP VIEW pose_intervals AS SELECT *, struct_pack(x := f_x, y := f_y) AS f "
                 "FROM pose_interval_rows")
-    timings["buckets_s"] = time.perf_counter() - t0
-    progress(2, total_steps, "states")
+    return _Buckets(group_start, b, f_row, l_row, pb, prev_inner, interval_ok)
 
-    # grid poses and keyframes (pose_grid.sql, trajectory_states.sql)
-    t0 = time.perf_counter()
-    gstart, gm, gf, brk, pose = _kernels.pose_grid(group_start, b, f_row, l_row, pb, prev_inner, interval_ok,
-                                                   ts, x, y, yaw, speed, accel, yaw_rate, step)
+
+def _keyframe_states(con: duckdb.DuckDBPyConnection, rows: _ScannedRows, partitions: pa.Table, absent: list[str],
+                     bk: _Buckets) -> pa.Table:
+    """Grid poses and keyframes (pose_grid.sql, trajectory_states.sql) as the states table."""
+    step = GRID_STEP_US
+    gstart, gm, gf, brk, pose = _kernels.pose_grid(bk.group_start, bk.b, bk.f_row, bk.l_row, bk.pb, bk.prev_inner,
+                                                   bk.interval_ok, rows.ts, rows.x, rows.y, rows.yaw, rows.speed,
+                                                   rows.accel, rows.yaw_rate, step)
     gi, k_yaw, k_v, k_a, k_h, k_src, fut, past = _kernels.keyframes(gstart, gm, brk, pose, step, FUTURE_STEPS,
                                                                      PAST_STEPS)
     src = gf[gi]
     src_rows = pa.array(src)
     gt = gm[gi] * step
-    log_id = log_ids.take(src_rows)
-    states = pa.table({
+    log_ids = rows.table.column("log_id")
+    return pa.table({
         "state_id": _state_ids(log_ids, src, gt),
-        "date": pa.array(day[frank[src]], pa.int32()).cast(pa.date32()),
-        "log_id": log_id,
-        "vehicle_id": _vehicle_ids(None if "vehicle_id_file" in absent else rows.column("vehicle_id_file"),
-                                   partitions, findex, src),
+        "date": pa.array(rows.day[rows.frank[src]], pa.int32()).cast(pa.date32()),
+        "log_id": log_ids.take(src_rows),
+        "vehicle_id": _vehicle_ids(None if "vehicle_id_file" in absent else rows.table.column("vehicle_id_file"),
+                                   partitions, rows.findex, src),
         "timestamp_us": gt,
         "x": pose[gi, 0], "y": pose[gi, 1], "yaw": k_yaw, "v": k_v, "a": k_a, "h": k_h,
         "kinematics_source": pa.array(_kernels.SOURCES).take(pa.array(k_src)),
         "fut_xy": _nested_xy(fut, FUTURE_STEPS),
         "past_xy": _nested_xy(past, PAST_STEPS),
-        "extra": _extra_json(con, rows.column("extra").take(src_rows)),
+        "extra": _extra_json(con, rows.table.column("extra").take(src_rows)),
     })
-    timings["keyframes_s"] = time.perf_counter() - t0
-    progress(3, total_steps, "states")
-    return states, n_bad, dirty
 
 
 def _drop_implausible(states: pa.Table, config: StatesConfig) -> tuple[pa.Table, pa.Table]:

@@ -215,16 +215,34 @@ def plan_drive(net: RoadNetwork, rng: np.random.Generator, cfg: SynthConfig, dri
     want_u = rng.random() < cfg.p_u_turn
     reverse = rng.random() < cfg.p_reverse_parking
     path, lot1 = _route(net, rng, cfg, lot0, plan_factor * target_s, want_u)
-    sf = driver.speed_factor
+    prim, eids, node_stops = _trace_drive(net, path, lot0, lot1, driver.speed_factor)
+    stops = _stops(net, rng, cfg, prim, eids, node_stops, t_start_s)
+    jams = _congestion(rng, cfg, prim, t_start_s, stops)
+    hb = _hard_brake(rng, cfg)
+    lc = _lane_changes(prim, rng, cfg)
+    motion = speed_profile(prim, accel=driver.accel, decel=driver.decel, lat_accel=driver.lat_accel,
+                           stops=stops, jams=jams, hard_brake=hb)
+    main = Leg(prim, motion, False, lc, jams)
+    if not reverse:
+        return Drive([main], [0.0], motion.duration_s)
+    rprim = _reverse_out_of_stall(net, lot0)
+    rmotion = speed_profile(rprim, accel=0.8, decel=1.0, lat_accel=driver.lat_accel, stops=[], jams=[])
+    gap = float(rng.uniform(*GEAR_CHANGE_S))
+    return Drive([Leg(rprim, rmotion, True), main], [0.0, rmotion.duration_s + gap],
+                 rmotion.duration_s + gap + motion.duration_s)
 
-    # ---------------------------------------------------------------- geometry
+
+def _trace_drive(net: RoadNetwork, path: list[int], lot0: int, lot1: int, sf: float
+                 ) -> tuple[Primitives, list[int], list[tuple[float, int, str, int]]]:
+    """The forward leg's geometry: out of lot ``lot0``'s aisle, along the node ``path``, into a
+    stall of lot ``lot1``. Returns (primitives, the edges driven, the controlled nodes passed as
+    (arc length at the stop line, index of the edge into it, control, turn code))."""
     ax, ay, ah, aisle, _ = _lot_start(net, lot0)
     b = PathBuilder(ax, ay, ah)
     park = CODE["parking"]
     b.straight(aisle, LOT_SPEED_MPS, park)
     b.arc(LOT_TURN_R_M, -math.pi / 2, LOT_SPEED_MPS, park)
-    stops: list[tuple[float, float]] = []
-    node_stops: list[tuple[float, int, str, int]] = []     # (s, node, control, turn code)
+    node_stops: list[tuple[float, int, str, int]] = []
     eids = [net.edge_of[(u, v)] for u, v in zip(path[:-1], path[1:], strict=True)]
     for k, ei in enumerate(eids[:-1]):
         net.trace_edge(b, ei, sf)
@@ -239,26 +257,26 @@ def plan_drive(net: RoadNetwork, rng: np.random.Generator, cfg: SynthConfig, dri
     b.straight(lot_end.aisle_m, LOT_SPEED_MPS, park)
     b.arc(4.5, math.pi / 2 if lot_end.stall_left else -math.pi / 2, 2.0, park)
     b.straight(3.0, 1.5, park)
-    prim = b.build()
-    S = prim.total_length
+    return b.build(), eids, node_stops
 
-    # ------------------------------------------------------ stops and episodes
+
+def _cruise_primitives(prim: Primitives) -> np.ndarray:
+    """Indices of the straight, curve and highway primitives longer than 30 m."""
+    return np.flatnonzero(np.isin(prim.label, CRUISE_CODES) & (prim.length > 30))
+
+
+def _stops(net: RoadNetwork, rng: np.random.Generator, cfg: SynthConfig, prim: Primitives, eids: list[int],
+           node_stops: list[tuple[float, int, str, int]], t_start_s: float) -> list[tuple[float, float]]:
+    """The stops of the forward leg as (arc length, wait s): waits at the controlled nodes (their
+    signal phase at the estimated arrival), an idle start and end in the lots, a curb stop."""
+    S = prim.total_length
     t_ff = np.concatenate(([0.0], np.cumsum(prim.length / np.maximum(prim.vlim, 1.0))))
     idle0 = float(rng.uniform(10, 180)) if rng.random() < cfg.p_idle_start else 0.0
     waited = idle0
+    stops: list[tuple[float, float]] = []
     for s_e, k, ctrl, code in node_stops:
         t_here = t_start_s + waited + 1.25 * float(np.interp(s_e, np.append(prim.s0, S), t_ff))
-        if ctrl == "signal":
-            e_in = net.edges[eids[k]]
-            w = net.signal_wait_s(e_in.v, e_in.d1, t_here)
-            if w > 0 and code == CODE["right_turn"] and rng.random() < 0.6:
-                w = float(rng.uniform(1.0, 3.0))          # right on red after stopping
-            elif w == 0 and code == CODE["left_turn"] and rng.random() < 0.35:
-                w = float(rng.uniform(2.0, 8.0))          # waiting for a gap in oncoming traffic
-        elif ctrl == "stop":
-            w = float(rng.uniform(0.5, 2.5)) + (float(rng.uniform(1, 6)) if rng.random() < 0.3 else 0.0)
-        else:  # yield
-            w = float(rng.uniform(0.5, 4.0)) if rng.random() < 0.35 else 0.0
+        w = _node_wait_s(net, rng, eids[k], ctrl, code, t_here)
         if w > 0:
             stops.append((s_e, w))
             waited += w
@@ -266,10 +284,37 @@ def plan_drive(net: RoadNetwork, rng: np.random.Generator, cfg: SynthConfig, dri
         stops.append((0.0, idle0))
     if rng.random() < cfg.p_idle_end:
         stops.append((S, float(rng.uniform(10, 300))))
-    cruise = np.flatnonzero(np.isin(prim.label, CRUISE_CODES) & (prim.length > 30))
+    cruise = _cruise_primitives(prim)
     if rng.random() < cfg.p_curb_stop and len(cruise):
         p = int(cruise[rng.integers(len(cruise))])
         stops.append((float(prim.s0[p] + rng.uniform(0.2, 0.8) * prim.length[p]), float(rng.uniform(30, 240))))
+    return stops
+
+
+def _node_wait_s(net: RoadNetwork, rng: np.random.Generator, e_in: int, ctrl: str, code: int,
+                 t_here: float) -> float:
+    """The wait at a node with control ``ctrl`` reached over edge ``e_in`` at ``t_here`` s after
+    midnight, turning ``code``; 0 for no stop."""
+    if ctrl == "signal":
+        e = net.edges[e_in]
+        w = net.signal_wait_s(e.v, e.d1, t_here)
+        if w > 0 and code == CODE["right_turn"] and rng.random() < 0.6:
+            w = float(rng.uniform(1.0, 3.0))          # right on red after stopping
+        elif w == 0 and code == CODE["left_turn"] and rng.random() < 0.35:
+            w = float(rng.uniform(2.0, 8.0))          # waiting for a gap in oncoming traffic
+    elif ctrl == "stop":
+        w = float(rng.uniform(0.5, 2.5)) + (float(rng.uniform(1, 6)) if rng.random() < 0.3 else 0.0)
+    else:  # yield
+        w = float(rng.uniform(0.5, 4.0)) if rng.random() < 0.35 else 0.0
+    return w
+
+
+def _congestion(rng: np.random.Generator, cfg: SynthConfig, prim: Primitives, t_start_s: float,
+                stops: list[tuple[float, float]]) -> list[tuple[float, float, float]]:
+    """A congestion episode (more likely at peak hours) as jams (s0, s1, speed m/s); its
+    stop-and-go stops are appended to ``stops``."""
+    S = prim.total_length
+    cruise = _cruise_primitives(prim)
     jams: list[tuple[float, float, float]] = []
     hour = (t_start_s / 3600.0) % 24
     peak = 7 <= hour < 9.5 or 16 <= hour < 19
@@ -285,21 +330,22 @@ def plan_drive(net: RoadNetwork, rng: np.random.Generator, cfg: SynthConfig, dri
             while sp < a1 - 10:
                 stops.append((sp, float(rng.uniform(1.0, 8.0))))
                 sp += float(rng.uniform(15, 90))
-    hb = None
+    return jams
+
+
+def _hard_brake(rng: np.random.Generator, cfg: SynthConfig) -> tuple[float, float, float, float] | None:
+    """A hard brake for a sudden obstacle, or None: (u choosing the place, target speed as a
+    fraction of the speed there, deceleration m/s^2, dwell s), as :func:`speed_profile` takes it."""
     if rng.random() < cfg.p_hard_brake:
-        hb = (float(rng.random()), 0.0 if rng.random() < 0.5 else float(rng.uniform(0.1, 0.4)),
-              float(rng.uniform(cfg.hard_brake_decel_mps2_min, cfg.hard_brake_decel_mps2_max)),
-              float(rng.uniform(0.5, 2.5)))
+        return (float(rng.random()), 0.0 if rng.random() < 0.5 else float(rng.uniform(0.1, 0.4)),
+                float(rng.uniform(cfg.hard_brake_decel_mps2_min, cfg.hard_brake_decel_mps2_max)),
+                float(rng.uniform(0.5, 2.5)))
+    return None
 
-    # ------------------------------------------------------------ lane changes
-    lc = _lane_changes(prim, rng, cfg)
-    motion = speed_profile(prim, accel=driver.accel, decel=driver.decel, lat_accel=driver.lat_accel,
-                           stops=stops, jams=jams, hard_brake=hb)
-    main = Leg(prim, motion, False, lc, jams)
-    if not reverse:
-        return Drive([main], [0.0], motion.duration_s)
 
-    # ------------------------------------------------ reversing out of a stall
+def _reverse_out_of_stall(net: RoadNetwork, lot0: int) -> Primitives:
+    """The reversing leg: out of the stall of lot ``lot0`` to the start of its aisle."""
+    ax, ay, ah, _, _ = _lot_start(net, lot0)
     lot = net.lots[lot0]
     side = 1.0 if lot.stall_left else -1.0          # stall on the aisle's left / right
     hm0 = ah + math.pi + side * math.pi / 2         # motion heading: from the stall towards the aisle
@@ -310,11 +356,7 @@ def plan_drive(net: RoadNetwork, rng: np.random.Generator, cfg: SynthConfig, dri
     rb2 = PathBuilder(dx, dy, hm0)
     rb2.straight(1.5, 1.2, CODE["reverse_parking"])
     rb2.arc(5.0, -side * math.pi / 2, 1.5, CODE["reverse_parking"])
-    rprim = rb2.build()
-    rmotion = speed_profile(rprim, accel=0.8, decel=1.0, lat_accel=driver.lat_accel, stops=[], jams=[])
-    gap = float(rng.uniform(*GEAR_CHANGE_S))
-    return Drive([Leg(rprim, rmotion, True), main], [0.0, rmotion.duration_s + gap],
-                 rmotion.duration_s + gap + motion.duration_s)
+    return rb2.build()
 
 
 def _lane_changes(prim: Primitives, rng: np.random.Generator, cfg: SynthConfig) -> np.ndarray:
