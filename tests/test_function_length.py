@@ -4,9 +4,9 @@ comment with ``long:`` and a reason of at least three words::
 
     def _merge_loop(P, w, ...):  # long: the numba merge loop stays one compiled loop
 
-``PENDING`` lists the functions still over the limit in code that work in progress rewrites, each
-with its length now: one that grows past its entry fails; an entry that no longer matches a
-function over the limit is reported, to be deleted.
+``PENDING`` may list functions allowed over the limit for now, each with its length: one that
+grows past its entry fails; an entry that no longer matches a function over the limit is
+reported, to be deleted.
 """
 
 from __future__ import annotations
@@ -24,14 +24,7 @@ MAX_LINES = 100
 REASON = re.compile(r"\blong:\s*\S+\s+\S+\s+\S+")
 
 #: (path under curation/, qualified name) → its length in lines now
-PENDING: dict[tuple[str, str], int] = {
-    # the clustering package and the SUMO importer are being rewritten
-    ("cluster/sparse_upgma.py", "_upgma"): 232,
-    ("cluster/engine.py", "cluster"): 218,
-    ("cluster/stage.py", "run_cluster"): 156,
-    ("importers/sumo.py", "_import_sumo"): 132,
-    ("cluster/summary.py", "absorb"): 105,
-}
+PENDING: dict[tuple[str, str], int] = {}
 
 
 @dataclass(frozen=True)

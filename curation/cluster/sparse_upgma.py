@@ -234,7 +234,7 @@ def sparse_upgma_members(C: FloatArray, W: np.ndarray, ei: np.ndarray, ej: np.nd
 
 
 @nb.njit(nogil=True, cache=True)
-def _upgma(P: FloatArray, w: FloatArray, ei: IntArray, ej: IntArray, sval: FloatArray, U: FloatArray,  # noqa: C901 — the numba merge loop (nearest pair, merge, row update) stays one compiled loop
+def _upgma(P: FloatArray, w: FloatArray, ei: IntArray, ej: IntArray, sval: FloatArray, U: FloatArray,  # noqa: C901 — long: the numba merge loop (nearest pair, merge, row update) stays one compiled loop
            VU: FloatArray, wU: FloatArray, ss: IntArray, spread: bool, tau: float, pstart: IntArray, pcap: IntArray,
            plen: IntArray, pn: Int32Array, ps: Int32Array) -> SparseOut:
     m = P.shape[0]

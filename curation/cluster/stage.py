@@ -40,7 +40,7 @@ from curation.cluster.config import RUN_ONLY, StreamConfig
 from curation.cluster.distance import DIM, DistanceWeights, state_vectors
 from curation.cluster.ids import assign_stable_ids
 from curation.cluster.novelty import micro_novelty
-from curation.cluster.summary import (N_SPREAD, Summary, absorb_within_budget, cluster_summary,
+from curation.cluster.summary import (N_SPREAD, MacroReport, Summary, absorb_within_budget, cluster_summary,
                                       cluster_summary_incremental, summary_typicality)
 from curation.errors import ConfigError, LakeError
 from curation.failpoints import failpoint
@@ -228,11 +228,7 @@ def run_cluster(
     ``backend='ray'`` runs the absorption and the average linkage's components as Ray tasks
     (same result)."""
     lake = lake if isinstance(lake, Lake) else Lake(lake)
-    cfg = config or StreamConfig()
-    if tau is not None:
-        if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not np.isfinite(tau) or tau <= 0:
-            raise ConfigError(f"tau must be a positive number, got {tau!r}")
-        cfg = StreamConfig(**{**cfg.to_dict(), "tau": float(tau)})
+    cfg = _with_tau(config or StreamConfig(), tau)
     weights = weights or DistanceWeights()
     run_id = run_id or new_run_id()
     started = dt.datetime.now(dt.UTC)
@@ -254,7 +250,62 @@ def run_cluster(
         return summary
 
     # 1. absorb the new dates (a rebuild: every date, one at a time, from an empty summary)
+    ab = _absorb_dates(lake, mode, dates, last, cfg, weights, backend, progress, timings)
+    s = ab.summary
+    # 2. average linkage cut at tau
     t0 = time.perf_counter()
+    labels, macro = _link(ab, mode, cfg, backend)
+    timings["cluster_s"] = time.perf_counter() - t0
+    # 3. stable ids, tags per micro-cluster
+    t0 = time.perf_counter()
+    tags = _tags(lake, ab, mode, labels)
+    timings["tags_s"] = time.perf_counter() - t0
+    # 4. commit: summary, clusters, then the states' assignments
+    t0 = time.perf_counter()
+    _commit(lake, ab, tags, mode, macro.exact, run_id, weights)
+    timings["write_s"] = time.perf_counter() - t0
+
+    counts = _counts(ab, tags, macro, mode, cfg)
+    timings |= {f"linkage_{k}_s": v for k, v in macro.seconds.items()}
+    timings["total_s"] = time.perf_counter() - t_all
+    params["summary_radius"] = s.radius
+    summary = ClusterSummary(run_id, str(lake.root), mode, reason, counts, timings)
+    _record(lake, run_id, started, params, summary)
+    log.info("cluster run %s (%s): %d states in %d micro-clusters, %d clusters (%s)", run_id, mode, s.states,
+             s.m, counts["clusters"], counts["resolution"])
+    return summary
+
+
+def _with_tau(cfg: StreamConfig, tau: float | None) -> StreamConfig:
+    """``cfg`` with ``tau`` (validated) when given."""
+    if tau is None:
+        return cfg
+    if isinstance(tau, bool) or not isinstance(tau, (int, float)) or not np.isfinite(tau) or tau <= 0:
+        raise ConfigError(f"tau must be a positive number, got {tau!r}")
+    return StreamConfig(**{**cfg.to_dict(), "tau": float(tau)})
+
+
+@dataclass
+class _Absorbed:
+    """Step 1's outcome: the updated summary and what the later steps need from before it."""
+
+    summary: Summary
+    prev: Persisted                  # what the micro-clusters carried (remapped if coarsened)
+    m_before: int                    # micro-clusters before this run (0 for a rebuild)
+    pending: pa.Table                # the new states' assignments: state_id, date, states_run_id, micro_id
+    counts: dict[str, int]
+    history_remap: np.ndarray | None  # old micro id -> new, when this run coarsened the summary
+    old_clusters: pa.Table           # the clusters table before this run
+    old_prev_ids: pa.Table | None    # a rebuild: state_id -> the cluster id before it
+
+
+def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, Any] | None, cfg: StreamConfig,
+                  weights: DistanceWeights, backend: str, progress: ProgressFn | None,
+                  timings: dict[str, float]) -> _Absorbed:
+    """Step 1: read the dates' states and absorb them into the summary (a rebuild: from an empty
+    summary, one date at a time, so memory stays one date plus the summary)."""
+    t0 = time.perf_counter()
+    old_prev_ids: pa.Table | None
     if mode == "rebuild":
         prev = Persisted(Summary.empty(0.0), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, object))
         old_prev_ids = _previous_ids_by_state(lake)
@@ -272,7 +323,7 @@ def run_cluster(
     placed: list[pa.Table] = []      # per date: state_id, date, states_run_id
     micro: list[np.ndarray] = []     # per date: micro-cluster of each state
     absorbed = {"states": 0, "absorbed": 0, "rejected_by_cap": 0, "new_micro_clusters": 0}
-    history_remap: np.ndarray | None = None   # old micro id -> new, when this run coarsened the summary
+    history_remap: np.ndarray | None = None
     t_read = t_absorb = 0.0
     batches = [dates] if mode == "incremental" else [[d] for d in dates]
     for b, batch in enumerate(batches):
@@ -301,62 +352,91 @@ def run_cluster(
     new_assign = pa.concat_tables(placed) if placed else ASSIGNMENTS.empty_table().select(
         ["state_id", "date", "states_run_id"])
     new_micro = np.concatenate(micro) if micro else np.zeros(0, np.int64)
-
-    # 2. average linkage cut at tau: over the whole summary, or (an approximate summary, night by
-    #    night) continuing from the previous clusters
-    t0 = time.perf_counter()
-    prev_ids = np.full(s.m, -1, np.int64)
-    prev_ids[: len(prev.cluster_id)] = prev.cluster_id
-    if cfg.linkage == "incremental" and mode == "incremental" and history_remap is None and s.radius > 0 \
-            and (prev_ids[:m_before] >= 0).all():
-        labels, macro = cluster_summary_incremental(s, prev_ids, cfg.tau, max_pairs=cfg.max_pairs,
-                                                    blob_min_states=cfg.blob_min_states, backend=backend)
-    else:
-        labels, macro = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, backend=backend)
-    timings["cluster_s"] = time.perf_counter() - t0
-
-    # 3. stable ids, tags per micro-cluster
-    t0 = time.perf_counter()
-    max_old = int(pc.max(old_clusters.column("cluster_id")).as_py()) if old_clusters.num_rows else -1
     pending = new_assign.append_column("micro_id", pa.array(new_micro, pa.int64()))
-    if old_prev_ids is not None:      # a rebuild: carry ids over state by state
-        cluster_of = _stable_ids_by_state(old_prev_ids, pending, labels, max_old + 1)
+    return _Absorbed(s, prev, m_before, pending, absorbed, history_remap, old_clusters, old_prev_ids)
+
+
+def _previous_cluster_of(ab: _Absorbed) -> np.ndarray:
+    """(M,) each micro-cluster's cluster id before this run, -1 for new ones."""
+    prev_ids = np.full(ab.summary.m, -1, np.int64)
+    prev_ids[: len(ab.prev.cluster_id)] = ab.prev.cluster_id
+    return prev_ids
+
+
+def _link(ab: _Absorbed, mode: str, cfg: StreamConfig, backend: str) -> tuple[np.ndarray, MacroReport]:
+    """Step 2: average linkage cut at tau — over the whole summary, or (an approximate summary,
+    night by night) continuing from the previous clusters."""
+    s = ab.summary
+    prev_ids = _previous_cluster_of(ab)
+    if cfg.linkage == "incremental" and mode == "incremental" and ab.history_remap is None and s.radius > 0 \
+            and (prev_ids[: ab.m_before] >= 0).all():
+        return cluster_summary_incremental(s, prev_ids, cfg.tau, max_pairs=cfg.max_pairs,
+                                           blob_min_states=cfg.blob_min_states, backend=backend)
+    return cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, backend=backend)
+
+
+@dataclass
+class _Tags:
+    """Step 3's outcome, per micro-cluster."""
+
+    cluster_of: np.ndarray
+    n_labeled: np.ndarray
+    novelty: np.ndarray
+    typicality: np.ndarray
+    counts: dict[str, int]
+
+
+def _tags(lake: Lake, ab: _Absorbed, mode: str, labels: np.ndarray) -> _Tags:
+    """Step 3: stable cluster ids, labeled states, novelty and typicality per micro-cluster."""
+    s, prev = ab.summary, ab.prev
+    max_old = int(pc.max(ab.old_clusters.column("cluster_id")).as_py()) if ab.old_clusters.num_rows else -1
+    if ab.old_prev_ids is not None:      # a rebuild: carry ids over state by state
+        cluster_of = _stable_ids_by_state(ab.old_prev_ids, ab.pending, labels, max_old + 1)
     else:
-        cluster_of = assign_stable_ids(prev_ids, labels, next_id=max_old + 1, weights=s.weight)
-    n_labeled = labeled_per_micro(lake, s.m, pending, history_remap) if mode == "incremental" else _labeled_in(lake, pending, s.m)
+        cluster_of = assign_stable_ids(_previous_cluster_of(ab), labels, next_id=max_old + 1, weights=s.weight)
+    n_labeled = labeled_per_micro(lake, s.m, ab.pending, ab.history_remap) if mode == "incremental" \
+        else _labeled_in(lake, ab.pending, s.m)
     novelty, tag_counts = micro_novelty(s.centroids(), s.weight, cluster_of, n_labeled)
     typ = np.full(s.m, np.nan)
     typ[: len(prev.typicality)] = prev.typicality
     # typicality is estimated when a micro-cluster is created (a rebuild or coarsening: for all)
-    redo = np.arange(m_before, s.m) if mode == "incremental" and history_remap is None else np.arange(s.m)
+    redo = np.arange(ab.m_before, s.m) if mode == "incremental" and ab.history_remap is None else np.arange(s.m)
     typ[redo] = summary_typicality(s, rows=redo)
-    timings["tags_s"] = time.perf_counter() - t0
+    return _Tags(cluster_of, n_labeled, novelty, typ, tag_counts)
 
-    # 4. commit: summary, clusters, then the states' assignments
-    t0 = time.perf_counter()
+
+def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_id: str,
+            weights: DistanceWeights) -> None:
+    """Step 4: rewrite ``micro_clusters`` and ``clusters``, then append (or, after a rebuild or a
+    coarsening, rewrite) ``assignments``."""
+    s, prev = ab.summary, ab.prev
     now = dt.datetime.now(dt.UTC)
     created = np.full(s.m, run_id, object)
     created[: len(prev.created_run)] = prev.created_run
-    lake.write("micro_clusters", _micro_table(s, cluster_of, n_labeled, novelty, typ, created, run_id),
+    lake.write("micro_clusters", _micro_table(s, tags.cluster_of, tags.n_labeled, tags.novelty, tags.typicality,
+                                              created, run_id),
                mode="overwrite", description=f"clustering summary ({run_id})")
-    clusters = cluster_table(s, cluster_of, n_labeled, macro.exact, old_clusters, run_id, now, weights)
+    clusters = cluster_table(s, tags.cluster_of, tags.n_labeled, exact, ab.old_clusters, run_id, now, weights)
     lake.write("clusters", clusters, mode="overwrite", description=f"clusters ({run_id})")
     failpoint("cluster.summary_committed")
-    rows = pending.append_column("run_id", pa.array([run_id] * pending.num_rows, pa.string())).select(
+    rows = ab.pending.append_column("run_id", pa.array([run_id] * ab.pending.num_rows, pa.string())).select(
         ASSIGNMENTS.names).cast(ASSIGNMENTS)
-    if mode == "rebuild" or history_remap is not None:
-        if history_remap is not None:   # the summary was coarsened: earlier states move to their new micro-clusters
-            rows = pa.concat_tables([_history_remapped(lake, history_remap).select(ASSIGNMENTS.names).cast(ASSIGNMENTS),
-                                     rows])
+    if mode == "rebuild" or ab.history_remap is not None:
+        if ab.history_remap is not None:   # the summary was coarsened: earlier states move to their new micro-clusters
+            rows = pa.concat_tables([_history_remapped(lake, ab.history_remap).select(ASSIGNMENTS.names)
+                                     .cast(ASSIGNMENTS), rows])
         lake.write("assignments", rows, mode="overwrite", description=f"assignments ({run_id})")
     elif rows.num_rows:
         lake.write("assignments", rows, mode="append", description=f"assignments ({run_id})")
-    timings["write_s"] = time.perf_counter() - t0
 
-    sizes = np.bincount(np.unique(cluster_of, return_inverse=True)[1].ravel(), weights=s.weight)
-    counts: dict[str, Any] = {
-        "states": s.states, "new_states": int(len(new_micro)), "micro_clusters": s.m,
-        "new_micro_clusters": s.m - m_before if mode == "incremental" else s.m,
+
+def _counts(ab: _Absorbed, tags: _Tags, macro: MacroReport, mode: str, cfg: StreamConfig) -> dict[str, Any]:
+    """What the run's ``runs`` row counts."""
+    s = ab.summary
+    sizes = np.bincount(np.unique(tags.cluster_of, return_inverse=True)[1].ravel(), weights=s.weight)
+    return {
+        "states": s.states, "new_states": int(ab.pending.num_rows), "micro_clusters": s.m,
+        "new_micro_clusters": s.m - ab.m_before if mode == "incremental" else s.m,
         "clusters": int(len(sizes)), "singletons": int((sizes < 1.5).sum()),
         "largest_cluster": int(round(float(sizes.max()))) if len(sizes) else 0,
         "exact": bool(macro.exact), "summary_radius": s.radius,
@@ -364,19 +444,10 @@ def run_cluster(
             f"micro-clusters of radius {s.radius:.3g} (= {s.radius / cfg.tau:.3g} tau)"
             + (f", grouped to {macro.macro_radius:.3g} for this run" if macro.macro_radius else "")
             + (f"; incremental linkage: {macro.blobs:,} clusters as blobs, {macro.macro_points - macro.blobs:,} "
-               "other points"
-               if macro.linkage == "incremental" else "")),
-        "absorb": absorbed, "linkage": {k: v for k, v in macro.to_dict().items() if k != "seconds"},
-        **tag_counts,
+               "other points" if macro.linkage == "incremental" else "")),
+        "absorb": ab.counts, "linkage": {k: v for k, v in macro.to_dict().items() if k != "seconds"},
+        **tags.counts,
     }
-    timings |= {f"linkage_{k}_s": v for k, v in macro.seconds.items()}
-    timings["total_s"] = time.perf_counter() - t_all
-    params["summary_radius"] = s.radius
-    summary = ClusterSummary(run_id, str(lake.root), mode, reason, counts, timings)
-    _record(lake, run_id, started, params, summary)
-    log.info("cluster run %s (%s): %d states in %d micro-clusters, %d clusters (%s)", run_id, mode, s.states,
-             s.m, counts["clusters"], counts["resolution"])
-    return summary
 
 
 # ---- helpers of the run ------------------------------------------------------------------------

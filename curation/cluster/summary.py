@@ -185,44 +185,69 @@ def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, 
     Returns (the new summary, (n,) micro-cluster id of each state, report). Ids of existing
     micro-clusters never change; new ones are appended. Deterministic for a given order of z."""
     z = np.ascontiguousarray(z, dtype=np.float64)
-    n, m0 = len(z), s.m
+    n = len(z)
     rep = AbsorbReport(states=n)
-    micro = -np.ones(n, np.int64)
     if n == 0:
-        return s, micro, rep
-    if m0:
-        C = s.centroids()
-        if backend == "ray" and n >= RAY_MIN_STATES:
-            from curation.backends import map_pieces, ray_workers
-
-            bounds = np.linspace(0, n, 2 * ray_workers() + 1).astype(np.int64)
-            parts = map_pieces(_assign_piece, [z[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a],
-                               {"C": C, "radius": s.radius}, backend)
-            cand = np.concatenate(parts)
-        else:
-            cand = nearest_within(C, z, s.radius)
-        ok = cand >= 0
-        if s.radius > 0 and ok.any():
-            j = cand[ok]
-            Wn = s.weight + np.bincount(j, minlength=m0)
-            Ln = s.linear + _group_sum(j, m0, z[ok])
-            Cn = Ln / Wn[:, None]
-            touched = np.unique(j)
-            shift = np.zeros(m0)
-            shift[touched] = _d_rows(C[touched], Cn[touched])
-            far = np.zeros(m0)
-            np.maximum.at(far, j, _d_rows(z[ok], Cn[j]))
-            bound = np.maximum(s.rmax + shift, far)
-            bad = bound > cap * s.radius
-            bad[np.setdiff1d(np.arange(m0), touched)] = False
-            keep = ~bad[j]
-            rep.rejected_by_cap = int((~keep).sum())
-            idx_ok = np.flatnonzero(ok)
-            ok[idx_ok[~keep]] = False
-        micro[ok] = cand[ok]
+        return s, -np.ones(0, np.int64), rep
+    micro = _absorbing_micro_clusters(s, z, cap, backend, rep)
     rep.absorbed = int((micro >= 0).sum())
+    old = _with_absorbed(s, z, day, micro, rep)
+    rest = np.flatnonzero(micro < 0)
+    new = Summary.empty(s.radius)
+    if len(rest):
+        new, leaf = _new_micro_clusters(s.radius, z[rest], day[rest], np.asarray(state_id, dtype=object)[rest])
+        micro[rest] = s.m + leaf
+        rep.new_micro_clusters = new.m
+    out = Summary(s.radius, np.concatenate([old.weight, new.weight]), np.vstack([old.linear, new.linear]),
+                  np.vstack([old.square, new.square]), np.concatenate([old.rmax, new.rmax]),
+                  np.concatenate([old.first_day, new.first_day]), np.concatenate([old.last_day, new.last_day]),
+                  np.concatenate([old.representative, new.representative]))
+    return out, micro, rep
 
-    # existing micro-clusters: add the absorbed states' features
+
+def _absorbing_micro_clusters(s: Summary, z: np.ndarray, cap: float, backend: str, rep: AbsorbReport) -> np.ndarray:
+    """(n,) the existing micro-cluster each state joins, -1 for none: the nearest centroid in d
+    within the radius, unless the micro-cluster's bound would pass ``cap · radius`` (centroids
+    frozen for the night)."""
+    n, m0 = len(z), s.m
+    micro = -np.ones(n, np.int64)
+    if not m0:
+        return micro
+    C = s.centroids()
+    if backend == "ray" and n >= RAY_MIN_STATES:
+        from curation.backends import map_pieces, ray_workers
+
+        bounds = np.linspace(0, n, 2 * ray_workers() + 1).astype(np.int64)
+        parts = map_pieces(_assign_piece, [z[a:b] for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a],
+                           {"C": C, "radius": s.radius}, backend)
+        cand = np.concatenate(parts)
+    else:
+        cand = nearest_within(C, z, s.radius)
+    ok = cand >= 0
+    if s.radius > 0 and ok.any():
+        j = cand[ok]
+        Wn = s.weight + np.bincount(j, minlength=m0)
+        Ln = s.linear + _group_sum(j, m0, z[ok])
+        Cn = Ln / Wn[:, None]
+        touched = np.unique(j)
+        shift = np.zeros(m0)
+        shift[touched] = _d_rows(C[touched], Cn[touched])
+        far = np.zeros(m0)
+        np.maximum.at(far, j, _d_rows(z[ok], Cn[j]))
+        bound = np.maximum(s.rmax + shift, far)
+        bad = bound > cap * s.radius
+        bad[np.setdiff1d(np.arange(m0), touched)] = False
+        keep = ~bad[j]
+        rep.rejected_by_cap = int((~keep).sum())
+        idx_ok = np.flatnonzero(ok)
+        ok[idx_ok[~keep]] = False
+    micro[ok] = cand[ok]
+    return micro
+
+
+def _with_absorbed(s: Summary, z: np.ndarray, day: np.ndarray, micro: np.ndarray, rep: AbsorbReport) -> Summary:
+    """The existing micro-clusters with the absorbed states' features added (a copy)."""
+    m0 = s.m
     weight, linear, square, rmax = s.weight.copy(), s.linear.copy(), s.square.copy(), s.rmax.copy()
     first_day, last_day = s.first_day.copy(), s.last_day.copy()
     a = np.flatnonzero(micro >= 0)
@@ -241,48 +266,43 @@ def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, 
         rmax[touched] = np.maximum(bound, far[touched]) if s.radius > 0 else 0.0
         np.minimum.at(first_day, j, day[a].astype(np.int32))
         np.maximum.at(last_day, j, day[a].astype(np.int32))
+    return Summary(s.radius, weight, linear, square, rmax, first_day, last_day, s.representative)
 
-    # the rest: new micro-clusters of max d-radius `radius` (bisection tree), in a fixed order
-    rest = np.flatnonzero(micro < 0)
-    new = Summary.empty(s.radius)
-    if len(rest):
-        U, inv, w = dedup(z[rest])
-        if s.radius > 0:
-            mc = micro_clusters(U, w, s.radius)
-            leaf, k = mc[0], len(mc[2])
-        else:                          # the exact summary: one micro-cluster per distinct vector
-            leaf, k = np.arange(len(U)), len(U)
-        state_leaf = leaf[inv]
-        # number the new micro-clusters by their first state (in the given order)
-        first = np.full(k, len(rest), np.int64)
-        np.minimum.at(first, state_leaf, np.arange(len(rest)))
-        order = np.argsort(first, kind="stable")
-        renum = np.empty(k, np.int64)
-        renum[order] = np.arange(k)
-        state_leaf = renum[state_leaf]
-        zr = z[rest]
-        lin = _group_sum(state_leaf, k, zr)
-        wt = np.bincount(state_leaf, minlength=k).astype(np.float64)
-        cen = lin / wt[:, None]
-        d = _d_rows(zr, cen[state_leaf])
-        rmx = np.zeros(k)
-        np.maximum.at(rmx, state_leaf, d)
-        by = np.lexsort((np.arange(len(rest)), d, state_leaf))
-        firsts = by[np.r_[0, np.flatnonzero(np.diff(state_leaf[by])) + 1]]
-        dr = day[rest].astype(np.int32)
-        fd = np.full(k, np.iinfo(np.int32).max, np.int32)
-        ld = np.full(k, np.iinfo(np.int32).min, np.int32)
-        np.minimum.at(fd, state_leaf, dr)
-        np.maximum.at(ld, state_leaf, dr)
-        new = Summary(s.radius, wt, lin, _group_sum(state_leaf, k, squares(zr)), rmx if s.radius > 0 else np.zeros(k),
-                      fd, ld, np.asarray(state_id, dtype=object)[rest][firsts])
-        micro[rest] = m0 + state_leaf
-        rep.new_micro_clusters = k
-    out = Summary(s.radius, np.concatenate([weight, new.weight]), np.vstack([linear, new.linear]),
-                  np.vstack([square, new.square]), np.concatenate([rmax, new.rmax]),
-                  np.concatenate([first_day, new.first_day]), np.concatenate([last_day, new.last_day]),
-                  np.concatenate([s.representative, new.representative]))
-    return out, micro, rep
+
+def _new_micro_clusters(radius: float, zr: np.ndarray, day: np.ndarray, state_id: np.ndarray
+                        ) -> tuple[Summary, np.ndarray]:
+    """New micro-clusters of max d-radius ``radius`` (the bisection tree; radius 0: one per distinct
+    vector) of the states ``zr``, numbered by their first state. Returns (them, (n,) each state's)."""
+    U, inv, w = dedup(zr)
+    if radius > 0:
+        mc = micro_clusters(U, w, radius)
+        leaf, k = mc[0], len(mc[2])
+    else:                          # the exact summary: one micro-cluster per distinct vector
+        leaf, k = np.arange(len(U)), len(U)
+    state_leaf = leaf[inv]
+    n = len(zr)
+    first = np.full(k, n, np.int64)
+    np.minimum.at(first, state_leaf, np.arange(n))
+    order = np.argsort(first, kind="stable")
+    renum = np.empty(k, np.int64)
+    renum[order] = np.arange(k)
+    state_leaf = renum[state_leaf]
+    lin = _group_sum(state_leaf, k, zr)
+    wt = np.bincount(state_leaf, minlength=k).astype(np.float64)
+    cen = lin / wt[:, None]
+    d = _d_rows(zr, cen[state_leaf])
+    rmx = np.zeros(k)
+    np.maximum.at(rmx, state_leaf, d)
+    by = np.lexsort((np.arange(n), d, state_leaf))
+    firsts = by[np.r_[0, np.flatnonzero(np.diff(state_leaf[by])) + 1]]
+    dr = day.astype(np.int32)
+    fd = np.full(k, np.iinfo(np.int32).max, np.int32)
+    ld = np.full(k, np.iinfo(np.int32).min, np.int32)
+    np.minimum.at(fd, state_leaf, dr)
+    np.maximum.at(ld, state_leaf, dr)
+    new = Summary(radius, wt, lin, _group_sum(state_leaf, k, squares(zr)), rmx if radius > 0 else np.zeros(k),
+                  fd, ld, state_id[firsts])
+    return new, state_leaf
 
 
 @dataclass
