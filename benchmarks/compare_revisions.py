@@ -14,9 +14,9 @@ Compared: the set of Delta tables under ``tables/``, each table's schema, row co
 (sorted by the table's key columns), and every file of the annotation manifest folders. Floats are
 compared bit for bit (the max absolute difference is reported where they differ). Values that differ
 between any two runs are left out: the timestamp and timing columns and JSON keys listed in
-``IGNORED_COLUMNS`` / ``IGNORED_KEYS``. Run ids are not left out but renamed ``<run N>`` (N: the
+``IGNORED_COLUMNS`` / ``IGNORED_KEYS``. Run ids are not left out but renamed ``{run N}`` (N: the
 run's rank among the lake's run ids, which sort by creation time), and each lake's own folder is
-renamed ``<lake>``, in every string value, so a column that points at the wrong run or a path
+renamed ``{lake}``, in every string value, so a column that points at the wrong run or a path
 outside the lake still shows as a difference.
 
 Exit status 0: identical; 1: any difference; 2: a revision's job failed or the setup did.
@@ -60,7 +60,7 @@ IGNORED_COLUMNS: dict[str, tuple[str, ...]] = {
     "labels": ("labeled_at",),
     "metrics": ("created_at",),
 }
-#: columns holding run ids: compared after renaming each run id to ``<run N>``
+#: columns holding run ids: compared after renaming each run id to ``{run N}``
 RUN_ID_COLUMNS: dict[str, tuple[str, ...]] = {
     "trajectory_states": ("states_run_id",),
     "assignments": ("states_run_id", "run_id"),
@@ -104,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     g.add_argument("--synth-states", type=int, default=None, metavar="N",
                    help="input: a generated lake of about N trajectory-states (50 vehicles, 2 days)")
     p.add_argument("--synth-seed", type=int, default=21, help="with --synth-states: the simulator's seed")
+    p.add_argument("--per-date", action="store_true",
+                   help="one night per drive-log date, oldest first (`nightly --date D`), so the later nights "
+                        "run the incremental paths; default: one night over every date")
     p.add_argument("--before-config", type=Path, default=None,
                    help="TOML for the before run (default: jobs/nightly.toml of the before revision)")
     p.add_argument("--after-config", type=Path, default=None,
@@ -138,7 +141,8 @@ def _compare(args: argparse.Namespace, work: Path, argv: list[str]) -> int:
     runs: dict[str, dict[str, Any]] = {}
     for side in ("before", "after"):
         config = getattr(args, f"{side}_config")
-        lakes[side], runs[side] = run_revision(side, revs[side], config, input_lake, work, args.python)
+        lakes[side], runs[side] = run_revision(side, revs[side], config, input_lake, work, args.python,
+                                               args.per_date)
     differences, rows = compare_lakes(lakes["before"], lakes["after"])
     states = rows.get("trajectory_states", ("?", "?"))[0]
     lines = report(argv, revs, runs, input_desc, states, rows, differences)
@@ -192,17 +196,23 @@ def _fingerprint(folder: Path) -> str:
     return h.hexdigest()[:16]
 
 
+def _dates(lake: Path) -> list[str]:
+    return sorted(d.name.removeprefix("date=") for d in (lake / "drive_logs").glob("date=*") if d.is_dir())
+
+
 def run_revision(side: str, commit: str, config: Path | None, input_lake: Path, work: Path,
-                 python: str) -> tuple[Path, dict[str, Any]]:
-    """Check ``commit`` out in a temporary worktree and run its nightly job on a fresh lake that
-    hard-links the input's drive logs; return the lake and what the run printed."""
+                 python: str, per_date: bool) -> tuple[Path, dict[str, Any]]:
+    """Check ``commit`` out in a temporary worktree and run its nightly job (once, or once per date)
+    on a fresh lake that hard-links the input's drive logs; return the lake and what the runs printed."""
     tree = Path(tempfile.mkdtemp(prefix=f"rev-{side}-", dir=work))
     tree.rmdir()
     _git("worktree", "add", "--detach", str(tree), commit)
     try:
         cfg = config.resolve() if config is not None else tree / "jobs" / "nightly.toml"
         cfg_text = cfg.read_bytes() if cfg.exists() else b""
-        key = hashlib.sha256(commit.encode() + cfg_text + _fingerprint(input_lake).encode()).hexdigest()[:12]
+        nights: list[list[str]] = [["--date", d] for d in _dates(input_lake)] if per_date else [[]]
+        key = hashlib.sha256(commit.encode() + cfg_text + _fingerprint(input_lake).encode()
+                             + (json.dumps(nights).encode() if per_date else b"")).hexdigest()[:12]
         lake = work / f"{side}-{commit[:12]}-{key}"
         done = lake / "compare_run.json"
         if done.exists():
@@ -218,18 +228,21 @@ def run_revision(side: str, commit: str, config: Path | None, input_lake: Path, 
                                capture_output=True, text=True)
         if not where.stdout.strip().startswith(str(tree)):
             raise SetupError(f"{side}: `import curation` did not load {tree}: {where.stdout.strip()} {where.stderr}")
-        cmd = [python, "-m", "curation.cli", "nightly", "--lake", str(lake), "--json", "-q"]
+        base = [python, "-m", "curation.cli", "nightly", "--lake", str(lake), "--json", "-q"]
         if cfg.exists():
-            cmd += ["--config", str(cfg)]
-        print(f"{side}: {commit[:12]}: {' '.join(cmd)}", file=sys.stderr)
+            base += ["--config", str(cfg)]
         t0 = time.perf_counter()
-        proc = subprocess.run(cmd, env=env, cwd=tree, capture_output=True, text=True)
+        summaries = []
+        for night in nights:
+            print(f"{side}: {commit[:12]}: {' '.join(base + night)}", file=sys.stderr)
+            proc = subprocess.run(base + night, env=env, cwd=tree, capture_output=True, text=True)
+            if proc.returncode:
+                raise SetupError(f"{side} ({commit[:12]}): the job exited {proc.returncode}:\n{proc.stderr[-3000:]}")
+            summaries.append(json.loads(proc.stdout.strip().splitlines()[-1]))
         wall = time.perf_counter() - t0
-        if proc.returncode:
-            raise SetupError(f"{side} ({commit[:12]}): the job exited {proc.returncode}:\n{proc.stderr[-3000:]}")
         info = {"commit": commit, "config": str(config) if config else "jobs/nightly.toml of the revision",
                 "config_sha256": hashlib.sha256(cfg_text).hexdigest()[:12], "wall_s": round(wall, 1),
-                "summary": json.loads(proc.stdout.strip().splitlines()[-1]), "reused": False}
+                "nights": len(nights), "summaries": summaries, "reused": False}
         done.write_text(json.dumps(info))
         print(f"{side}: done in {wall:.1f} s", file=sys.stderr)
         return lake, info
@@ -239,20 +252,20 @@ def run_revision(side: str, commit: str, config: Path | None, input_lake: Path, 
 
 # ---- normalising ---------------------------------------------------------------------------------
 class Names:
-    """Renames one lake's run ids to ``<run N>`` and its folder to ``<lake>`` in strings."""
+    """Renames one lake's run ids to ``{run N}`` and its folder to ``{lake}`` in strings."""
 
     def __init__(self, lake: Path, run_ids: list[str]) -> None:
         self.lake = str(lake)
-        self.runs = {r: f"<run {i}>" for i, r in enumerate(sorted(set(run_ids)))}
+        self.runs = {r: f"{{run {i}}}" for i, r in enumerate(sorted(set(run_ids)))}
 
     def text(self, s: str) -> str:
-        s = s.replace(self.lake, "<lake>")
+        s = s.replace(self.lake, "{lake}")
         for r, name in self.runs.items():
             s = s.replace(r, name)
         return s
 
     def column(self, arr: pa.ChunkedArray | pa.Array) -> pa.ChunkedArray | pa.Array:
-        arr = pc.replace_substring(arr, self.lake, "<lake>")
+        arr = pc.replace_substring(arr, self.lake, "{lake}")
         for r, name in self.runs.items():
             arr = pc.replace_substring(arr, r, name)
         return arr
@@ -469,12 +482,13 @@ def report(argv: list[str], revs: dict[str, str], runs: dict[str, dict[str, Any]
         r = runs[side]
         subject = _git("log", "-1", "--format=%s", r["commit"])[:90]
         lines.append(f"- {side}: `{r['commit'][:12]}` ({subject}); config: {r['config']} "
-                     f"(sha256 {r['config_sha256']}); job wall {r['wall_s']} s" + (" (reused)" if r["reused"] else ""))
+                     f"(sha256 {r['config_sha256']}); {r.get('nights', 1)} night(s), job wall {r['wall_s']} s"
+                     + (" (reused from an earlier call)" if r["reused"] else ""))
     lines += [
         "- ignored columns: " + "; ".join(f"{t}: {', '.join(c)}" for t, c in IGNORED_COLUMNS.items()),
         "- ignored JSON keys (runs.params/counts, manifest JSON files), at any depth: "
         + ", ".join(IGNORED_KEYS) + ", and every key ending in `_s`",
-        "- run ids renamed `<run N>` and the lake folder `<lake>` in every string before comparing (run-id columns: "
+        "- run ids renamed `{run N}` and the lake folder `{lake}` in every string value before comparing (the run-id columns: "
         + "; ".join(f"{t}: {', '.join(c)}" for t, c in RUN_ID_COLUMNS.items()) + ")",
         "- floats compared bit for bit",
         "",

@@ -73,7 +73,7 @@ def test_prepare_drops_timings_renames_runs_and_the_lake(cr, tmp_path):
     })
     out = cr.prepare(t, "runs", names).to_pylist()
     assert out == [
-        {"command": "states", "counts": None, "params": "{}", "run_id": "<run 0>"},
+        {"command": "states", "counts": None, "params": "{}", "run_id": "{run 0}"},
         {"command": "select", "counts": '{"segment_seconds": 2.5, "states": 3}',
-         "params": '{"manifest": "<lake>/manifests/<run 1>"}', "run_id": "<run 1>"},
+         "params": '{"manifest": "{lake}/manifests/{run 1}"}', "run_id": "{run 1}"},
     ]
