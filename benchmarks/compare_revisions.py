@@ -366,8 +366,9 @@ def column_difference(a: pa.Array, b: pa.Array) -> tuple[np.ndarray, float | Non
     return np.flatnonzero(pc.and_not(ne, same).to_numpy(zero_copy_only=False)), None
 
 
-def compare_tables(a: pa.Table, b: pa.Table, name: str) -> list[str]:
-    """Differences between two prepared tables: schema, row count, then column by column."""
+def compare_tables(a: pa.Table, b: pa.Table, name: str, kind: str | None = None) -> list[str]:
+    """Differences between two prepared tables (``kind``: the name in ``SORT_KEYS``, default ``name``):
+    schema, row count, then column by column."""
     out = []
     if a.schema != b.schema:
         sa = {f.name: str(f.type) for f in a.schema}
@@ -377,7 +378,7 @@ def compare_tables(a: pa.Table, b: pa.Table, name: str) -> list[str]:
                                                          for c in changed)]
     if a.num_rows != b.num_rows:
         return [f"{name}: {a.num_rows:,} rows before, {b.num_rows:,} after"]
-    key = [c for c in SORT_KEYS.get(name, ()) if c in a.column_names]
+    key = [c for c in SORT_KEYS.get(kind or name, ()) if c in a.column_names]
     for c in a.column_names:
         ca, cb = a.column(c).combine_chunks(), b.column(c).combine_chunks()
         rows, maxdiff = column_difference(ca, cb)
@@ -448,7 +449,7 @@ def compare_manifests(before: Path, after: Path, nb: Names, na: Names) -> tuple[
             tb = sort_rows(_strings(pq.read_table(pb), nb), base)
             ta = sort_rows(_strings(pq.read_table(pa_), na), base)
             rows[rel] = (tb.num_rows, ta.num_rows)
-            diffs += compare_tables(tb, ta, rel)
+            diffs += compare_tables(tb, ta, rel, base)
             continue
         if rel.endswith(".jsonl"):
             vb = [nb.value(json.loads(ln)) for ln in pb.read_text().splitlines()]
