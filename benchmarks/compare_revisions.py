@@ -435,7 +435,8 @@ def _manifest_files(lake: Path, names: Names) -> dict[str, Path]:
 
 
 def compare_manifests(before: Path, after: Path, nb: Names, na: Names) -> tuple[list[str], dict[str, tuple[int, int]]]:
-    """Every file of every manifest folder: Parquet as tables, JSON and JSON lines parsed."""
+    """Every file of every manifest folder: Parquet as tables, JSON and JSON lines parsed, other files
+    line by line."""
     fb, fa = _manifest_files(before, nb), _manifest_files(after, na)
     diffs = []
     rows: dict[str, tuple[int, int]] = {}
@@ -455,9 +456,12 @@ def compare_manifests(before: Path, after: Path, nb: Names, na: Names) -> tuple[
             vb = [nb.value(json.loads(ln)) for ln in pb.read_text().splitlines()]
             va = [na.value(json.loads(ln)) for ln in pa_.read_text().splitlines()]
             rows[rel] = (len(vb), len(va))
-        else:
+        elif rel.endswith(".json"):
             vb, va = [nb.value(json.loads(pb.read_text()))], [na.value(json.loads(pa_.read_text()))]
             rows[rel] = (1, 1)
+        else:  # any other file: its lines, renamed
+            vb, va = nb.text(pb.read_text()).splitlines(), na.text(pa_.read_text()).splitlines()
+            rows[rel] = (len(vb), len(va))
         if vb != va:
             first = next((i for i, (x, y) in enumerate(zip(vb, va, strict=False)) if x != y), min(len(vb), len(va)))
             diffs.append(f"{rel}: {len(vb)} / {len(va)} records, first difference at record {first}: "

@@ -77,3 +77,23 @@ def test_prepare_drops_timings_renames_runs_and_the_lake(cr, tmp_path):
         {"command": "select", "counts": '{"segment_seconds": 2.5, "states": 3}',
          "params": '{"manifest": "{lake}/manifests/{run 1}"}', "run_id": "{run 1}"},
     ]
+
+
+def test_manifest_files_compare_parsed_and_renamed(cr, tmp_path):
+    def lake(name: str, run_id: str, selected: int) -> tuple:
+        root = tmp_path / name
+        folder = root / "manifests" / run_id
+        folder.mkdir(parents=True)
+        (folder / "summary.json").write_text(
+            f'{{"run_id": "{run_id}", "lake": "{root}", "selected": {selected}, "timings": {{"read_s": 0.{selected}}}}}')
+        (folder / "manifest.jsonl").write_text('{"rank": 0}\n{"rank": 1}\n')
+        (folder / "notes.txt").write_text(f"written to {root}\n")
+        return root, cr.Names(root, [run_id])
+
+    (a, na), (b, nb) = lake("a", "20240101T000000.000001Z-aaaa", 5), lake("b", "20240102T000000.000001Z-bbbb", 5)
+    diffs, rows = cr.compare_manifests(a, b, na, nb)
+    assert diffs == [] and set(rows) == {f"manifests/{{run 0}}/{f}" for f in ("summary.json", "manifest.jsonl", "notes.txt")}
+    (c, nc) = lake("c", "20240103T000000.000001Z-cccc", 6)
+    diffs, _ = cr.compare_manifests(a, c, na, nc)
+    assert len(diffs) == 1 and diffs[0].startswith("manifests/{run 0}/summary.json: 1 / 1 records")
+    assert "'selected': 5" in diffs[0] and "'selected': 6" in diffs[0]
