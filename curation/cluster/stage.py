@@ -319,6 +319,8 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
         old_prev_ids = None
     timings["load_s"] = time.perf_counter() - t0
     s = prev.summary
+    # the run holds the summary in ``s`` alone: the loaded copy is freed as soon as it is absorbed into
+    prev = Persisted(Summary.empty(s.radius), prev.cluster_id, prev.typicality, prev.created_run)
     m_before = s.m
     placed: list[pa.Table] = []      # per date: state_id, date, states_run_id
     micro: list[np.ndarray] = []     # per date: micro-cluster of each state

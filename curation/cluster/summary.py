@@ -191,17 +191,13 @@ def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, 
         return s, -np.ones(0, np.int64), rep
     micro = _absorbing_micro_clusters(s, z, cap, backend, rep)
     rep.absorbed = int((micro >= 0).sum())
-    old = _with_absorbed(s, z, day, micro, rep)
     rest = np.flatnonzero(micro < 0)
     new = Summary.empty(s.radius)
     if len(rest):
         new, leaf = _new_micro_clusters(s.radius, z[rest], day[rest], np.asarray(state_id, dtype=object)[rest])
         micro[rest] = s.m + leaf
         rep.new_micro_clusters = new.m
-    out = Summary(s.radius, np.concatenate([old.weight, new.weight]), np.vstack([old.linear, new.linear]),
-                  np.vstack([old.square, new.square]), np.concatenate([old.rmax, new.rmax]),
-                  np.concatenate([old.first_day, new.first_day]), np.concatenate([old.last_day, new.last_day]),
-                  np.concatenate([old.representative, new.representative]))
+    out = _with_absorbed(s, z, day, micro, rep, new)
     return out, micro, rep
 
 
@@ -245,13 +241,18 @@ def _absorbing_micro_clusters(s: Summary, z: np.ndarray, cap: float, backend: st
     return micro
 
 
-def _with_absorbed(s: Summary, z: np.ndarray, day: np.ndarray, micro: np.ndarray, rep: AbsorbReport) -> Summary:
-    """The existing micro-clusters with the absorbed states' features added (a copy)."""
+def _with_absorbed(s: Summary, z: np.ndarray, day: np.ndarray, micro: np.ndarray, rep: AbsorbReport,
+                   new: Summary) -> Summary:
+    """The summary after the night: the existing micro-clusters with the absorbed states' features
+    added, then ``new`` (one copy of the arrays, updated in place)."""
     m0 = s.m
-    weight, linear, square, rmax = s.weight.copy(), s.linear.copy(), s.square.copy(), s.rmax.copy()
-    first_day, last_day = s.first_day.copy(), s.last_day.copy()
-    a = np.flatnonzero(micro >= 0)
+    out = Summary(s.radius, np.concatenate([s.weight, new.weight]), np.vstack([s.linear, new.linear]),
+                  np.vstack([s.square, new.square]), np.concatenate([s.rmax, new.rmax]),
+                  np.concatenate([s.first_day, new.first_day]), np.concatenate([s.last_day, new.last_day]),
+                  np.concatenate([s.representative, new.representative]))
+    a = np.flatnonzero((micro >= 0) & (micro < m0))
     if len(a):
+        weight, linear, square, rmax = out.weight[:m0], out.linear[:m0], out.square[:m0], out.rmax[:m0]
         j = micro[a]
         C_old = s.centroids()
         weight += np.bincount(j, minlength=m0)
@@ -264,9 +265,9 @@ def _with_absorbed(s: Summary, z: np.ndarray, day: np.ndarray, micro: np.ndarray
         far = np.zeros(m0)
         np.maximum.at(far, j, _d_rows(z[a], linear[j] / weight[j, None]))
         rmax[touched] = np.maximum(bound, far[touched]) if s.radius > 0 else 0.0
-        np.minimum.at(first_day, j, day[a].astype(np.int32))
-        np.maximum.at(last_day, j, day[a].astype(np.int32))
-    return Summary(s.radius, weight, linear, square, rmax, first_day, last_day, s.representative)
+        np.minimum.at(out.first_day[:m0], j, day[a].astype(np.int32))
+        np.maximum.at(out.last_day[:m0], j, day[a].astype(np.int32))
+    return out
 
 
 def _new_micro_clusters(radius: float, zr: np.ndarray, day: np.ndarray, state_id: np.ndarray
