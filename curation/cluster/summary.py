@@ -221,19 +221,17 @@ def _absorbing_micro_clusters(s: Summary, z: np.ndarray, cap: float, backend: st
         cand = nearest_within(C, z, s.radius)
     ok = cand >= 0
     if s.radius > 0 and ok.any():
-        j = cand[ok]
-        Wn = s.weight + np.bincount(j, minlength=m0)
-        Ln = s.linear + _group_sum(j, m0, z[ok])
-        Cn = Ln / Wn[:, None]
-        touched = np.unique(j)
-        shift = np.zeros(m0)
-        shift[touched] = _d_rows(C[touched], Cn[touched])
-        far = np.zeros(m0)
-        np.maximum.at(far, j, _d_rows(z[ok], Cn[j]))
-        bound = np.maximum(s.rmax + shift, far)
-        bad = bound > cap * s.radius
-        bad[np.setdiff1d(np.arange(m0), touched)] = False
-        keep = ~bad[j]
+        # the touched micro-clusters' features after the night, for them alone (memory: the night's size)
+        touched, jt = np.unique(cand[ok], return_inverse=True)
+        jt = jt.ravel()
+        t = len(touched)
+        Wn = s.weight[touched] + np.bincount(jt, minlength=t)
+        Cn = (s.linear[touched] + _group_sum(jt, t, z[ok])) / Wn[:, None]
+        shift = _d_rows(C[touched], Cn)
+        far = np.zeros(t)
+        np.maximum.at(far, jt, _d_rows(z[ok], Cn[jt]))
+        bad = np.maximum(s.rmax[touched] + shift, far) > cap * s.radius
+        keep = ~bad[jt]
         rep.rejected_by_cap = int((~keep).sum())
         idx_ok = np.flatnonzero(ok)
         ok[idx_ok[~keep]] = False
@@ -252,21 +250,22 @@ def _with_absorbed(s: Summary, z: np.ndarray, day: np.ndarray, micro: np.ndarray
                   np.concatenate([s.representative, new.representative]))
     a = np.flatnonzero((micro >= 0) & (micro < m0))
     if len(a):
-        weight, linear, square, rmax = out.weight[:m0], out.linear[:m0], out.square[:m0], out.rmax[:m0]
         j = micro[a]
-        C_old = s.centroids()
-        weight += np.bincount(j, minlength=m0)
-        linear += _group_sum(j, m0, z[a])
-        square += _group_sum(j, m0, squares(z[a]))
-        touched = np.unique(j)
-        rep.touched_micro_clusters = int(len(touched))
-        Cn = linear[touched] / weight[touched, None]
-        bound = rmax[touched] + _d_rows(C_old[touched], Cn)
-        far = np.zeros(m0)
-        np.maximum.at(far, j, _d_rows(z[a], linear[j] / weight[j, None]))
-        rmax[touched] = np.maximum(bound, far[touched]) if s.radius > 0 else 0.0
-        np.minimum.at(out.first_day[:m0], j, day[a].astype(np.int32))
-        np.maximum.at(out.last_day[:m0], j, day[a].astype(np.int32))
+        touched, jt = np.unique(j, return_inverse=True)   # only touched rows change (memory: the night's size)
+        jt = jt.ravel()
+        t = len(touched)
+        rep.touched_micro_clusters = int(t)
+        C_old = s.linear[touched] / np.maximum(s.weight[touched], 1e-300)[:, None]
+        out.weight[touched] += np.bincount(jt, minlength=t)
+        out.linear[touched] += _group_sum(jt, t, z[a])
+        out.square[touched] += _group_sum(jt, t, squares(z[a]))
+        Cn = out.linear[touched] / out.weight[touched, None]
+        bound = out.rmax[touched] + _d_rows(C_old, Cn)
+        far = np.zeros(t)
+        np.maximum.at(far, jt, _d_rows(z[a], Cn[jt]))
+        out.rmax[touched] = np.maximum(bound, far) if s.radius > 0 else 0.0
+        np.minimum.at(out.first_day, j, day[a].astype(np.int32))
+        np.maximum.at(out.last_day, j, day[a].astype(np.int32))
     return out
 
 
