@@ -46,6 +46,20 @@ def ensure_day(src: Path, day: dt.date, vehicles: int) -> Path:
     return part
 
 
+def _commits(rows: list[dict]) -> str:
+    """The code each night ran: 'commit X' or 'commits X (nights 1–4), Y (nights 5–25)'."""
+    spans: list[list] = []
+    for r in rows:
+        c = r.get("commit") or commit()
+        if spans and spans[-1][0] == c:
+            spans[-1][2] = r["night"]
+        else:
+            spans.append([c, r["night"], r["night"]])
+    if len(spans) == 1:
+        return f"commit {spans[0][0]}"
+    return "commits " + ", ".join(f"{c} (night{'s' if a != b else ''} {a}{f'–{b}' if a != b else ''})" for c, a, b in spans)
+
+
 def render(rows: list[dict], nights: int, config: Path) -> list[str]:
     """The markdown result of the nights in ``rows`` (load averages from the rows)."""
     load = [r["load"] for r in rows]
@@ -56,7 +70,7 @@ def render(rows: list[dict], nights: int, config: Path) -> list[str]:
         + (f" ({nights} planned; the rest had not run when this table was written)" if len(rows) < nights else ""),
         "",
         f"Command: `python benchmarks/bench_streaming.py --nights {nights}` (config {config}); machine: {machine()}; "
-        f"commit {commit()}; {dt.date.today().isoformat()}; load average at the nights' starts "
+        f"{_commits(rows)}; {dt.date.today().isoformat()}; load average at the nights' starts "
         f"{min(load):.1f}–{max(load):.1f} (median {sorted(load)[len(load) // 2]:.1f}).",
         "",
         "Each night: one new simulated fleet-day (`curation synth --vehicles 50 --days 1`), `curation nightly` in its own "

@@ -8,6 +8,7 @@ from typing import SupportsIndex
 import numpy as np
 
 from .arrays import BoolArray, FloatArray, IntArray
+from .distance import A_COL, DIM, H_COL, N_POINTS, N_SCALARS, N_SPREAD, V_COL
 
 #: a bisection tree (:func:`snap_tree_full`): row permutation, then per node start, end, max d-radius,
 #: terminal, left and right child
@@ -17,11 +18,11 @@ Tree = tuple[IntArray, IntArray, IntArray, FloatArray, BoolArray, IntArray, IntA
 @nb.njit(inline="always", nogil=True, cache=True, fastmath=False)
 def dist(z: FloatArray, i: SupportsIndex, y: FloatArray, j: SupportsIndex) -> float:
     s: float = 0.0
-    for k in range(12):
+    for k in range(N_POINTS):
         dx = z[i, 2 * k] - y[j, 2 * k]
         dy = z[i, 2 * k + 1] - y[j, 2 * k + 1]
         s += np.sqrt(dx * dx + dy * dy)
-    s += abs(z[i, 24] - y[j, 24]) + abs(z[i, 25] - y[j, 25]) + abs(z[i, 26] - y[j, 26])
+    s += abs(z[i, A_COL] - y[j, A_COL]) + abs(z[i, V_COL] - y[j, V_COL]) + abs(z[i, H_COL] - y[j, H_COL])
     return s
 
 
@@ -34,7 +35,7 @@ def _block_sum(U: FloatArray, w: FloatArray, x0: int, x1: int, T: FloatArray, of
     for x in range(x0, x1):
         for t in range(ny):
             acc[t] = 0.0
-        for k in range(12):
+        for k in range(N_POINTS):
             ax = U[x, 2 * k]
             ay = U[x, 2 * k + 1]
             bx = off + 2 * k * ny
@@ -43,12 +44,12 @@ def _block_sum(U: FloatArray, w: FloatArray, x0: int, x1: int, T: FloatArray, of
                 dx = ax - T[bx + t]
                 dy = ay - T[by + t]
                 acc[t] += np.sqrt(dx * dx + dy * dy)
-        a0 = U[x, 24]
-        a1 = U[x, 25]
-        a2 = U[x, 26]
-        c0 = off + 24 * ny
-        c1 = off + 25 * ny
-        c2 = off + 26 * ny
+        a0 = U[x, A_COL]
+        a1 = U[x, V_COL]
+        a2 = U[x, H_COL]
+        c0 = off + A_COL * ny
+        c1 = off + V_COL * ny
+        c2 = off + H_COL * ny
         for t in range(ny):
             acc[t] += abs(a0 - T[c0 + t]) + abs(a1 - T[c1 + t]) + abs(a2 - T[c2 + t])
         wx = w[x]
@@ -83,7 +84,7 @@ def range_sum(U: FloatArray, w: FloatArray, x0: int, x1: int, Y: FloatArray, v: 
     ny = y1 - y0
     if _small(x1 - x0, ny):
         return _scalar_sum(U, w, x0, x1, Y, v, y0, y1, s)
-    for c in range(27):
+    for c in range(DIM):
         for t in range(ny):
             T[c * ny + t] = Y[y0 + t, c]
     return _block_sum(U, w, x0, x1, T, 0, v, y0, ny, s, acc)
@@ -98,13 +99,13 @@ def transposed_blocks(Y: np.ndarray, ss: np.ndarray) -> np.ndarray:
 
 @nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
 def _transposed_blocks(Y: FloatArray, ss: IntArray) -> FloatArray:
-    out = np.empty(Y.shape[0] * 27)
+    out = np.empty(Y.shape[0] * DIM)
     for g in nb.prange(len(ss) - 1):
         y0 = ss[g]
         ny = ss[g + 1] - y0
-        for c in range(27):
+        for c in range(DIM):
             for t in range(ny):
-                out[27 * y0 + c * ny + t] = Y[y0 + t, c]
+                out[DIM * y0 + c * ny + t] = Y[y0 + t, c]
     return out
 
 
@@ -118,7 +119,7 @@ def range_sum_blocks(U: FloatArray, w: FloatArray, x0: int, x1: int, Y: FloatArr
     if _small(x1 - x0, ny):
         return _scalar_sum(U, w, x0, x1, Y, v, y0, y1, s)
     # a slice, not an offset: with an offset in the index the loops did not vectorise (2x slower)
-    return _block_sum(U, w, x0, x1, TB[27 * y0:27 * y1], 0, v, y0, ny, s, acc)
+    return _block_sum(U, w, x0, x1, TB[DIM * y0:DIM * y1], 0, v, y0, ny, s, acc)
 
 
 @nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
@@ -197,11 +198,11 @@ def nearest_by_group_nb(z: FloatArray, order: IntArray, starts: IntArray, gcen: 
 def to_point_nb(z: FloatArray, c: FloatArray, out: FloatArray) -> None:
     for i in nb.prange(z.shape[0]):
         s = 0.0
-        for k in range(12):
+        for k in range(N_POINTS):
             dx = z[i, 2 * k] - c[2 * k]
             dy = z[i, 2 * k + 1] - c[2 * k + 1]
             s += np.sqrt(dx * dx + dy * dy)
-        s += abs(z[i, 24] - c[24]) + abs(z[i, 25] - c[25]) + abs(z[i, 26] - c[26])
+        s += abs(z[i, A_COL] - c[A_COL]) + abs(z[i, V_COL] - c[V_COL]) + abs(z[i, H_COL] - c[H_COL])
         out[i] = s
 
 
@@ -249,12 +250,12 @@ def folded_mean(mu: float, s2: float) -> float:
 @nb.njit(inline="always", nogil=True, cache=True, fastmath=False)
 def dist_c(z: FloatArray, V: FloatArray, i: int, y: FloatArray, W: FloatArray, j: int) -> float:
     s = 0.0
-    for k in range(12):
+    for k in range(N_POINTS):
         dx = z[i, 2 * k] - y[j, 2 * k]
         dy = z[i, 2 * k + 1] - y[j, 2 * k + 1]
         s += rice_mean(np.sqrt(dx * dx + dy * dy), V[i, k] + W[j, k])
-    for k in range(3):
-        s += folded_mean(z[i, 24 + k] - y[j, 24 + k], V[i, 12 + k] + W[j, 12 + k])
+    for k in range(N_SCALARS):
+        s += folded_mean(z[i, A_COL + k] - y[j, A_COL + k], V[i, N_POINTS + k] + W[j, N_POINTS + k])
     return s
 
 
@@ -299,11 +300,11 @@ def snap_tree_full(P: FloatArray, w: FloatArray, eps_min: float, noise_var: floa
         for t in range(s, e):
             i = perm[t]
             dd = 0.0
-            for k in range(12):
+            for k in range(N_POINTS):
                 dx = P[i, 2 * k] - c[2 * k]
                 dy = P[i, 2 * k + 1] - c[2 * k + 1]
                 dd += np.sqrt(dx * dx + dy * dy)
-            dd += abs(P[i, 24] - c[24]) + abs(P[i, 25] - c[25]) + abs(P[i, 26] - c[26])
+            dd += abs(P[i, A_COL] - c[A_COL]) + abs(P[i, V_COL] - c[V_COL]) + abs(P[i, H_COL] - c[H_COL])
             if dd > rad:
                 rad = dd
         nr[node] = rad
@@ -312,21 +313,21 @@ def snap_tree_full(P: FloatArray, w: FloatArray, eps_min: float, noise_var: floa
             noisy = True
             # per-point variances in one pass over the rows (each sum in the same order as a
             # pass per coordinate, so the same values)
-            vv[:12] = 0.0
+            vv[:N_POINTS] = 0.0
             for t in range(s, e):
                 i = perm[t]
-                for k in range(12):
+                for k in range(N_POINTS):
                     dx = P[i, 2 * k] - c[2 * k]
                     dy = P[i, 2 * k + 1] - c[2 * k + 1]
                     vv[k] += w[i] * (dx * dx + dy * dy)
-            for k in range(12):
+            for k in range(N_POINTS):
                 if 0.5 * vv[k] / W > noise_var:
                     noisy = False
                     break
             if noisy:
                 for t in range(s, e):
                     i = perm[t]
-                    if abs(P[i, 24] - c[24]) + abs(P[i, 25] - c[25]) + abs(P[i, 26] - c[26]) > scal_eps:
+                    if abs(P[i, A_COL] - c[A_COL]) + abs(P[i, V_COL] - c[V_COL]) + abs(P[i, H_COL] - c[H_COL]) > scal_eps:
                         noisy = False
                         break
         if e - s == 1 or rad <= eps_min or noisy:
@@ -389,21 +390,21 @@ def weighted_centroids(leaf: IntArray, k: int, w: FloatArray, U: FloatArray) -> 
 
 @nb.njit(nogil=True, cache=True, fastmath=False)
 def group_spreads(leaf: IntArray, k: int, w: FloatArray, U: FloatArray, R: FloatArray, W: FloatArray) -> FloatArray:
-    """(k, 15): per group, the weighted isotropic variance of each future point about its centroid
+    """(k, N_SPREAD = 15): per group, the weighted isotropic variance of each future point about its centroid
     and the variance of each scalar (sums in row order, as ``np.bincount`` makes them)."""
-    V = np.zeros((k, 15))
+    V = np.zeros((k, N_SPREAD))
     for i in range(U.shape[0]):
         g = leaf[i]
         hw = w[i] * 0.5
-        for j in range(12):
+        for j in range(N_POINTS):
             dx = U[i, 2 * j] - R[g, 2 * j]
             dy = U[i, 2 * j + 1] - R[g, 2 * j + 1]
             V[g, j] += hw * (dx * dx + dy * dy)
-        for j in range(3):
-            q = U[i, 24 + j] - R[g, 24 + j]
-            V[g, 12 + j] += w[i] * (q * q)
+        for j in range(N_SCALARS):
+            q = U[i, A_COL + j] - R[g, A_COL + j]
+            V[g, N_POINTS + j] += w[i] * (q * q)
     for g in range(k):
-        for j in range(15):
+        for j in range(N_SPREAD):
             V[g, j] /= W[g]
     return V
 

@@ -19,6 +19,7 @@ import numba as nb
 import numpy as np
 
 from .arrays import FloatArray, Int32Array, IntArray
+from .distance import DIM, N_SPREAD
 from .kernels import _block_sum, _small, dist, dist_c, range_sum
 
 #: the rows a merge loop starts from (:func:`build_rows`): pstart, pcap, plen, pn, ps
@@ -100,8 +101,8 @@ def _gather_t(U: FloatArray, wU: FloatArray, ss: IntArray, head: IntArray, nxt: 
     """Cluster a's ``r`` member rows (as :func:`_gather` orders them) transposed into TB: row q,
     coordinate c at c r + q (the layout of :func:`kernels._block_sum`); weights into g. Both grown
     if needed. Returns (TB, g)."""
-    if 27 * r > TB.shape[0]:
-        TB = np.empty(max(27 * r, 2 * TB.shape[0]))
+    if DIM * r > TB.shape[0]:
+        TB = np.empty(max(DIM * r, 2 * TB.shape[0]))
     if r > g.shape[0]:
         g = np.empty(max(r, 2 * g.shape[0]))
     q = 0
@@ -228,7 +229,7 @@ def sparse_upgma_members(C: FloatArray, W: np.ndarray, ei: np.ndarray, ej: np.nd
     rows started from this grouping. Returns what :func:`sparse_upgma` does."""
     if rows is None:
         rows = build_rows(ei, ej, len(C))
-    VU = np.zeros((1, 15))
+    VU = np.zeros((1, N_SPREAD))
     return _upgma(C, np.asarray(W, np.float64), np.asarray(ei, np.int64), np.asarray(ej, np.int64), sums,
                   U, VU, np.asarray(wU, np.float64), np.asarray(ss, np.int64), False, float(tau), *rows)
 
@@ -246,7 +247,7 @@ def _upgma(P: FloatArray, w: FloatArray, ei: IntArray, ej: IntArray, sval: Float
     for x in range(len(ss) - 1):
         big = max(big, ss[x + 1] - ss[x])
     acc = np.empty(big)
-    T = np.empty(27 * big if not spread else 1)
+    T = np.empty(DIM * big if not spread else 1)
     # member rows of the two clusters of a resolution, gathered contiguous (plain distance only)
     GA = np.empty((16, U.shape[1]))
     gA = np.empty(16)
@@ -340,13 +341,13 @@ def _upgma(P: FloatArray, w: FloatArray, ei: IntArray, ej: IntArray, sval: Float
                 GA, gA, ra = _gather(U, wU, ss, head, nxt, xa, GA, gA)
                 if rb > acc.shape[0]:
                     acc = np.empty(max(rb, 2 * acc.shape[0]))
-                    T = np.empty(27 * acc.shape[0])
+                    T = np.empty(DIM * acc.shape[0])
                 if _small(ra, rb):
                     GB, gB, rb = _gather(U, wU, ss, head, nxt, xb, GB, gB)
                     sval[slot] = range_sum(GA, gA, 0, ra, GB, gB, 0, rb, 0.0, acc, T)
                 else:
                     T, gB = _gather_t(U, wU, ss, head, nxt, xb, rb, T, gB)
-                    sval[slot] = _block_sum(GA, gA, 0, ra, T[:27 * rb], 0, gB, 0, rb, 0.0, acc)
+                    sval[slot] = _block_sum(GA, gA, 0, ra, T[:DIM * rb], 0, gB, 0, rb, 0.0, acc)
             n_res += 1
             res_pairs += size[a] * size[b]
             continue

@@ -37,10 +37,10 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from curation.cluster.config import RUN_ONLY, StreamConfig
-from curation.cluster.distance import DIM, DistanceWeights, state_vectors
+from curation.cluster.distance import DIM, N_SPREAD, DistanceWeights, state_vectors
 from curation.cluster.ids import assign_stable_ids
 from curation.cluster.novelty import micro_novelty
-from curation.cluster.summary import (N_SPREAD, MacroReport, Summary, absorb_within_budget, cluster_summary,
+from curation.cluster.summary import (MacroReport, Summary, absorb_within_budget, cluster_summary,
                                       cluster_summary_incremental, summary_typicality)
 from curation.errors import ConfigError, LakeError
 from curation.failpoints import failpoint

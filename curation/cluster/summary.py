@@ -37,13 +37,11 @@ from . import kernels as K
 from .radius_pairs import estimate_edges, radius_pairs_d
 from .sparse_upgma import build_rows, sparse_upgma
 from .config import StreamConfig
-from .distance import DIM, N_POINTS
+from .distance import DIM, N_POINTS, N_SPREAD
 from .engine import dedup, micro_clusters
 
 log = logging.getLogger(__name__)
 
-#: spread entries per micro-cluster: one isotropic variance per future point, one per scalar
-N_SPREAD = N_POINTS + (DIM - 2 * N_POINTS)
 #: exact summary: states closer than this (d, metres) count as the same state vector
 EXACT_TOLERANCE = 1e-9
 #: with backend 'ray', nights with at least this many states search their micro-clusters as Ray tasks
