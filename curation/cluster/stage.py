@@ -138,9 +138,13 @@ def load_summary(lake: Lake, radius: float) -> Persisted:
     s = Summary(radius, t.column("weight").to_numpy().astype(np.float64), mat("linear", DIM), mat("square", N_SPREAD),
                 np.asarray(t.column("radius_max").fill_null(0.0).to_numpy(), np.float64), days["first_date"],
                 days["last_date"], np.asarray(t.column("representative_state_id").to_pylist(), object))
-    return Persisted(s, t.column("cluster_id").to_numpy().astype(np.int64),
-                     np.asarray(t.column("typicality").fill_null(np.nan).to_numpy(), np.float64),
-                     np.asarray(t.column("created_run").to_pylist(), object))
+    out = Persisted(s, t.column("cluster_id").to_numpy().astype(np.int64),
+                    np.asarray(t.column("typicality").fill_null(np.nan).to_numpy(), np.float64),
+                    np.asarray(t.column("created_run").to_pylist(), object))
+    # the read's scratch (decoding) goes back to the system: Arrow's pool keeps freed pages
+    # otherwise, about as much again as the summary (2 GB at 2.7M micro-clusters)
+    pa.default_memory_pool().release_unused()
+    return out
 
 
 def _list_column(a: np.ndarray) -> pa.ListArray:
@@ -263,6 +267,7 @@ def run_cluster(
     # 4. commit: summary, clusters, then the states' assignments
     t0 = time.perf_counter()
     _commit(lake, ab, tags, mode, macro.exact, run_id, weights)
+    pa.default_memory_pool().release_unused()
     timings["write_s"] = time.perf_counter() - t0
 
     counts = _counts(ab, tags, macro, mode, cfg)
