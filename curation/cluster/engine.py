@@ -90,9 +90,6 @@ class ClusterConfig:
     max_points: int = 400_000
     max_edges: float = 20e6
     max_snap_fraction: float = 0.3
-    # incremental runs: when the components touched by the new states hold at least this share
-    # of the previous states, the whole lake is re-clustered (curation/cluster/incremental.py)
-    full_recluster_share: float = 0.5
 
 
 @dataclass
@@ -315,8 +312,7 @@ def _plan(U: FloatArray, n: int, tau: float, cfg: ClusterConfig, rep: dict[str, 
 def _cluster_levels(unique: _Unique, tau: float, cfg: ClusterConfig, rep: dict[str, Any], prog: ProgressFn,
                     t0: float) -> ClusterResult:
     """The exact levels path (decision 0003, step 1b): every state exact. The tau-components are not
-    computed (that would hold the tau-pairs), so the whole set counts as one component: an
-    incremental run then re-clusters all of it, which equals a full run by construction."""
+    computed (that would hold the tau-pairs), so the whole set counts as one component."""
     n = len(unique.inv)
     sec = rep["seconds"]
     sec["plan"] = time.perf_counter() - t0
