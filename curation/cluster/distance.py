@@ -15,16 +15,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .arrays import FloatArray
-
-#: the state vector's layout: 12 future points (x, y) in columns 0..23, then the weighted scalars
-N_POINTS = 12
-N_SCALARS = 3
-A_COL = 2 * N_POINTS        # k_a · a (column 24)
-V_COL = A_COL + 1           # k_v · v
-H_COL = A_COL + 2           # k_h · h
-DIM = 2 * N_POINTS + N_SCALARS  # 27
-#: a blob's spreads: one isotropic variance per future point, one variance per scalar (15)
-N_SPREAD = N_POINTS + N_SCALARS
+from .layout import A_COL as A_COL, DIM as DIM, H_COL as H_COL, N_POINTS as N_POINTS  # re-exported
+from .layout import N_SCALARS as N_SCALARS, N_SPREAD as N_SPREAD, V_COL as V_COL  # re-exported
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from typing import SupportsIndex
 import numpy as np
 
 from .arrays import BoolArray, FloatArray, IntArray
-from .distance import A_COL, DIM, H_COL, N_POINTS, N_SCALARS, N_SPREAD, V_COL
+from .layout import A_COL, DIM, H_COL, N_POINTS, N_SCALARS, N_SPREAD, V_COL
 
 #: a bisection tree (:func:`snap_tree_full`): row permutation, then per node start, end, max d-radius,
 #: terminal, left and right child

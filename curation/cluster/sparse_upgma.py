@@ -19,7 +19,7 @@ import numba as nb
 import numpy as np
 
 from .arrays import FloatArray, Int32Array, IntArray
-from .distance import DIM, N_SPREAD
+from .layout import DIM, N_SPREAD
 from .kernels import _block_sum, _small, dist, dist_c, range_sum
 
 #: the rows a merge loop starts from (:func:`build_rows`): pstart, pcap, plen, pn, ps
