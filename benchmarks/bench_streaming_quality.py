@@ -3,24 +3,29 @@
     python benchmarks/bench_streaming_quality.py --sizes 10000 30000 100000 300000 --out docs/benchmarks/streaming_quality.md
 
 For each simulated lake (the first n states of a generated fleet-day, bench_cluster_stability's
-``synth_states``):
+``synth_states``), the reference is exact UPGMA cut at τ of the states as generated — the matrix
+reference (fastcluster) up to ``--matrix-max`` states, above it the engine's exact paths (sparse
+exact, or exact by levels; ``cluster()`` with its default budgets, every state's ``exact`` flag
+checked). Then, on each of ``--noise-seeds`` copies of the lake with every coordinate moved by
+N(0, (1 mm)²), every variant below is compared with that reference:
 
-- **exact**: exact UPGMA cut at τ — the matrix reference (fastcluster) up to ``--matrix-max``
-  states, above it the engine's exact paths (sparse exact, or exact by levels; ``cluster()`` with
-  its default budgets, every state's ``exact`` flag checked);
-- **exact, 1 mm**: the same on the states moved by N(0, (1 mm)²) per coordinate (``--noise-seeds``
-  draws): exact UPGMA's own band of agreement with itself;
-- **streaming (job)**: what ``curation cluster`` computes with the default ``StreamConfig`` (exact
-  summary while it fits, else micro-clusters of radius 0.1 τ), the lake in one night;
-- **streaming 0.1 τ**: the summary forced to its approximate resolution (what every lake past the
-  exact budget runs at, at any size: the summary never coarsens further), all at once;
+- **exact, 1 mm**: exact UPGMA of the moved copy — exact's own band of agreement with itself;
+- **job**: what ``curation cluster`` computes with the default ``StreamConfig`` (exact summary while
+  it fits, else micro-clusters of radius 0.1 τ), the lake in one night;
+- **0.1 τ, at once**: the summary forced to its approximate resolution (what every lake past the
+  exact budget runs at, at any size: the summary never coarsens further), in one night;
 - **grouped**: the 0.1 τ summary grouped at ``--group`` τ for the linkage, as the nightly job's
   runs do once the summary's pairs exceed ``max_pairs`` (the runs record their grouping radius);
 - **nights**: the same states arriving in ``--nights`` nights (consecutive slices), absorbed night by
-  night and linked once at the end, against exact and against the all-at-once run;
+  night and linked once at the end;
 - **nightly**: as the job runs them — the clusters formed every night, from night 2 on by the
-  incremental linkage (the previous clusters as blobs plus the night's new micro-clusters),
-  against exact and against the all-at-once run.
+  incremental linkage (the previous clusters as blobs plus the night's new micro-clusters);
+- **nightly vs at once** (order): the nightly labels against the 0.1 τ at-once labels of the same copy.
+
+Every variant is so measured on the same copies as the band, and each cell gives the median over
+the draws with the range: one draw is not enough, since a single flipped merge of two large
+clusters moves the ARI by a few hundredths, with exact UPGMA itself under 1 mm of noise. A variant
+is *inside the band* when its median ARI is at least the band's lowest draw.
 
 ARI = adjusted Rand index against exact; "singletons" = share of states whose singleton flag agrees.
 """
@@ -90,17 +95,46 @@ def stream(z: np.ndarray, cfg: StreamConfig, nights: int = 1, group: float | Non
                  "pairs": rep.pairs, "incremental_nights": incremental, "seconds": time.perf_counter() - t0}
 
 
+VARIANTS = ("band", "job", "forced", "grouped", "nights", "nightly", "nightly_vs_once", "nights_vs_once")
+
+
+def _draw(z: np.ndarray, ref: np.ndarray, seed: int, a: argparse.Namespace, job: StreamConfig,
+          forced: StreamConfig) -> dict:
+    """Every variant on the lake moved by 1 mm (noise seed ``seed``), against the reference."""
+    zn = z + np.random.default_rng(seed).normal(0.0, a.noise_m, z.shape)
+    lab, _, _ = exact(zn, a.tau, a.matrix_max)
+    j_lab, j_rep = stream(zn, job)
+    f_lab, f_rep = stream(zn, forced)
+    g_lab, g_rep = stream(zn, forced, group=a.group * a.tau)
+    n_lab, n_rep = stream(zn, forced, a.nights)
+    i_lab, i_rep = stream(zn, forced, a.nights, nightly_linkage=True)
+    return {"band": stats(ref, lab), "job": stats(ref, j_lab) | j_rep, "forced": stats(ref, f_lab) | f_rep,
+            "grouped": stats(ref, g_lab) | g_rep, "nights": stats(ref, n_lab) | n_rep,
+            "nightly": stats(ref, i_lab) | i_rep, "nightly_vs_once": stats(f_lab, i_lab),
+            "nights_vs_once": stats(f_lab, n_lab), "load": os.getloadavg()[0]}
+
+
+def _cell(draws: list[dict], variant: str, band_min: float | None = None) -> str:
+    """'median (min–max) / lowest singleton agreement', marked when the median is below band_min."""
+    ari = [d[variant]["ari"] for d in draws]
+    sg = min(d[variant]["singleton_agree"] for d in draws)
+    med = statistics.median(ari)
+    mark = " ✗" if band_min is not None and med < band_min else ""
+    return f"{med:.4f} ({min(ari):.4f}–{max(ari):.4f}){mark} / {sg:.4f}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sizes", type=int, nargs="+", default=[10_000, 30_000, 100_000, 300_000])
     ap.add_argument("--seed", type=int, default=31)
-    ap.add_argument("--noise-seeds", type=int, default=2)
+    ap.add_argument("--noise-seeds", type=int, default=8, help="1 mm draws per lake (every variant runs on each)")
     ap.add_argument("--noise-m", type=float, default=1e-3)
     ap.add_argument("--nights", type=int, default=5)
     ap.add_argument("--matrix-max", type=int, default=40_000)
     ap.add_argument("--tau", type=float, default=10.0)
     ap.add_argument("--group", type=float, default=0.3, help="grouping radius of the 'grouped' variant, in tau")
-    ap.add_argument("--json", type=Path, default=Path(".bench/streaming_quality.json"))
+    ap.add_argument("--json", type=Path, default=Path(".bench/streaming_quality.json"),
+                    help="results so far (a rerun measures only the draws missing from it)")
     ap.add_argument("--out", type=Path, default=None)
     a = ap.parse_args()
     a.json.parent.mkdir(parents=True, exist_ok=True)
@@ -109,70 +143,58 @@ def main() -> None:
     forced = StreamConfig(tau=a.tau, exact_max_states=0, exact_max_pairs=0)
     for n in a.sizes:
         key = f"{n}-{a.seed}"
-        if key in done and done[key].get("nightly", {}).get("blob_min_states") == forced.blob_min_states:
-            continue
         z = synth_states(n, a.seed)
         ref_file = a.json.with_name(f"{a.json.stem}-ref-{key}.npy")
-        if key in done and ref_file.exists():
+        row = done.setdefault(key, {"n": n, "seed": a.seed, "draws": {}})
+        if "draws" not in row:             # results of an earlier layout: measure again
+            row = done[key] = {"n": n, "seed": a.seed, "draws": {}}
+        if ref_file.exists() and "exact_path" in row:
             ref = np.load(ref_file)
         else:
-            ref, path, ref_s = exact(z, a.tau, a.matrix_max)
+            ref, row["exact_path"], row["exact_s"] = exact(z, a.tau, a.matrix_max)
             np.save(ref_file, ref)
-        if key not in done:
-            band = []
-            for k in range(a.noise_seeds):
-                rng = np.random.default_rng(1000 + k)
-                lab, _, _ = exact(z + rng.normal(0.0, a.noise_m, z.shape), a.tau, a.matrix_max)
-                band.append(stats(ref, lab))
-            j_lab, j_rep = stream(z, job)
-            f_lab, f_rep = stream(z, forced)
-            n_lab, n_rep = stream(z, forced, a.nights)
-            done[key] = {"n": n, "seed": a.seed, "exact_path": path, "exact_s": ref_s, "band": band,
-                         "job": stats(ref, j_lab) | j_rep, "forced": stats(ref, f_lab) | f_rep,
-                         "nights": stats(ref, n_lab) | n_rep, "nights_vs_once": stats(f_lab, n_lab),
-                         "load": os.getloadavg()[0]}
-        if "grouped" not in done[key]:
-            g_lab, g_rep = stream(z, forced, group=a.group * a.tau)
-            done[key]["grouped"] = stats(ref, g_lab) | g_rep
-        if done[key].get("nightly", {}).get("blob_min_states") != forced.blob_min_states:
-            f_lab, _ = stream(z, forced)
-            i_lab, i_rep = stream(z, forced, a.nights, nightly_linkage=True)
-            done[key]["nightly"] = stats(ref, i_lab) | i_rep | {"blob_min_states": forced.blob_min_states}
-            done[key]["nightly_vs_once"] = stats(f_lab, i_lab)
-        a.json.write_text(json.dumps(done, indent=1))
-        print(json.dumps(done[key]), flush=True)
+        for k in range(a.noise_seeds):
+            seed = str(1000 + k)
+            if seed in row["draws"]:
+                continue
+            row["draws"][seed] = _draw(z, ref, 1000 + k, a, job, forced)
+            a.json.write_text(json.dumps(done, indent=1))
+            print(n, seed, json.dumps({v: round(row["draws"][seed][v]["ari"], 4) for v in VARIANTS}), flush=True)
+    emit(_render(done, a, forced), a.out)
 
+
+def _render(done: dict, a: argparse.Namespace, forced: StreamConfig) -> list[str]:
     rows = [done[f"{n}-{a.seed}"] for n in a.sizes]
+    loads = [d["load"] for r in rows for d in r["draws"].values()]
     lines = [
         "# Streaming clustering against exact UPGMA",
         "",
-        f"Command: `python benchmarks/bench_streaming_quality.py --sizes {' '.join(map(str, a.sizes))}`; machine: {machine()}; "
-        f"commit {commit()}; {dt.date.today().isoformat()}; load average {min(r['load'] for r in rows):.1f}–"
-        f"{max(r['load'] for r in rows):.1f}. τ = {a.tau:g}; {a.nights} nights; 1 mm band over {a.noise_seeds} draws; "
+        f"Command: `python benchmarks/bench_streaming_quality.py --sizes {' '.join(map(str, a.sizes))}"
+        f" --noise-seeds {a.noise_seeds}`; machine: {machine()}; commit {commit()}; {dt.date.today().isoformat()}; "
+        f"load average {min(loads):.1f}–{max(loads):.1f}. τ = {a.tau:g}; {a.nights} nights; "
         f"incremental linkage with blob_min_states = {forced.blob_min_states}.",
         "",
-        "| states | exact path (s) | exact vs exact+1 mm: ARI (min) / singletons (min) | job: ARI / singletons (resolution) "
-        f"| 0.1 τ, at once: ARI / singletons (micro-clusters) | 0.1 τ grouped at {a.group:g} τ: ARI / singletons "
-        "| 0.1 τ, nights, one linkage at the end: ARI / singletons | the same vs at once "
-        "| 0.1 τ, nights, incremental linkage every night (the job): ARI / singletons | the same vs at once |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        f"Every cell: ARI against exact UPGMA of the lake as generated, median over {a.noise_seeds} copies moved by "
+        "1 mm (lowest–highest), then the lowest share of states whose singleton flag agrees. ✗: the median is below "
+        "the band's lowest draw (outside exact's own 1-mm band).",
+        "",
+        "| states | exact path (s) | exact+1 mm: the band | job (resolution) | 0.1 τ, at once (micro-clusters) "
+        f"| 0.1 τ grouped at {a.group:g} τ | 0.1 τ, nights, one linkage at the end "
+        "| 0.1 τ, nightly incremental linkage (the job) | order: nightly vs at once |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        b_ari = min(x["ari"] for x in r["band"])
-        b_sg = min(x["singleton_agree"] for x in r["band"])
-        j = r["job"]
+        draws = [r["draws"][str(1000 + k)] for k in range(a.noise_seeds)]
+        lo = min(d["band"]["ari"] for d in draws)
+        j = draws[0]["job"]
         res = "exact" if j["exact"] else f"{j['radius'] / a.tau:.2g} τ"
+        mic = statistics.median(d["forced"]["micro_clusters"] for d in draws)
         lines.append(
-            f"| {r['n']:,} | {r['exact_path']} ({r['exact_s']:.0f}) | {statistics.median(x['ari'] for x in r['band']):.4f} "
-            f"({b_ari:.4f}) / {statistics.median(x['singleton_agree'] for x in r['band']):.4f} ({b_sg:.4f}) "
-            f"| {j['ari']:.4f} / {j['singleton_agree']:.4f} ({res}) "
-            f"| {r['forced']['ari']:.4f} / {r['forced']['singleton_agree']:.4f} ({r['forced']['micro_clusters']:,}) "
-            f"| {r['grouped']['ari']:.4f} / {r['grouped']['singleton_agree']:.4f} "
-            f"| {r['nights']['ari']:.4f} / {r['nights']['singleton_agree']:.4f} "
-            f"| {r['nights_vs_once']['ari']:.4f} / {r['nights_vs_once']['singleton_agree']:.4f} "
-            f"| {r['nightly']['ari']:.4f} / {r['nightly']['singleton_agree']:.4f} "
-            f"| {r['nightly_vs_once']['ari']:.4f} / {r['nightly_vs_once']['singleton_agree']:.4f} |")
-    emit(lines, a.out)
+            f"| {r['n']:,} | {r['exact_path']} ({r['exact_s']:.0f}) | {_cell(draws, 'band')} "
+            f"| {_cell(draws, 'job', lo)} ({res}) | {_cell(draws, 'forced', lo)} ({mic:,.0f}) "
+            f"| {_cell(draws, 'grouped', lo)} | {_cell(draws, 'nights', lo)} | {_cell(draws, 'nightly', lo)} "
+            f"| {_cell(draws, 'nightly_vs_once', lo)} |")
+    return lines
 
 
 if __name__ == "__main__":
