@@ -52,6 +52,35 @@ def micro_tags(lake: Lake) -> pa.Table:
     })
 
 
+def micro_ids(state_ids: pa.ChunkedArray | pa.Array, assignments: pa.Table) -> np.ndarray:
+    """(n,) the micro-cluster of each state in ``state_ids`` (-1 where it has no assignment), from
+    ``assignments`` (state_id, micro_id; one row per state). A hash join in DuckDB, on every core:
+    about 3× faster than Arrow's single-threaded ``index_in`` on 12M states."""
+    import duckdb
+
+    n = len(state_ids)
+    out = np.full(n, -1, np.int64)
+    if n == 0 or assignments.num_rows == 0:
+        return out
+    st = pa.table({"state_id": state_ids, "rn": pa.array(np.arange(n, dtype=np.int64))})
+    asg = assignments.select(["state_id", "micro_id"])
+    con = duckdb.connect(":memory:")
+    try:
+        con.register("st", st)
+        con.register("asg", asg)
+        got = con.execute("SELECT st.rn, asg.micro_id FROM st JOIN asg USING (state_id)").to_arrow_table()
+    finally:
+        con.close()
+    rn = got.column("rn").to_numpy()
+    if len(rn) and np.bincount(rn, minlength=n).max() > 1:   # a state assigned twice: its first row counts
+        pos = pc.index_in(state_ids, value_set=asg.column("state_id").combine_chunks())
+        hit = np.asarray(pc.fill_null(pos, -1).to_numpy(zero_copy_only=False), np.int64)
+        out[hit >= 0] = asg.column("micro_id").to_numpy()[hit[hit >= 0]]
+        return out
+    out[rn] = got.column("micro_id").to_numpy()
+    return out
+
+
 def tagged_states(lake: Lake | str, columns: Sequence[str] | None = None, filters: Any = None) -> pa.Table:
     """The trajectory-states with their tag columns (all columns, or ``columns``, which may name
     state columns and tag columns). ``filters`` is a pyarrow expression over the state columns
@@ -71,11 +100,8 @@ def tagged_states(lake: Lake | str, columns: Sequence[str] | None = None, filter
     micro = np.full(n, -1, np.int64)
     if n and lake.has_table("assignments"):
         flt = pc.field("date").isin(pc.unique(states.column("date"))) if filters is not None else None
-        a = lake.read("assignments", columns=["state_id", "micro_id"], filters=flt)
-        pos = pc.index_in(states.column("state_id"), value_set=a.column("state_id").combine_chunks())
-        hit = np.asarray(pc.fill_null(pos, -1).to_numpy(zero_copy_only=False), np.int64)
-        mids = a.column("micro_id").to_numpy()
-        micro[hit >= 0] = mids[hit[hit >= 0]]
+        micro = micro_ids(states.column("state_id"),
+                          lake.read("assignments", columns=["state_id", "micro_id"], filters=flt))
     tags = micro_tags(lake) if (micro >= 0).any() else None
     out = states
     valid = micro >= 0

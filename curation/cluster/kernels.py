@@ -155,6 +155,13 @@ def pairs_nb(z: FloatArray, ii: IntArray, jj: IntArray, out: FloatArray) -> None
 
 
 @nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def cross_pairs_nb(a: FloatArray, b: FloatArray, ii: IntArray, jj: IntArray, out: FloatArray) -> None:
+    """out[k] = d(a[ii[k]], b[jj[k]]): pairs across two arrays, neither copied."""
+    for k in nb.prange(ii.shape[0]):
+        out[k] = dist(a, ii[k], b, jj[k])
+
+
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
 def nearest_by_group_nb(z: FloatArray, order: IntArray, starts: IntArray, gcen: FloatArray, fcen: FloatArray,
                         out: FloatArray) -> None:
     """out[i] = min over f of d(z[i], fcen[f]) for every state i, exactly, by the triangle inequality

@@ -124,8 +124,9 @@ class Persisted:
 
 def load_summary(lake: Lake, radius: float) -> Persisted:
     t = lake.read("micro_clusters")
-    t = t.take(pc.sort_indices(t.column("micro_id")))
     m = t.num_rows
+    if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
+        t = t.take(pc.sort_indices(t.column("micro_id")))     # written in id order; read back in another
     if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
         raise LakeError("micro_clusters ids are not 0..M-1", lake=str(lake.root), table="micro_clusters")
 

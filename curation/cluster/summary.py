@@ -125,8 +125,16 @@ def _d_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if n == 0:
         return np.zeros(0)
     out = np.empty(n)
-    K.pairs_nb(np.vstack([a, b]), np.arange(n, dtype=np.int64), np.arange(n, 2 * n, dtype=np.int64), out)
+    idx = np.arange(n, dtype=np.int64)
+    K.cross_pairs_nb(np.ascontiguousarray(a, np.float64), np.ascontiguousarray(b, np.float64), idx, idx, out)
     return out
+
+
+def kd_tree(C: np.ndarray) -> cKDTree:
+    """A k-d tree over the rows of C, split at the sliding midpoint rather than the median: as
+    fast to build on 27-vectors, and its radius-bounded queries are a third faster on the summary
+    (the same neighbours: the tree's shape does not change a query's answer)."""
+    return cKDTree(C, balanced_tree=False)
 
 
 def nearest_within(C: np.ndarray, z: np.ndarray, radius: float, k: int = 8, chunk: int = 200_000) -> np.ndarray:
@@ -137,7 +145,7 @@ def nearest_within(C: np.ndarray, z: np.ndarray, radius: float, k: int = 8, chun
     if n == 0 or m == 0:
         return out
     lim = max(radius, EXACT_TOLERANCE)
-    tree = cKDTree(C)
+    tree = kd_tree(C)
     k = min(k, m)
     for s in range(0, n, chunk):
         q = z[s:s + chunk]
@@ -149,7 +157,7 @@ def nearest_within(C: np.ndarray, z: np.ndarray, radius: float, k: int = 8, chun
             continue
         r, c = np.nonzero(ok)
         d = np.empty(len(r))
-        K.pairs_nb(np.vstack([q, C]), r.astype(np.int64), (idx[r, c] + len(q)).astype(np.int64), d)
+        K.cross_pairs_nb(q, C, r.astype(np.int64), idx[r, c].astype(np.int64), d)
         dd = np.full((len(q), k), np.inf)
         dd[r, c] = d
         best = np.argmin(dd, axis=1)
@@ -504,14 +512,19 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) 
     out = np.full(len(rows), np.nan)
     if m == 0 or len(rows) == 0 or s.states <= 1:
         return out
-    C, V, W = s.centroids(), s.spreads(), s.weight
+    C, W = s.centroids(), s.weight
     kk = min(m, k + 1)
-    _, idx = cKDTree(C).query(C[rows], k=kk, workers=-1)
+    _, idx = kd_tree(C).query(C[rows], k=kk, workers=-1)
     idx = np.asarray(idx).reshape(len(rows), kk)
-    ii = np.repeat(rows, kk)
-    jj = idx.reshape(-1)
+    # the spreads of the rows and their neighbours alone (the summary's are linear in M)
+    used, inv = np.unique(np.concatenate([rows, idx.reshape(-1)]), return_inverse=True)
+    inv = inv.ravel()
+    Cu = np.ascontiguousarray(C[used])
+    Vu = spreads_of(W[used], s.linear[used], s.square[used])
+    ii = np.repeat(inv[: len(rows)], kk)
+    jj = inv[len(rows):]
     flat = np.empty(len(ii))
-    K.pairs_c_nb(C, V, ii.astype(np.int64), jj.astype(np.int64), flat)
+    K.pairs_c_nb(Cu, Vu, ii.astype(np.int64), jj.astype(np.int64), flat)
     d = flat.reshape(len(rows), kk)
     wt = W[idx].copy()
     wt[idx == rows[:, None]] -= 1.0        # a state is not its own neighbour
