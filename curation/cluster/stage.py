@@ -122,11 +122,25 @@ class Persisted:
     created_run: np.ndarray  # (M,) object
 
 
+def _in_id_order(t: pa.Table) -> pa.Table:
+    """``micro_clusters`` sorted by micro_id. The table is written in id order but its files may be
+    read back in another: whole record batches are put back in order when each is a sorted run
+    (no row is copied), else the rows are sorted."""
+    batches = [b for b in t.to_batches() if b.num_rows]
+    ids = [b.column("micro_id").to_numpy() for b in batches]
+    if all(np.all(np.diff(x) == 1) for x in ids):
+        order = np.argsort([int(x[0]) for x in ids], kind="stable")
+        out = pa.Table.from_batches([batches[i] for i in order], schema=t.schema)
+        if np.array_equal(out.column("micro_id").to_numpy(), np.arange(t.num_rows)):
+            return out
+    return t.take(pc.sort_indices(t.column("micro_id")))
+
+
 def load_summary(lake: Lake, radius: float) -> Persisted:
     t = lake.read("micro_clusters")
     m = t.num_rows
     if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
-        t = t.take(pc.sort_indices(t.column("micro_id")))     # written in id order; read back in another
+        t = _in_id_order(t)
     if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
         raise LakeError("micro_clusters ids are not 0..M-1", lake=str(lake.root), table="micro_clusters")
 

@@ -514,7 +514,7 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) 
         return out
     C, W = s.centroids(), s.weight
     kk = min(m, k + 1)
-    _, idx = kd_tree(C).query(C[rows], k=kk, workers=-1)
+    _, idx = cKDTree(C).query(C[rows], k=kk, workers=-1)   # unbounded k-NN: the median-split tree is faster
     idx = np.asarray(idx).reshape(len(rows), kk)
     # the spreads of the rows and their neighbours alone (the summary's are linear in M)
     used, inv = np.unique(np.concatenate([rows, idx.reshape(-1)]), return_inverse=True)
