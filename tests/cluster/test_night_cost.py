@@ -1,0 +1,74 @@
+"""The constant-factor paths of a night: each gives what the plain computation gives."""
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pytest
+from scipy.spatial import cKDTree
+
+from curation.cluster.stage import _in_id_order
+from curation.cluster.summary import _d_rows, kd_tree, nearest_within
+from curation.tagged import micro_ids
+
+pytestmark = pytest.mark.unit
+
+
+def _index_in(state_ids: pa.Array, a: pa.Table) -> np.ndarray:
+    pos = pc.index_in(state_ids, value_set=a.column("state_id").combine_chunks())
+    hit = np.asarray(pc.fill_null(pos, -1).to_numpy(zero_copy_only=False), np.int64)
+    out = np.full(len(state_ids), -1, np.int64)
+    out[hit >= 0] = a.column("micro_id").to_numpy()[hit[hit >= 0]]
+    return out
+
+
+def test_micro_ids_equal_arrow_index_in_with_missing_states() -> None:
+    rng = np.random.default_rng(0)
+    ids = np.array([f"s{i:05d}" for i in range(5000)], object)
+    assigned = rng.permutation(5000)[:4000]
+    a = pa.table({"state_id": pa.array(ids[assigned]), "micro_id": pa.array(rng.integers(0, 300, 4000))})
+    states = pa.array(ids[rng.permutation(5000)])
+    got = micro_ids(states, a)
+    assert np.array_equal(got, _index_in(states, a))
+    assert (got == -1).sum() == 1000
+
+
+def test_micro_ids_take_the_first_row_of_a_state_assigned_twice() -> None:
+    a = pa.table({"state_id": pa.array(["a", "b", "a"]), "micro_id": pa.array([7, 8, 9])})
+    assert micro_ids(pa.array(["a", "c", "b"]), a).tolist() == [7, -1, 8]
+
+
+def test_in_id_order_reorders_sorted_batches_and_sorts_the_rest() -> None:
+    def table(parts: list[list[int]]) -> pa.Table:
+        return pa.Table.from_batches([pa.record_batch({"micro_id": pa.array(p, pa.int64()),
+                                                       "w": pa.array([float(x) for x in p])}) for p in parts])
+
+    out = _in_id_order(table([[4, 5, 6], [0, 1, 2, 3], [7]]))
+    assert out.column("micro_id").to_pylist() == list(range(8))
+    assert out.column("w").to_pylist() == [float(x) for x in range(8)]
+    mixed = _in_id_order(table([[3, 1], [0, 2]]))
+    assert mixed.column("micro_id").to_pylist() == [0, 1, 2, 3]
+
+
+def test_nearest_within_and_d_rows_equal_the_stacked_computation() -> None:
+    rng = np.random.default_rng(1)
+    C = rng.normal(0, 2.0, (3000, 27))
+    z = C[rng.integers(0, 3000, 2000)] + rng.normal(0, 0.05, (2000, 27))
+    got = nearest_within(C, z, 1.0, chunk=700)
+    # the plain computation: every centroid's d, the nearest within the radius among the 8 nearest in L2
+    _, idx = cKDTree(C).query(z, k=8)
+    from curation.cluster.kernels import pairs_nb
+    want = np.full(len(z), -1)
+    for i in range(len(z)):
+        d = np.empty(8)
+        both = np.vstack([z[i:i + 1], C[idx[i]]])
+        pairs_nb(both, np.zeros(8, np.int64), np.arange(1, 9, dtype=np.int64), d)
+        if d.min() <= 1.0:
+            want[i] = idx[i][np.argmin(d)]
+    assert np.array_equal(got, want)
+    assert (got >= 0).mean() > 0.5
+    a, b = rng.normal(size=(50, 27)), rng.normal(size=(50, 27))
+    ref = np.empty(50)
+    pairs_nb(np.vstack([a, b]), np.arange(50, dtype=np.int64), np.arange(50, 100, dtype=np.int64), ref)
+    assert np.array_equal(_d_rows(a, b), ref)
+    assert kd_tree(C).n == 3000
