@@ -12,7 +12,6 @@ import os
 import shutil
 import subprocess
 import sys
-import threading
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -22,7 +21,7 @@ from curation.lake import delta as lake_delta
 from curation.cli import main
 from curation.errors import LakeError
 from curation.lake import Lake
-from curation.lake.panics import quiet_panics, split_panic_reports
+from curation.lake.panics import split_panic_reports
 from curation.shell import QueryError, connect_lake, run_query
 from curation.states import run_states
 from tests.states.test_bad_input import DAY, T0, make_base, put, straight
@@ -189,28 +188,41 @@ def test_split_panic_reports(text: str, kept: str, n: int) -> None:
     assert all(r.startswith("thread '") and "panicked at" in r for r in reports)
 
 
-def test_quiet_panics_is_shared_by_threads(capfd: pytest.CaptureFixture,
-                                           panic_log: logging.handlers.BufferingHandler) -> None:
-    """Two threads inside at once: one window, closed (and its output shown) when the last leaves."""
-    inside, leave = threading.Barrier(2), threading.Event()
+_THREADS_SCRIPT = """
+import logging, os, sys, threading
+from curation.lake.panics import quiet_panics
+records = []
+handler = logging.Handler()
+handler.emit = records.append
+logging.getLogger("curation").addHandler(handler)
+logging.getLogger("curation").setLevel(logging.DEBUG)
+inside, leave = threading.Barrier(2), threading.Event()
+def job(name):
+    with quiet_panics():
+        inside.wait(timeout=10)
+        os.write(2, f"{name}\\n".encode())
+        if name == "first":
+            leave.set()
+        else:
+            leave.wait(timeout=10)
+            os.write(2, sys.argv[1].encode())
+threads = [threading.Thread(target=job, args=(n,)) for n in ("first", "second")]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join(timeout=10)
+print(sum("panicked" in r.getMessage() for r in records))
+"""
 
-    def job(name: str) -> None:
-        with quiet_panics():
-            inside.wait(timeout=10)
-            os.write(2, f"{name}\n".encode())
-            if name == "first":
-                leave.set()
-            else:
-                leave.wait(timeout=10)
-                os.write(2, PANIC_REPORT.encode())
 
-    threads = [threading.Thread(target=job, args=(n,)) for n in ("first", "second")]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=10)
-    assert sorted(capfd.readouterr().err.splitlines()) == ["first", "second"]
-    assert len(panic_log.buffer) == 1
+def test_quiet_panics_is_shared_by_threads() -> None:
+    """Two threads inside at once: one window, closed (and its output shown) when the last leaves.
+    In a fresh interpreter, so that no Rust runtime left by another test can panic into the window."""
+    out = subprocess.run([sys.executable, "-c", _THREADS_SCRIPT, PANIC_REPORT], capture_output=True, text=True,
+                         timeout=60, env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    assert out.returncode == 0, out.stderr
+    assert sorted(out.stderr.splitlines()) == ["first", "second"]
+    assert out.stdout.strip() == "1"
 
 
 @pytest.mark.skipif(sys.platform != "linux", reason="RLIMIT_FSIZE as a stand-in for a full disk")
