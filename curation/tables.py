@@ -73,6 +73,7 @@ MICRO_CLUSTERS = pa.schema(
         pa.field("square", pa.list_(pa.float64())),  # (15,) sums of squares (x²+y² per point, scalars²)
         pa.field("radius_max", pa.float64()),  # bound of any member's d to the centroid (m)
         pa.field("n_labeled", pa.int64()),  # labeled members as of the run
+        pa.field("n_test", pa.int64()),  # members in the fixed test split (curation.splits, default share)
         pa.field("novelty", pa.float64()),  # SPEC §5 novelty of its members (at the centroid)
         pa.field("typicality", pa.float64()),
         pa.field("representative_state_id", pa.string()),

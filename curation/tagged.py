@@ -68,7 +68,7 @@ def micro_ids(state_ids: pa.ChunkedArray | pa.Array, assignments: pa.Table) -> n
     try:
         con.register("st", st)
         con.register("asg", asg)
-        got = con.execute("SELECT st.rn, asg.micro_id FROM st JOIN asg USING (state_id)").to_arrow_table()
+        got = con.sql("SELECT st.rn, asg.micro_id FROM st JOIN asg USING (state_id)").to_arrow_table()
     finally:
         con.close()
     rn = got.column("rn").to_numpy()

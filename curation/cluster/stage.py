@@ -46,11 +46,12 @@ from curation.errors import ConfigError, LakeError
 from curation.failpoints import failpoint
 from curation.lake import Lake, new_run_id, record_run
 from curation.progress import ProgressFn
+from curation.splits import DEFAULT_TEST_SHARE, test_split_mask
 from curation.tables import ASSIGNMENTS, CLUSTERS, MICRO_CLUSTERS
 
 log = logging.getLogger(__name__)
 
-_READ = ["state_id", "date", "states_run_id", "fut_xy", "v", "a", "h"]
+_READ = ["state_id", "date", "states_run_id", "log_id", "fut_xy", "v", "a", "h"]
 _EPOCH = dt.date(1970, 1, 1)
 
 
@@ -93,8 +94,9 @@ def inventory(lake: Lake, name: str) -> dict[dt.date, tuple[str, int]]:
 
 
 def read_states(lake: Lake, dates: list[dt.date], weights: DistanceWeights) -> tuple[pa.Table, np.ndarray, np.ndarray]:
-    """The states of ``dates`` in state_id order: (state_id / date / states_run_id table, days since
-    1970 (n,) int32, state vectors (n, 27))."""
+    """The states of ``dates`` in state_id order: (state_id / date / states_run_id / test table — test:
+    the state's log is in the fixed test split at its default share, ``curation.splits`` —, days
+    since 1970 (n,) int32, state vectors (n, 27))."""
     t = lake.read("trajectory_states", columns=_READ, filters=pc.field("date").isin(pa.array(dates, pa.date32())))
     t = t.take(pc.sort_indices(t.column("state_id")))
     n = t.num_rows
@@ -108,7 +110,8 @@ def read_states(lake: Lake, dates: list[dt.date], weights: DistanceWeights) -> t
                         "stage never writes such rows — rebuild the date with `curation states`",
                         lake=str(lake.root), table="trajectory_states")
     days = np.asarray(t.column("date").combine_chunks().cast(pa.int32()), np.int32)
-    return t.select(["state_id", "date", "states_run_id"]), days, z
+    test = pa.array(test_split_mask(t.column("log_id"), DEFAULT_TEST_SHARE)) if n else pa.array([], pa.bool_())
+    return t.select(["state_id", "date", "states_run_id"]).append_column("test", test), days, z
 
 
 # ---- the summary as a table -----------------------------------------------------------------------
@@ -120,6 +123,7 @@ class Persisted:
     cluster_id: np.ndarray   # (M,) previous cluster id, -1 for new micro-clusters
     typicality: np.ndarray   # (M,) NaN where not computed yet
     created_run: np.ndarray  # (M,) object
+    n_test: np.ndarray       # (M,) states of the fixed test split (default share)
 
 
 def _in_id_order(t: pa.Table) -> pa.Table:
@@ -153,13 +157,32 @@ def load_summary(lake: Lake, radius: float) -> Persisted:
     s = Summary(radius, t.column("weight").to_numpy().astype(np.float64), mat("linear", DIM), mat("square", N_SPREAD),
                 np.asarray(t.column("radius_max").fill_null(0.0).to_numpy(), np.float64), days["first_date"],
                 days["last_date"], np.asarray(t.column("representative_state_id").to_pylist(), object))
+    n_test = np.asarray(t.column("n_test").fill_null(0).to_numpy(), np.int64) if "n_test" in t.column_names \
+        else test_states_per_micro(lake, m)
     out = Persisted(s, t.column("cluster_id").to_numpy().astype(np.int64),
                     np.asarray(t.column("typicality").fill_null(np.nan).to_numpy(), np.float64),
-                    np.asarray(t.column("created_run").to_pylist(), object))
+                    np.asarray(t.column("created_run").to_pylist(), object), n_test)
     # the read's scratch (decoding) goes back to the system: Arrow's pool keeps freed pages
     # otherwise, about as much again as the summary (2 GB at 2.7M micro-clusters)
     pa.default_memory_pool().release_unused()
     return out
+
+
+def test_states_per_micro(lake: Lake, m: int) -> np.ndarray:
+    """(M,) states of the fixed test split per micro-cluster, from ``assignments`` and the states'
+    logs: for a summary written before ``micro_clusters`` kept the count (read once, then kept)."""
+    log.info("micro_clusters has no n_test column yet: counting the test split's states once")
+    con = duckdb.connect(":memory:")
+    try:
+        con.register("a", lake.delta("assignments").to_pyarrow_dataset())  # type: ignore[union-attr]
+        con.register("s", lake.delta("trajectory_states").to_pyarrow_dataset())  # type: ignore[union-attr]
+        per_log = con.sql("SELECT s.log_id, a.micro_id, count(*) AS n FROM a JOIN s USING (state_id) "
+                          "GROUP BY ALL").to_arrow_table()
+    finally:
+        con.close()
+    test = test_split_mask(per_log.column("log_id"), DEFAULT_TEST_SHARE)
+    mid = per_log.column("micro_id").to_numpy()[test]
+    return np.bincount(mid[mid < m], weights=per_log.column("n").to_numpy()[test], minlength=m).astype(np.int64)
 
 
 def _list_column(a: np.ndarray) -> pa.ListArray:
@@ -312,7 +335,7 @@ class _Absorbed:
     summary: Summary
     prev: Persisted                  # what the micro-clusters carried (remapped if coarsened)
     m_before: int                    # micro-clusters before this run (0 for a rebuild)
-    pending: pa.Table                # the new states' assignments: state_id, date, states_run_id, micro_id
+    pending: pa.Table                # the new states' assignments: state_id, date, states_run_id, test, micro_id
     counts: dict[str, int]
     history_remap: np.ndarray | None  # old micro id -> new, when this run coarsened the summary
     old_clusters: pa.Table           # the clusters table before this run
@@ -327,7 +350,8 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     t0 = time.perf_counter()
     old_prev_ids: pa.Table | None
     if mode == "rebuild":
-        prev = Persisted(Summary.empty(0.0), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, object))
+        prev = Persisted(Summary.empty(0.0), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, object),
+                         np.zeros(0, np.int64))
         old_prev_ids = _previous_ids_by_state(lake)
         # no state was ever placed (e.g. the first run died before its assignments): nothing to keep
         old_clusters = lake.read("clusters") if lake.has_table("clusters") and old_prev_ids.num_rows \
@@ -340,7 +364,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     timings["load_s"] = time.perf_counter() - t0
     s = prev.summary
     # the run holds the summary in ``s`` alone: the loaded copy is freed as soon as it is absorbed into
-    prev = Persisted(Summary.empty(s.radius), prev.cluster_id, prev.typicality, prev.created_run)
+    prev = Persisted(Summary.empty(s.radius), prev.cluster_id, prev.typicality, prev.created_run, prev.n_test)
     m_before = s.m
     placed: list[pa.Table] = []      # per date: state_id, date, states_run_id
     micro: list[np.ndarray] = []     # per date: micro-cluster of each state
@@ -372,7 +396,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
             progress(b + 1, len(batches), "absorb")
     timings["read_s"], timings["absorb_s"] = t_read, t_absorb
     new_assign = pa.concat_tables(placed) if placed else ASSIGNMENTS.empty_table().select(
-        ["state_id", "date", "states_run_id"])
+        ["state_id", "date", "states_run_id"]).append_column("test", pa.array([], pa.bool_()))
     new_micro = np.concatenate(micro) if micro else np.zeros(0, np.int64)
     pending = new_assign.append_column("micro_id", pa.array(new_micro, pa.int64()))
     return _Absorbed(s, prev, m_before, pending, absorbed, history_remap, old_clusters, old_prev_ids)
@@ -435,8 +459,8 @@ def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_
     now = dt.datetime.now(dt.UTC)
     created = np.full(s.m, run_id, object)
     created[: len(prev.created_run)] = prev.created_run
-    lake.write("micro_clusters", _micro_table(s, tags.cluster_of, tags.n_labeled, tags.novelty, tags.typicality,
-                                              created, run_id),
+    lake.write("micro_clusters", _micro_table(s, tags.cluster_of, tags.n_labeled, _test_states(ab), tags.novelty,
+                                              tags.typicality, created, run_id),
                mode="overwrite", description=f"clustering summary ({run_id})")
     clusters = cluster_table(s, tags.cluster_of, tags.n_labeled, exact, ab.old_clusters, run_id, now, weights)
     lake.write("clusters", clusters, mode="overwrite", description=f"clusters ({run_id})")
@@ -450,6 +474,17 @@ def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_
         lake.write("assignments", rows, mode="overwrite", description=f"assignments ({run_id})")
     elif rows.num_rows:
         lake.write("assignments", rows, mode="append", description=f"assignments ({run_id})")
+
+
+def _test_states(ab: _Absorbed) -> np.ndarray:
+    """(M,) states of the fixed test split per micro-cluster after the run."""
+    out = np.zeros(ab.summary.m, np.int64)
+    out[: len(ab.prev.n_test)] = ab.prev.n_test
+    p = ab.pending
+    if p.num_rows:
+        mid = p.column("micro_id").to_numpy()[np.asarray(p.column("test").to_numpy(zero_copy_only=False), bool)]
+        out += np.bincount(mid, minlength=ab.summary.m)
+    return out
 
 
 def _counts(ab: _Absorbed, tags: _Tags, macro: MacroReport, mode: str, cfg: StreamConfig) -> dict[str, Any]:
@@ -488,7 +523,8 @@ def _remap_persisted(prev: Persisted, old: Summary, remap: np.ndarray, m: int) -
         np.minimum.at(first, g, np.arange(k))
         has = first < k
         created[has] = prev.created_run[first[has]]
-    return Persisted(prev.summary, cid, np.full(m, np.nan), created)
+    n_test = np.bincount(remap[:k], weights=prev.n_test, minlength=m).astype(np.int64) if k else np.zeros(m, np.int64)
+    return Persisted(prev.summary, cid, np.full(m, np.nan), created, n_test)
 
 
 def _previous_ids_by_state(lake: Lake) -> pa.Table:
@@ -530,7 +566,7 @@ def _history_remapped(lake: Lake, remap: np.ndarray) -> pa.Table:
     return a.set_column(a.schema.get_field_index("micro_id"), "micro_id", pa.array(remap[mid], pa.int64()))
 
 
-def _micro_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, novelty: np.ndarray,
+def _micro_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, n_test: np.ndarray, novelty: np.ndarray,
                  typicality: np.ndarray, created: np.ndarray, run_id: str) -> pa.Table:
     m = s.m
     return pa.table({
@@ -541,6 +577,7 @@ def _micro_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, nove
         "square": _list_column(s.square),
         "radius_max": pa.array(s.rmax, pa.float64()),
         "n_labeled": pa.array(n_labeled, pa.int64()),
+        "n_test": pa.array(n_test, pa.int64()),
         "novelty": pa.array(novelty, pa.float64(), from_pandas=True),
         "typicality": pa.array(typicality, pa.float64(), from_pandas=True),
         "representative_state_id": pa.array(s.representative.tolist(), pa.string()),

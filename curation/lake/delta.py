@@ -52,9 +52,11 @@ def write_table(
     partition_by: list[str] | None = None,
     description: str | None = None,
     storage_options: dict[str, str] | None = None,
+    schema_mode: str | None = None,
 ) -> None:
     """Write ``data`` (in its contract schema: :func:`conform`) to the table at ``uri`` as ONE Delta
-    commit. ``mode='overwrite'`` with a ``predicate`` replaces only the matching rows (replaceWhere).
+    commit. ``mode='overwrite'`` with a ``predicate`` replaces only the matching rows (replaceWhere);
+    ``schema_mode='overwrite'`` replaces the table's schema too.
 
     A panic of deltalake's Rust core raises as usual, but its panic report is not printed
     (:func:`~curation.lake.panics.quiet_panics`; other output to stderr still is)."""
@@ -70,6 +72,7 @@ def write_table(
             name=name,
             description=description,
             storage_options=storage_options,
+            schema_mode=schema_mode,
         )
 
 

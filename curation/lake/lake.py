@@ -218,10 +218,13 @@ class Lake(Files):
         data = conform(data, tables.SCHEMAS[name])
         path = self.table_path(name)
         self.makedirs(parent_of(path))
+        # a whole-table overwrite brings a table written before a contract column was added up to date
+        old = self.delta(name) if mode == "overwrite" and predicate is None else None
+        migrate = old is not None and set(old.schema().to_arrow().names) != set(data.column_names)
         with self._store_errors(name, "cannot write"):
             write_table(str(path), data, name=name, mode=mode, predicate=predicate,
                         partition_by=tables.PARTITION_BY.get(name), description=description,
-                        storage_options=self.storage_options)
+                        storage_options=self.storage_options, schema_mode="overwrite" if migrate else None)
         v = self.version(name)
         assert v is not None
         return v

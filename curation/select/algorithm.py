@@ -128,73 +128,118 @@ def select(
     starts = np.flatnonzero(np.r_[True, c_sorted[1:] != c_sorted[:-1]]) if n else np.zeros(0, np.int64)
     bounds = np.r_[starts, n].astype(np.int64)
     sizes = np.diff(bounds)
-    k = sizes.size
-    group = np.repeat(np.arange(k), sizes)
-    single = single_in[order]
-    bad = np.flatnonzero(single != (sizes == 1)[group])
+    group = np.repeat(np.arange(sizes.size), sizes)
+    bad = np.flatnonzero(single_in[order] != (sizes == 1)[group])
     if bad.size:
         raise ConfigError(f"is_singleton disagrees with the cluster sizes (cluster_id {int(c_sorted[bad[0]])}); "
                           "re-run `curation cluster`")
     avail = ~labeled_in[order]  # unlabeled and not yet selected, in canonical order
-    n_labeled = np.bincount(group, weights=~avail, minlength=k).astype(np.int64)
+    n_labeled = np.bincount(group, weights=~avail, minlength=sizes.size).astype(np.int64)
+    p = plan(sizes, n_labeled, cfg)
+    pos, why = resolve(p, bounds[:-1], bounds[1:], avail)
+    return Selection(order[pos], why, p.novel_target, p.familiar_target)
+
+
+@dataclass(frozen=True)
+class Draw:
+    """One step of a selection: picks from the clusters ``cluster`` (indices into the clusters in
+    id order), each the ``rank``-th (0-based) of its cluster's available members (unlabeled, not
+    picked by an earlier draw) in state-id order, all ranks of a draw taken against the members
+    available before it."""
+
+    reason: str
+    cluster: np.ndarray  # (k,) int64
+    rank: np.ndarray     # (k,) int64
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Every draw of a selection, from the clusters' counts alone (:func:`plan`)."""
+
+    draws: list[Draw]
+    novel_target: int
+    familiar_target: int
+    total: int
+
+    def clusters(self) -> np.ndarray:
+        """The clusters (indices) any draw takes from, sorted."""
+        parts = [d.cluster for d in self.draws]
+        return np.unique(np.concatenate(parts)) if parts else np.zeros(0, np.int64)
+
+
+def plan(sizes: np.ndarray, n_labeled: np.ndarray, cfg: SelectConfig) -> Plan:
+    """The draws of Algorithm 1 (SPEC §6; the order of random draws of the module doc) from the
+    clusters' sizes (K,) and labeled members (K,), clusters in id order. Which states the draws
+    give needs each picked cluster's members only (:func:`resolve`)."""
+    sizes = np.asarray(sizes, np.int64)
+    avail = sizes - np.asarray(n_labeled, np.int64)   # available members per cluster
     caps = depth_cap(sizes, cfg.beta)
     rng = np.random.default_rng(cfg.seed)
+    draws: list[Draw] = []
 
-    total = min(cfg.budget, int(avail.sum()))
-    picks: list[np.ndarray] = []
-    reasons: list[str] = []
-    reason_len: list[int] = []
-
-    def take(pos: np.ndarray, reason: str) -> int:
-        avail[pos] = False
-        picks.append(pos)
-        reasons.append(reason)
-        reason_len.append(pos.size)
-        return int(pos.size)
+    def take(reason: str, g: np.ndarray, rank: np.ndarray) -> int:
+        draws.append(Draw(reason, g.astype(np.int64), np.asarray(rank, np.int64)))
+        np.subtract.at(avail, g, 1)
+        return int(g.size)
 
     def fill(remaining: int) -> int:
         if remaining <= 0:
             return 0
-        pool = np.flatnonzero(avail)
-        r = min(remaining, pool.size)
-        return take(pool[rng.choice(pool.size, size=r, replace=False)], RANDOM_FILL)
+        pool = int(avail.sum())
+        idx = np.asarray(rng.choice(pool, size=min(remaining, pool), replace=False), np.int64)
+        cum = np.cumsum(avail)
+        g = np.searchsorted(cum, idx, side="right")
+        return take(RANDOM_FILL, g, idx - (cum[g] - avail[g]))
 
+    total = min(cfg.budget, int(avail.sum()))
     # 1. novel phase
     novel_target = min(cfg.novel_target, total)
     remaining = novel_target
     if remaining > 0:
-        cand = np.flatnonzero(n_labeled == 0)
+        cand = np.flatnonzero(np.asarray(n_labeled) == 0)
         for g in cand[rng.permutation(cand.size)].tolist():
             if remaining == 0:
                 break
-            s, e = int(bounds[g]), int(bounds[g + 1])
-            if e - s == 1:
-                remaining -= take(np.array([s], np.int64), NOVEL_SINGLETON)
+            if sizes[g] == 1:
+                remaining -= take(NOVEL_SINGLETON, np.array([g]), np.zeros(1, np.int64))
             else:
                 m = min(int(caps[g]), remaining)
-                remaining -= take(s + rng.choice(e - s, size=m, replace=False), NOVEL_CLUSTER)
+                remaining -= take(NOVEL_CLUSTER, np.full(m, g), rng.choice(int(sizes[g]), size=m, replace=False))
         remaining -= fill(remaining)
-
     # 2.-3. familiar phase: every pick so far counts as labeled
     familiar_target = total - (novel_target - remaining)
     remaining = familiar_target
     if remaining > 0:
-        n_avail = np.bincount(group, weights=avail, minlength=k).astype(np.int64)
-        familiar = sizes - n_avail > 0  # has a labeled or an already selected member
-        cand = np.flatnonzero(familiar & (n_avail > 0))
+        n_avail = avail.copy()
+        cand = np.flatnonzero((sizes - n_avail > 0) & (n_avail > 0))   # has a labeled or selected member
         for g in cand[rng.permutation(cand.size)].tolist():
             if remaining == 0:
                 break
-            s, e = int(bounds[g]), int(bounds[g + 1])
-            members = s + np.flatnonzero(avail[s:e])
-            m = min(int(caps[g]), members.size, remaining)
-            remaining -= take(members[rng.choice(members.size, size=m, replace=False)], FAMILIAR)
+            m = min(int(caps[g]), int(n_avail[g]), remaining)
+            remaining -= take(FAMILIAR, np.full(m, g), rng.choice(int(n_avail[g]), size=m, replace=False))
         remaining -= fill(remaining)
+    return Plan(draws, novel_target, familiar_target, total)
 
-    pos = np.concatenate(picks) if picks else np.zeros(0, np.int64)
-    why = np.repeat(np.array(reasons, dtype=object), reason_len) if picks else np.zeros(0, dtype=object)
-    assert pos.size == total, (pos.size, total)
-    return Selection(order[pos], why, novel_target, familiar_target)
+
+def resolve(p: Plan, start: np.ndarray, end: np.ndarray, avail: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, reasons) of the plan's picks in member arrays sorted by (cluster, state id):
+    cluster g's members are ``start[g]:end[g]`` (needed only for the clusters the plan takes from);
+    ``avail`` (bool, changed in place) marks the unlabeled members."""
+    picks: list[np.ndarray] = []
+    for d in p.draws:
+        pos = np.empty(d.cluster.size, np.int64)
+        for g in np.unique(d.cluster).tolist():
+            at = np.flatnonzero(d.cluster == g)
+            s, e = int(start[g]), int(end[g])
+            pos[at] = s + np.flatnonzero(avail[s:e])[d.rank[at]]
+        avail[pos] = False
+        picks.append(pos)
+    if not picks:
+        return np.zeros(0, np.int64), np.zeros(0, dtype=object)
+    why = np.repeat(np.array([d.reason for d in p.draws], dtype=object), [d.cluster.size for d in p.draws])
+    pos_all = np.concatenate(picks)
+    assert pos_all.size == p.total, (pos_all.size, p.total)
+    return pos_all, why
 
 
 def _as_string_array(values: Any) -> pa.Array:
