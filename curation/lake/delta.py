@@ -61,7 +61,7 @@ def write_table(
     A panic of deltalake's Rust core raises as usual, but its panic report is not printed
     (:func:`~curation.lake.panics.quiet_panics`; other output to stderr still is)."""
     with quiet_panics():
-        write_deltalake(  # type: ignore[call-overload]
+        write_deltalake(  # type: ignore[call-overload,misc]
             uri,
             data,
             mode=mode,

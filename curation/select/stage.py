@@ -34,7 +34,8 @@ from curation import sqlfiles
 from curation.errors import LakeError
 from curation.failpoints import failpoint
 from curation.lake import Lake, Location, is_url, join, location, new_run_id, record_run
-from curation.select.algorithm import ROUNDING_EPS, NotClusteredError, SelectConfig, select
+from curation.select.algorithm import REASONS, ROUNDING_EPS, NotClusteredError, SelectConfig, select
+from curation.select.counts import PICK_COLUMNS, counts_pool, picks_from_counts
 from curation.tables import SELECTIONS
 from curation.tagged import tagged_states
 
@@ -44,7 +45,7 @@ log = logging.getLogger(__name__)
 WINDOW_BEFORE_US = 2_000_000
 WINDOW_AFTER_US = 6_000_000
 
-_STATE_COLUMNS = ["state_id", "log_id", "timestamp_us", "date", "vehicle_id", "cluster_id", "is_singleton", "novelty"]
+_STATE_COLUMNS = PICK_COLUMNS
 _EXAMPLES = 5
 
 
@@ -116,7 +117,7 @@ def run_select(
     never selected: they are left out before the algorithm runs, and cluster sizes (hence
     singletons and depth caps) count the selectable states only.
     """
-    from curation.splits import DEFAULT_TEST_SHARE, test_split_mask
+    from curation.splits import DEFAULT_TEST_SHARE
 
     test_share = DEFAULT_TEST_SHARE if test_share is None else float(test_share)
     cfg = SelectConfig(budget=budget, alpha=alpha, beta=beta, seed=seed)
@@ -134,39 +135,27 @@ def run_select(
         raise LakeError(f"manifest folder {final_dir} already exists (run_id {run_id!r} was used before)",
                         lake=str(lake.root))
 
-    t0 = time.perf_counter()
     states_version = states_dt.version()
-    states = tagged_states(lake, columns=_STATE_COLUMNS)
-    _require_clustered(states, lake)
-    n_all = states.num_rows
-    if test_share > 0 and n_all:
-        states = states.filter(pa.array(~test_split_mask(states.column("log_id"), test_share)))
-        ids = np.asarray(states.column("cluster_id").combine_chunks(), dtype=np.int64)
-        _, inv, cnt = np.unique(ids, return_inverse=True, return_counts=True)
-        states = states.set_column(states.schema.get_field_index("is_singleton"), "is_singleton",
-                                   pa.array(cnt[inv.ravel()] == 1))
     labels_version = lake.version("labels")
-    labeled = labeled_mask(lake, states.column("state_id"))
-    timings["read_s"] = time.perf_counter() - t0
-
+    got = _by_counts(lake, cfg, test_share, timings)
+    path = "counts"
+    if got is None:
+        got = _by_scan(lake, cfg, test_share, timings)
+        path = "scan"
     t0 = time.perf_counter()
-    candidates = candidate_summary(states, labeled, cfg.beta)
+    candidates = candidate_summary(got.per_cluster, cfg.beta)
     timings["candidates_s"] = time.perf_counter() - t0
-
     t0 = time.perf_counter()
-    sel = select(states.column("state_id"), states.column("cluster_id"), states.column("is_singleton"),
-                 labeled, cfg.budget, cfg.alpha, cfg.beta, cfg.seed)
-    timings["select_s"] = time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    manifest = manifest_table(states, sel.indices, sel.reasons, cfg)
+    manifest = manifest_table(got.picked, got.reasons, cfg)
     segments = segments_table(manifest)
     timings["manifest_s"] = time.perf_counter() - t0
 
-    counts: dict[str, Any] = {"selected": len(sel), **sel.counts(), "states": states.num_rows,
-                              "excluded_test_states": n_all - states.num_rows, "test_share": test_share,
-                              "labeled": int(labeled.sum()), "unlabeled": int((~labeled).sum()),
-                              "novel_target": sel.novel_target, "familiar_target": sel.familiar_target}
+    n_sel, n_lab = int(pc.sum(got.per_cluster.column("size")).as_py() or 0), \
+        int(pc.sum(got.per_cluster.column("n_labeled")).as_py() or 0)
+    counts: dict[str, Any] = {"selected": len(got.reasons), **got.reason_counts(), "states": n_sel,
+                              "excluded_test_states": got.excluded, "test_share": test_share,
+                              "labeled": n_lab, "unlabeled": n_sel - n_lab, "novel_target": got.novel_target,
+                              "familiar_target": got.familiar_target, "path": path}
     created = dt.datetime.now(dt.UTC)
     seconds = float(pc.sum(segments.column("seconds")).as_py() or 0.0)
     summary = SelectSummary(
@@ -192,27 +181,86 @@ def run_select(
     failpoint("select.committed")
     timings["total_s"] = time.perf_counter() - t_all
     _record_run(lake, summary, started)
-    log.info("select run %s: %d states (%s), %d segments, manifest %s", run_id, len(sel),
-             ", ".join(f"{k}={v}" for k, v in sel.counts().items()), segments.num_rows, final_dir)
+    log.info("select run %s: %d states (%s), %d segments, manifest %s", run_id, len(got.reasons),
+             ", ".join(f"{k}={v}" for k, v in got.reason_counts().items()), segments.num_rows, final_dir)
     return summary
 
 
-def candidate_summary(states: pa.Table, labeled: np.ndarray, beta: float) -> list[dict[str, Any]]:
-    """Rows of ``sql/select/candidate_summary.sql`` (one per kind of cluster) at selection time."""
-    rel = pa.table({"state_id": states.column("state_id"), "cluster_id": states.column("cluster_id"),
-                    "is_singleton": states.column("is_singleton"), "labeled": pa.array(labeled)})
+@dataclass
+class _Picked:
+    """A selection's picks (in rank order) and the clusters it drew from."""
+
+    picked: pa.Table        # columns of curation.select.counts.PICK_COLUMNS
+    reasons: np.ndarray
+    novel_target: int
+    familiar_target: int
+    per_cluster: pa.Table   # cluster_id, size, n_labeled of the selectable states
+    excluded: int           # states of the test split
+
+    def reason_counts(self) -> dict[str, int]:
+        return {r: int((self.reasons == r).sum()) for r in REASONS}
+
+
+def _by_counts(lake: Lake, cfg: SelectConfig, test_share: float, timings: dict[str, float]) -> _Picked | None:
+    """The selection from the clustering summary's counts and the drawn clusters' members
+    (:mod:`curation.select.counts`), or None when those cannot be trusted."""
+    t0 = time.perf_counter()
+    pool = counts_pool(lake, test_share)
+    timings["read_s"] = time.perf_counter() - t0
+    if pool is None:
+        return None
+    t0 = time.perf_counter()
+    got = picks_from_counts(lake, pool, cfg)
+    timings["select_s"] = time.perf_counter() - t0
+    if got is None:
+        return None
+    picked, why, p = got
+    return _Picked(picked, why, p.novel_target, p.familiar_target, pool.per_cluster(), pool.test_states)
+
+
+def _by_scan(lake: Lake, cfg: SelectConfig, test_share: float, timings: dict[str, float]) -> _Picked:
+    """The selection over every tagged state of the lake (:func:`curation.select.algorithm.select`)."""
+    from curation.splits import test_split_mask
+
+    t0 = time.perf_counter()
+    states = tagged_states(lake, columns=_STATE_COLUMNS)
+    _require_clustered(states, lake)
+    n_all = states.num_rows
+    if test_share > 0 and n_all:
+        states = states.filter(pa.array(~test_split_mask(states.column("log_id"), test_share)))
+        ids = np.asarray(states.column("cluster_id").combine_chunks(), dtype=np.int64)
+        _, inv, cnt = np.unique(ids, return_inverse=True, return_counts=True)
+        states = states.set_column(states.schema.get_field_index("is_singleton"), "is_singleton",
+                                   pa.array(cnt[inv.ravel()] == 1))
+    labeled = labeled_mask(lake, states.column("state_id"))
+    timings["read_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sel = select(states.column("state_id"), states.column("cluster_id"), states.column("is_singleton"),
+                 labeled, cfg.budget, cfg.alpha, cfg.beta, cfg.seed)
+    timings["select_s"] = time.perf_counter() - t0
+    cid = np.asarray(states.column("cluster_id").combine_chunks(), np.int64)
+    uniq, inv = np.unique(cid, return_inverse=True)
+    per_cluster = pa.table({"cluster_id": uniq,
+                            "size": np.bincount(inv.ravel(), minlength=len(uniq)).astype(np.int64),
+                            "n_labeled": np.bincount(inv.ravel(), weights=labeled, minlength=len(uniq)).astype(np.int64)})
+    picked = states.take(pa.array(sel.indices, pa.int64())).select(PICK_COLUMNS)
+    return _Picked(picked, sel.reasons, sel.novel_target, sel.familiar_target, per_cluster, n_all - states.num_rows)
+
+
+def candidate_summary(per_cluster: pa.Table, beta: float) -> list[dict[str, Any]]:
+    """Rows of ``sql/select/candidate_summary.sql`` (one per kind of cluster) at selection time, from
+    the selectable states' counts per cluster (cluster_id, size, n_labeled)."""
     con = duckdb.connect(":memory:")
     try:
-        con.register("states", rel)
+        con.register("clusters", per_cluster.select(["cluster_id", "size", "n_labeled"]))
         _set(con, {"beta": float(beta), "eps": ROUNDING_EPS})
         return [dict(r) for r in con.sql(sqlfiles.load("select/candidate_summary")).to_arrow_table().to_pylist()]
     finally:
         con.close()
 
 
-def manifest_table(states: pa.Table, indices: np.ndarray, reasons: np.ndarray, cfg: SelectConfig) -> pa.Table:
-    """One row per selected state, in selection order (``rank`` 0-based)."""
-    picked = states.take(pa.array(indices, pa.int64()))
+def manifest_table(picked: pa.Table, reasons: np.ndarray, cfg: SelectConfig) -> pa.Table:
+    """One row per selected state (``picked``, in selection order; ``rank`` 0-based)."""
     k = picked.num_rows
     t = picked.column("timestamp_us")
     return pa.table(

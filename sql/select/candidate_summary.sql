@@ -1,17 +1,12 @@
 -- name: candidate_summary
 -- grain: one row per kind of cluster (novel_cluster | novel_singleton | familiar) at selection time
--- inputs: states (state_id, cluster_id, is_singleton, labeled), the lake's states with a flag for
---         membership of the labeled pool
+-- inputs: clusters (cluster_id, size, n_labeled): per cluster, its selectable states and how many of
+--         them are in the labeled pool
 -- parameters: getvariable('beta') (depth), getvariable('eps') (rounding tolerance of the floor)
 -- capacity: how many states the kind can give in one phase: Σ min(depth cap, unlabeled members).
 WITH per_cluster AS (
-    SELECT
-        cluster_id,
-        count(*)                                   AS size,
-        count(*) FILTER (WHERE labeled)            AS n_labeled,
-        bool_and(is_singleton)                     AS is_singleton
-    FROM states
-    GROUP BY cluster_id
+    SELECT cluster_id, size, n_labeled, size = 1 AS is_singleton
+    FROM clusters
 ), kinds AS (
     SELECT
         *,

@@ -1,0 +1,145 @@
+"""Selection from the clustering summary's counts: SPEC §6 without reading every state.
+
+Algorithm 1's random draws depend only on the clusters' sizes and labeled members
+(:func:`curation.select.algorithm.plan`), and which states they give only on the members of the
+clusters drawn from (:func:`~curation.select.algorithm.resolve`). So when the summary's counts are
+current, a selection reads
+
+- ``micro_clusters``: each micro-cluster's cluster, states and states of the fixed test split;
+- ``labels`` joined with ``assignments``: the labeled states per micro-cluster;
+- the members of the drawn clusters: ``assignments`` rows of their micro-clusters and those states'
+  rows of ``trajectory_states``;
+
+and gives the same picks as the scan of every tagged state (``tests/select/test_select_counts.py``).
+:func:`counts_pool` returns None, and the caller scans, when the counts cannot be trusted: no
+summary, a summary without ``n_test`` counts (written before it kept them), a test share other than 0 or the default, a
+date whose states the clustering has not placed as they are now, labels without a ``log_id``;
+:func:`picks_from_counts` returns None when the drawn clusters' members disagree with the counts.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from curation.lake import Lake
+from curation.select.algorithm import Plan, SelectConfig, plan, resolve
+from curation.splits import DEFAULT_TEST_SHARE, test_split_mask
+
+log = logging.getLogger(__name__)
+
+#: columns of the picked states (those of the scan's ``tagged_states`` read)
+PICK_COLUMNS = ["state_id", "log_id", "timestamp_us", "date", "vehicle_id", "cluster_id", "is_singleton", "novelty"]
+
+
+@dataclass
+class CountsPool:
+    """The selectable states, as counts per cluster (clusters in id order)."""
+
+    cluster_id: np.ndarray   # (K,) clusters with a selectable state
+    size: np.ndarray         # (K,) selectable states (the test split left out)
+    n_labeled: np.ndarray    # (K,) labeled selectable states
+    micro: pa.Table          # micro_id, cluster_id, novelty
+    labels: pa.Array         # distinct labeled state ids
+    test_share: float
+    states: int              # every state of the lake
+    test_states: int         # of them, in the test split
+
+    def per_cluster(self) -> pa.Table:
+        return pa.table({"cluster_id": self.cluster_id, "size": self.size, "n_labeled": self.n_labeled})
+
+
+def counts_pool(lake: Lake, test_share: float) -> CountsPool | None:
+    """The per-cluster counts of the selectable states, or None when they cannot be trusted (module doc)."""
+    from curation.cluster.stage import inventory
+
+    if test_share not in (0.0, DEFAULT_TEST_SHARE) or not lake.has_table("micro_clusters"):
+        return None
+    mc_table = lake.delta("micro_clusters")
+    if mc_table is None or "n_test" not in mc_table.schema().to_arrow().names:
+        return None
+    states = inventory(lake, "trajectory_states")
+    if not states or states != inventory(lake, "assignments"):
+        return None
+    mc = lake.read("micro_clusters", columns=["micro_id", "cluster_id", "weight", "n_test", "novelty"])
+    if mc.column("n_test").null_count:
+        return None
+    n_states = sum(n for _, n in states.values())
+    if int(pc.sum(mc.column("weight")).as_py() or 0) != n_states:
+        return None
+    lab = lake.read("labels", columns=["state_id", "log_id"])
+    if lab.column("log_id").null_count:
+        return None
+    mid = mc.column("micro_id").to_numpy()
+    lut = np.full(int(mid.max()) + 1 if len(mid) else 0, -1, np.int64)
+    lut[mid] = np.arange(len(mid))
+    per_micro_lab = np.zeros(len(mid), np.int64)
+    if lab.num_rows:
+        keep = ~test_split_mask(lab.column("log_id"), test_share) if test_share > 0 else np.ones(lab.num_rows, bool)
+        got = lake.read("assignments", columns=["micro_id"],
+                        filters=pc.field("state_id").isin(lab.column("state_id").filter(pa.array(keep))))
+        hit = got.column("micro_id").to_numpy()
+        per_micro_lab = np.bincount(lut[hit[hit < len(lut)]], minlength=len(mid)).astype(np.int64)
+    sel = mc.column("weight").to_numpy() - (mc.column("n_test").to_numpy() if test_share > 0 else 0)
+    uniq, inv = np.unique(mc.column("cluster_id").to_numpy(), return_inverse=True)
+    size = np.bincount(inv.ravel(), weights=sel, minlength=len(uniq)).astype(np.int64)
+    n_lab = np.bincount(inv.ravel(), weights=per_micro_lab, minlength=len(uniq)).astype(np.int64)
+    keep_c = size > 0
+    return CountsPool(uniq[keep_c], size[keep_c], n_lab[keep_c], mc.select(["micro_id", "cluster_id", "novelty"]),
+                      pc.unique(lab.column("state_id").combine_chunks()), test_share, n_states, n_states - int(size.sum()))
+
+
+def picks_from_counts(lake: Lake, pool: CountsPool, cfg: SelectConfig) -> tuple[pa.Table, np.ndarray, Plan] | None:
+    """(the picked states (columns :data:`PICK_COLUMNS`) in selection order, their reasons, the plan),
+    or None when the drawn clusters' members disagree with the counts."""
+    p = plan(pool.size, pool.n_labeled, cfg)
+    drawn = p.clusters()
+    members = _members(lake, pool, pool.cluster_id[drawn])
+    cid = members.column("cluster_id").to_numpy()
+    g = np.searchsorted(pool.cluster_id, cid)
+    labeled = np.asarray(pc.is_in(members.column("state_id"), value_set=pool.labels).to_numpy(zero_copy_only=False),
+                         bool)
+    size = np.bincount(g, minlength=len(pool.cluster_id))
+    n_lab = np.bincount(g, weights=labeled, minlength=len(pool.cluster_id))
+    if not (np.array_equal(size[drawn], pool.size[drawn]) and np.array_equal(n_lab[drawn], pool.n_labeled[drawn])):
+        log.warning("select: the members of the drawn clusters disagree with the clustering summary's counts; "
+                    "reading every state instead")
+        return None
+    start = np.zeros(len(pool.cluster_id), np.int64)
+    end = np.zeros(len(pool.cluster_id), np.int64)
+    bounds = np.r_[0, np.cumsum(size[drawn])]
+    start[drawn], end[drawn] = bounds[:-1], bounds[1:]
+    pos, why = resolve(p, start, end, ~labeled)
+    picked = members.take(pa.array(pos, pa.int64()))
+    single = pa.array(pool.size[g[pos]] == 1)
+    picked = picked.append_column("is_singleton", single)
+    return picked.select(PICK_COLUMNS), why, p
+
+
+def _members(lake: Lake, pool: CountsPool, clusters: np.ndarray) -> pa.Table:
+    """The selectable states of ``clusters`` (columns :data:`PICK_COLUMNS` but is_singleton), sorted
+    by (cluster_id, state_id): the canonical order of :func:`curation.select.algorithm.canonical_order`."""
+    if len(clusters) == 0:
+        return _MEMBERS.empty_table()
+    mc = pool.micro
+    inside = pc.is_in(mc.column("cluster_id"), value_set=pa.array(clusters, pa.int64()))
+    micro = mc.filter(inside)
+    a = lake.read("assignments", columns=["state_id", "date", "micro_id"],
+                  filters=pc.field("micro_id").isin(micro.column("micro_id")))
+    dates = pc.unique(a.column("date"))
+    st = lake.read("trajectory_states", columns=["state_id", "log_id", "timestamp_us", "vehicle_id"],
+                   filters=pc.field("date").isin(dates) & pc.field("state_id").isin(a.column("state_id")))
+    j = a.join(st, "state_id", join_type="inner").join(micro, "micro_id", join_type="inner")
+    if pool.test_share > 0 and j.num_rows:
+        j = j.filter(pa.array(~test_split_mask(j.column("log_id"), pool.test_share)))
+    j = j.take(pc.sort_indices(j, sort_keys=[("cluster_id", "ascending"), ("state_id", "ascending")]))
+    return j.select(_MEMBERS.names).cast(_MEMBERS)
+
+
+_MEMBERS = pa.schema([("state_id", pa.string()), ("log_id", pa.string()), ("timestamp_us", pa.int64()),
+                      ("date", pa.date32()), ("vehicle_id", pa.string()), ("cluster_id", pa.int64()),
+                      ("novelty", pa.float64())])
