@@ -169,20 +169,15 @@ def load_summary(lake: Lake, radius: float) -> Persisted:
 
 
 def test_states_per_micro(lake: Lake, m: int) -> np.ndarray:
-    """(M,) states of the fixed test split per micro-cluster, from ``assignments`` and the states'
-    logs: for a summary written before ``micro_clusters`` kept the count (read once, then kept)."""
+    """(M,) states of the fixed test split per micro-cluster, from the states' logs and
+    ``assignments``: for a summary written before ``micro_clusters`` kept the count (read once, then kept)."""
     log.info("micro_clusters has no n_test column yet: counting the test split's states once")
-    con = duckdb.connect(":memory:")
-    try:
-        con.register("a", lake.delta("assignments").to_pyarrow_dataset())  # type: ignore[union-attr]
-        con.register("s", lake.delta("trajectory_states").to_pyarrow_dataset())  # type: ignore[union-attr]
-        per_log = con.sql("SELECT s.log_id, a.micro_id, count(*) AS n FROM a JOIN s USING (state_id) "
-                          "GROUP BY ALL").to_arrow_table()
-    finally:
-        con.close()
-    test = test_split_mask(per_log.column("log_id"), DEFAULT_TEST_SHARE)
-    mid = per_log.column("micro_id").to_numpy()[test]
-    return np.bincount(mid[mid < m], weights=per_log.column("n").to_numpy()[test], minlength=m).astype(np.int64)
+    st = lake.read("trajectory_states", columns=["state_id", "log_id"])
+    test_ids = st.column("state_id").filter(pa.array(test_split_mask(st.column("log_id"), DEFAULT_TEST_SHARE)))
+    del st
+    mid = lake.read("assignments", columns=["micro_id"], filters=pc.field("state_id").isin(test_ids)
+                    ).column("micro_id").to_numpy()
+    return np.bincount(mid[mid < m], minlength=m).astype(np.int64)
 
 
 def _list_column(a: np.ndarray) -> pa.ListArray:
