@@ -123,7 +123,8 @@ def add_labels(
     summary = LabelsSummary(run_id, str(lake.root), "labels add", "manifest", str(mdir), manifest_run_id,
                             counts={"manifest_states": manifest.num_rows,
                                     "partial": given is not None and rows.num_rows < manifest.num_rows})
-    rows = _known_states(lake, rows, summary, mdir, manifest_run_id)
+    dates = manifest.column("date") if "date" in manifest.column_names else None
+    rows = _known_states(lake, rows, summary, mdir, manifest_run_id, dates)
     _commit(lake, summary, rows, started, t0)
     return summary
 
@@ -137,12 +138,13 @@ def import_labels(lake: Lake | str, path: PathLike, run_id: str | None = None) -
     started = dt.datetime.now(dt.UTC)
     t0 = time.perf_counter()
     data = read_id_file(path)
-    states = lake.read("trajectory_states", columns=["state_id", "log_id", "timestamp_us"])
     shown = str(path) if is_url(location(path)) else str(Path(location(path)).resolve())
     summary = LabelsSummary(run_id, str(lake.root), "labels import", "import", shown)
     cols = set(data.column_names)
     if "state_id" in cols:
         given = _ids_from(data)
+        states = lake.read("trajectory_states", columns=["state_id", "log_id", "timestamp_us"],
+                           filters=pc.field("state_id").isin(given))
         known = pc.is_in(given, value_set=states.column("state_id").combine_chunks())
         unknown = given.filter(pc.invert(known))
         rows = states.filter(pc.is_in(states.column("state_id"), value_set=given))
@@ -150,6 +152,7 @@ def import_labels(lake: Lake | str, path: PathLike, run_id: str | None = None) -
         summary.counts["ids_in_file"] = len(given)
     elif {"log_id", "start_us", "end_us"} <= cols:
         summary.mode = "windows"
+        states = lake.read("trajectory_states", columns=["state_id", "log_id", "timestamp_us"])
         rows = _states_in_windows(data, states, summary, path)
     else:
         raise LabelsError(f"{path} has columns {sorted(cols)}: expected 'state_id', or 'log_id', 'start_us' "
@@ -238,14 +241,19 @@ def _read_manifest(lake: Lake, path: PathLike) -> tuple[Location, pa.Table]:
     return mdir, lake.read_parquet(f)
 
 
-def _known_states(lake: Lake, rows: pa.Table, s: LabelsSummary, mdir: Location, manifest_run_id: str) -> pa.Table:
+def _known_states(lake: Lake, rows: pa.Table, s: LabelsSummary, mdir: Location, manifest_run_id: str,
+                  dates: pa.ChunkedArray | None = None) -> pa.Table:
     """The manifest rows whose state is in this lake. None of them: the manifest comes from another
     lake (or its states were all pruned), an error and nothing recorded. Some of them: the others
     (states pruned since the selection) are counted as unknown and warned about, not recorded."""
     if rows.num_rows == 0:
         return rows
-    states = lake.read("trajectory_states", columns=["state_id"]).column("state_id").combine_chunks()
-    known = pc.is_in(rows.column("state_id"), value_set=states)
+    ids = rows.column("state_id").combine_chunks()
+    where = pc.field("state_id").isin(ids)
+    if dates is not None:       # the manifest's dates: the other partitions are not read
+        where = where & pc.field("date").isin(pc.unique(dates))
+    states = lake.read("trajectory_states", columns=["state_id"], filters=where).column("state_id").combine_chunks()
+    known = pc.is_in(ids, value_set=states)
     n_known = int(pc.sum(known).as_py() or 0)
     if n_known == rows.num_rows:
         return rows
