@@ -130,11 +130,42 @@ def _d_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-def kd_tree(C: np.ndarray) -> cKDTree:
-    """A k-d tree over the rows of C, split at the sliding midpoint rather than the median: as
-    fast to build on 27-vectors, and its radius-bounded queries are a third faster on the summary
-    (the same neighbours: the tree's shape does not change a query's answer)."""
-    return cKDTree(C, balanced_tree=False)
+@dataclass
+class CentroidIndex:
+    """A k-d tree over centroids in their principal axes. The rotation keeps every L2 distance (to
+    rounding), so a query finds the neighbours the plain tree finds; but the tree's axis-aligned
+    splits then follow the data (a future path's 24 coordinates are strongly correlated), which
+    makes k-NN queries on the summary 2–3× faster (``docs/benchmarks/streaming.md``)."""
+
+    tree: cKDTree
+    mean: np.ndarray   # (27,)
+    axes: np.ndarray   # (27, 27) orthonormal columns, by decreasing variance
+
+    def rotate(self, x: np.ndarray) -> np.ndarray:
+        return np.asarray((np.asarray(x, np.float64) - self.mean) @ self.axes)
+
+    def query(self, x: np.ndarray, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
+        d, idx = self.tree.query(self.rotate(x), **kwargs)
+        return np.asarray(d), np.asarray(idx)
+
+
+#: rows of the centroids the principal axes are estimated from, at most (an even stride)
+AXES_SAMPLE = 200_000
+
+
+def centroid_index(C: np.ndarray) -> CentroidIndex:
+    """:class:`CentroidIndex` over the rows of C. Its tree splits at the sliding midpoint rather than
+    the median: as fast to build, and in the principal axes both the radius-bounded and the k-NN
+    queries of the summary are faster on it."""
+    C = np.asarray(C, np.float64)
+    mean = C.mean(axis=0) if len(C) else np.zeros(C.shape[1])
+    axes = np.eye(C.shape[1])
+    if len(C) > C.shape[1]:
+        sample = C[:: max(1, len(C) // AXES_SAMPLE)] - mean
+        w, v = np.linalg.eigh(sample.T @ sample)
+        if np.isfinite(v).all():
+            axes = v[:, ::-1]
+    return CentroidIndex(cKDTree((C - mean) @ axes, balanced_tree=False), mean, axes)
 
 
 def nearest_within(C: np.ndarray, z: np.ndarray, radius: float, k: int = 8, chunk: int = 200_000) -> np.ndarray:
@@ -145,11 +176,12 @@ def nearest_within(C: np.ndarray, z: np.ndarray, radius: float, k: int = 8, chun
     if n == 0 or m == 0:
         return out
     lim = max(radius, EXACT_TOLERANCE)
-    tree = kd_tree(C)
+    tree = centroid_index(C)
     k = min(k, m)
     for s in range(0, n, chunk):
         q = z[s:s + chunk]
-        dl, idx = tree.query(q, k=k, distance_upper_bound=lim * (1 + 1e-12), workers=-1)
+        # the bound's slack covers the rotation's rounding; d (>= L2, exact) decides below
+        dl, idx = tree.query(q, k=k, distance_upper_bound=lim * (1 + 1e-9), workers=-1)
         dl = dl.reshape(len(q), k)
         idx = idx.reshape(len(q), k)
         ok = np.isfinite(dl)
@@ -514,7 +546,7 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) 
         return out
     C, W = s.centroids(), s.weight
     kk = min(m, k + 1)
-    _, idx = cKDTree(C).query(C[rows], k=kk, workers=-1)   # unbounded k-NN: the median-split tree is faster
+    _, idx = centroid_index(C).query(C[rows], k=kk, workers=-1)
     idx = np.asarray(idx).reshape(len(rows), kk)
     # the spreads of the rows and their neighbours alone (the summary's are linear in M)
     used, inv = np.unique(np.concatenate([rows, idx.reshape(-1)]), return_inverse=True)

@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from curation.cluster.stage import _in_id_order
-from curation.cluster.summary import _d_rows, kd_tree, nearest_within
+from curation.cluster.summary import _d_rows, centroid_index, nearest_within
 from curation.tagged import micro_ids
 
 pytestmark = pytest.mark.unit
@@ -71,4 +71,24 @@ def test_nearest_within_and_d_rows_equal_the_stacked_computation() -> None:
     ref = np.empty(50)
     pairs_nb(np.vstack([a, b]), np.arange(50, dtype=np.int64), np.arange(50, 100, dtype=np.int64), ref)
     assert np.array_equal(_d_rows(a, b), ref)
-    assert kd_tree(C).n == 3000
+    assert centroid_index(C).tree.n == 3000
+
+
+def test_the_principal_axes_index_finds_the_plain_trees_neighbours() -> None:
+    """Rotating the centroids keeps L2 distances: the same k nearest (trajectory-like rows, whose
+    coordinates are correlated, are where the rotation speeds the tree up)."""
+    rng = np.random.default_rng(2)
+    steps = rng.normal(0, 1.0, (4000, 12, 2)).cumsum(axis=1)
+    C = np.hstack([steps.reshape(4000, 24), rng.normal(0, 3.0, (4000, 3))])
+    q = C[rng.integers(0, 4000, 500)] + rng.normal(0, 0.3, (500, 27))
+    index = centroid_index(C)
+    assert np.allclose(index.axes.T @ index.axes, np.eye(27))
+    d_ref, i_ref = cKDTree(C).query(q, k=21)
+    d, i = index.query(q, k=21)
+    assert np.array_equal(i, i_ref)
+    assert np.allclose(d, d_ref, rtol=1e-12)
+    d_ref, i_ref = cKDTree(C).query(q, k=8, distance_upper_bound=4.0)
+    _, i = index.query(q, k=8, distance_upper_bound=4.0 * (1 + 1e-9))
+    assert np.array_equal(i, i_ref)
+    one = centroid_index(C[:1])           # too few rows for axes: the identity
+    assert np.array_equal(one.axes, np.eye(27)) and one.query(C[:1], k=1)[1].tolist() == [0]
