@@ -9,7 +9,9 @@ Delta commit.
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import json
+import operator
 import logging
 import time
 from collections.abc import Iterable, Iterator
@@ -140,9 +142,7 @@ def run_states(
 
     # states outside the dates being built (empty on a first run: the check still runs, so a log
     # copied under two dates of this run is caught too)
-    all_states = lake.read("trajectory_states", columns=["state_id", "date", "log_id"])
-    in_todo = pc.is_in(all_states.column("date"), pa.array(todo, pa.date32()))
-    existing = all_states.filter(pc.invert(in_todo)).select(["state_id", "date"])
+    all_states, existing = _states_around(lake, todo, found.files, good)
     result = build_states(
         good, config, lake_root=lake.root, existing_states=existing, threads=threads, progress=progress,
         backend=backend,
@@ -353,6 +353,35 @@ def _dates_with_kept_states(lake: Lake) -> set[dt.date]:
             if prev is None or row["finished_at"] >= prev[0]:
                 latest[p["date"]] = (row["finished_at"], bool(kept.get(p["date"].isoformat())))
     return {d for d, (_, k) in latest.items() if k}
+
+
+def _states_around(lake: Lake, todo: list[dt.date], files: dict[dt.date, list[DriveFile]],
+                   good: list[DriveFile]) -> tuple[pa.Table, pa.Table]:
+    """What a run compares its new states with, read without the rest of the table:
+
+    - the curated states (state_id, date, log_id) of the dates being built and of the dates whose
+      files are gone (what :func:`_vanished` compares);
+    - the states (state_id, date) outside the dates being built that may share an id with the
+      files' states: a state id starts with its log id (``sql/states/trajectory_states.sql``), so
+      those of the logs within the files' log_id ranges (footer statistics; when a file has none,
+      every state outside the dates)."""
+    cols = ["state_id", "date", "log_id"]
+    table = lake.delta("trajectory_states")
+    if table is None:
+        empty = lake.read("trajectory_states", columns=cols)
+        return empty, empty.select(["state_id", "date"])
+    present = {dt.date.fromisoformat(str(p["date"])) for p in table.partitions()}
+    near = sorted(set(todo) | {d for d in present if d not in files})
+    around = lake.read("trajectory_states", columns=cols, filters=pc.field("date").isin(pa.array(near, pa.date32())))
+    where = pc.invert(pc.field("date").isin(pa.array(todo, pa.date32())))
+    ranges = [(f.log_min, f.log_max) for f in good]
+    if ranges and all(lo is not None and hi is not None for lo, hi in ranges):
+        logs = functools.reduce(operator.or_, [(pc.field("log_id") >= lo) & (pc.field("log_id") <= hi)
+                                               for lo, hi in sorted(set(ranges))])
+        where = where & logs
+    elif not ranges:
+        return around, around.slice(0, 0).select(["state_id", "date"])
+    return around, lake.read("trajectory_states", columns=["state_id", "date"], filters=where)
 
 
 def _orphaned_labels(lake: Lake, removed: list[str]) -> dict[str, Any]:
