@@ -9,9 +9,7 @@ Delta commit.
 from __future__ import annotations
 
 import datetime as dt
-import functools
 import json
-import operator
 import logging
 import time
 from collections.abc import Iterable, Iterator
@@ -24,7 +22,7 @@ import pyarrow.compute as pc
 from curation.failpoints import failpoint
 from curation.lake import Lake, new_run_id, record_run
 from curation.progress import ProgressFn
-from curation.states.build import BuildResult, build_states
+from curation.states.build import BuildResult, build_states, logs_in
 from curation.states.config import StatesConfig
 from curation.states.discover import DriveFile, FileProblem, discover, fingerprint, inspect_file
 
@@ -363,8 +361,7 @@ def _states_around(lake: Lake, todo: list[dt.date], files: dict[dt.date, list[Dr
       files are gone (what :func:`_vanished` compares);
     - the states (state_id, date) outside the dates being built that may share an id with the
       files' states: a state id starts with its log id (``sql/states/trajectory_states.sql``), so
-      those of the logs within the files' log_id ranges (footer statistics; when a file has none,
-      every state outside the dates)."""
+      those of the files' logs (every state outside the dates when those cannot be read)."""
     cols = ["state_id", "date", "log_id"]
     table = lake.delta("trajectory_states")
     if table is None:
@@ -373,14 +370,15 @@ def _states_around(lake: Lake, todo: list[dt.date], files: dict[dt.date, list[Dr
     present = {dt.date.fromisoformat(str(p["date"])) for p in table.partitions()}
     near = sorted(set(todo) | {d for d in present if d not in files})
     around = lake.read("trajectory_states", columns=cols, filters=pc.field("date").isin(pa.array(near, pa.date32())))
-    where = pc.invert(pc.field("date").isin(pa.array(todo, pa.date32())))
-    ranges = [(f.log_min, f.log_max) for f in good]
-    if ranges and all(lo is not None and hi is not None for lo, hi in ranges):
-        logs = functools.reduce(operator.or_, [(pc.field("log_id") >= lo) & (pc.field("log_id") <= hi)
-                                               for lo, hi in sorted(set(ranges))])
-        where = where & logs
-    elif not ranges:
+    outside = pc.invert(pc.field("date").isin(pa.array(todo, pa.date32())))
+    logs = logs_in(good)
+    if logs is None:
+        return around, lake.read("trajectory_states", columns=["state_id", "date"], filters=outside)
+    if len(logs) == 0:
         return around, around.slice(0, 0).select(["state_id", "date"])
+    seen = lake.read("trajectory_states", columns=["log_id", "date"], filters=outside)  # no state ids decoded
+    hit = pc.unique(seen.column("date").filter(pc.is_in(seen.column("log_id"), value_set=logs)))
+    where = pc.field("date").isin(hit) & pc.field("log_id").isin(logs)
     return around, lake.read("trajectory_states", columns=["state_id", "date"], filters=where)
 
 

@@ -74,6 +74,24 @@ def connect(threads: int | None = None) -> duckdb.DuckDBPyConnection:
     return con
 
 
+def logs_in(files: Sequence[DriveFile]) -> pa.Array | None:
+    """The distinct log ids of drive-log ``files`` (one column read), or None when they cannot be read."""
+    if not files:
+        return pa.array([], pa.string())
+    con = connect()
+    try:
+        register_filesystems(con, [f.path for f in files])
+        _set_variables(con, {"files": [f.read_path for f in files]})
+        got = con.sql("SELECT DISTINCT CAST(log_id AS VARCHAR) AS log_id FROM read_parquet(getvariable('files'), "
+                      "hive_partitioning = false, union_by_name = true) WHERE log_id IS NOT NULL").to_arrow_table()
+        return got.column("log_id").combine_chunks()
+    except duckdb.Error as exc:
+        log.info("log ids of the new files not read (%s): every other state is compared", str(exc).splitlines()[0])
+        return None
+    finally:
+        con.close()
+
+
 def _set_variables(con: duckdb.DuckDBPyConnection, values: dict[str, Any]) -> None:
     for name, value in values.items():
         # SET VARIABLE takes a bound value; the name is one of ours, never user input
