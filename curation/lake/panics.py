@@ -102,6 +102,12 @@ def _open_window() -> bool:
         else:
             capture, path = tempfile.mkstemp(prefix="curation-stderr-")
             os.unlink(path)
+        # appends: threads writing at once would otherwise race on the file offset (a memfd is not
+        # opened with the atomic offset of regular files) and overwrite each other's lines
+        if sys.platform != "win32":
+            import fcntl
+
+            fcntl.fcntl(capture, fcntl.F_SETFL, fcntl.fcntl(capture, fcntl.F_GETFL) | os.O_APPEND)
         os.dup2(capture, 2)
     except OSError:
         os.close(saved)
