@@ -151,26 +151,59 @@ class CentroidIndex:
 
 #: rows of the centroids the principal axes are estimated from, at most (an even stride)
 AXES_SAMPLE = 200_000
+_CHUNK = 262_144
 
 
-def centroid_index(C: np.ndarray) -> CentroidIndex:
-    """:class:`CentroidIndex` over the rows of C. Its tree splits at the sliding midpoint rather than
-    the median: as fast to build, and in the principal axes both the radius-bounded and the k-NN
-    queries of the summary are faster on it."""
-    C = np.asarray(C, np.float64)
-    mean = C.mean(axis=0) if len(C) else np.zeros(C.shape[1])
-    axes = np.eye(C.shape[1])
-    if len(C) > C.shape[1]:
-        sample = C[:: max(1, len(C) // AXES_SAMPLE)] - mean
+@dataclass
+class Centroids:
+    """A summary's centroids, computed for the rows asked for (``linear / weight``, as
+    :meth:`Summary.centroids`): searches over the summary hold no (M, 27) copy of them."""
+
+    linear: np.ndarray   # (M, 27)
+    weight: np.ndarray   # (M,)
+
+    @classmethod
+    def of(cls, x: Summary | np.ndarray) -> Centroids:
+        if isinstance(x, Summary):
+            return cls(x.linear, x.weight)
+        x = np.asarray(x, np.float64)
+        return cls(x, np.ones(len(x)))
+
+    def __len__(self) -> int:
+        return len(self.weight)
+
+    def rows(self, idx: np.ndarray | slice) -> np.ndarray:
+        return np.asarray(self.linear[idx] / np.maximum(self.weight[idx], 1e-300)[:, None], np.float64)
+
+
+def centroid_index(C: Centroids | Summary | np.ndarray) -> CentroidIndex:
+    """:class:`CentroidIndex` over the centroids (rows of an array, or a summary's). Its tree splits
+    at the sliding midpoint rather than the median: as fast to build, and in the principal axes both
+    the radius-bounded and the k-NN queries of the summary are faster on it. The rotated copy is
+    the index's only (M, 27) array."""
+    cen = C if isinstance(C, Centroids) else Centroids.of(C)
+    m, dim = cen.linear.shape
+    total = np.zeros(dim)
+    for a in range(0, m, _CHUNK):
+        total += cen.rows(slice(a, a + _CHUNK)).sum(axis=0)
+    mean = total / max(m, 1)
+    axes = np.eye(dim)
+    if m > dim:
+        sample = cen.rows(slice(None, None, max(1, m // AXES_SAMPLE))) - mean
         w, v = np.linalg.eigh(sample.T @ sample)
         if np.isfinite(v).all():
             axes = v[:, ::-1]
-    return CentroidIndex(cKDTree((C - mean) @ axes, balanced_tree=False), mean, axes)
+    rotated = np.empty((m, dim))
+    for a in range(0, m, _CHUNK):
+        np.matmul(cen.rows(slice(a, a + _CHUNK)) - mean, axes, out=rotated[a:a + _CHUNK])
+    return CentroidIndex(cKDTree(rotated, balanced_tree=False), mean, axes)
 
 
-def nearest_within(C: np.ndarray, z: np.ndarray, radius: float, k: int = 8, chunk: int = 200_000) -> np.ndarray:
+def nearest_within(C: Centroids | np.ndarray, z: np.ndarray, radius: float, k: int = 8, chunk: int = 200_000
+                   ) -> np.ndarray:
     """(n,) index of the centroid of C nearest in d to each row of z among its ``k`` nearest in L2,
     if within ``radius`` (d >= L2, so every centroid within radius is an L2 candidate), else -1."""
+    C = C if isinstance(C, Centroids) else Centroids.of(C)
     n, m = len(z), len(C)
     out = -np.ones(n, np.int64)
     if n == 0 or m == 0:
@@ -189,7 +222,8 @@ def nearest_within(C: np.ndarray, z: np.ndarray, radius: float, k: int = 8, chun
             continue
         r, c = np.nonzero(ok)
         d = np.empty(len(r))
-        K.cross_pairs_nb(q, C, r.astype(np.int64), idx[r, c].astype(np.int64), d)
+        cand, at = np.unique(idx[r, c], return_inverse=True)
+        K.cross_pairs_nb(q, C.rows(cand), r.astype(np.int64), at.ravel().astype(np.int64), d)
         dd = np.full((len(q), k), np.inf)
         dd[r, c] = d
         best = np.argmin(dd, axis=1)
@@ -199,7 +233,7 @@ def nearest_within(C: np.ndarray, z: np.ndarray, radius: float, k: int = 8, chun
     return out
 
 
-def _assign_piece(rows: np.ndarray, C: np.ndarray, radius: float) -> np.ndarray:
+def _assign_piece(rows: np.ndarray, C: Centroids, radius: float) -> np.ndarray:
     """Ray task: :func:`nearest_within` for one chunk of the night's states."""
     return nearest_within(C, rows, radius)
 
@@ -247,7 +281,7 @@ def _absorbing_micro_clusters(s: Summary, z: np.ndarray, cap: float, backend: st
     micro = -np.ones(n, np.int64)
     if not m0:
         return micro
-    C = s.centroids()
+    C = Centroids.of(s)
     if backend == "ray" and n >= RAY_MIN_STATES:
         from curation.backends import map_pieces, ray_workers
 
@@ -265,7 +299,7 @@ def _absorbing_micro_clusters(s: Summary, z: np.ndarray, cap: float, backend: st
         t = len(touched)
         Wn = s.weight[touched] + np.bincount(jt, minlength=t)
         Cn = (s.linear[touched] + _group_sum(jt, t, z[ok])) / Wn[:, None]
-        shift = _d_rows(C[touched], Cn)
+        shift = _d_rows(C.rows(touched), Cn)
         far = np.zeros(t)
         np.maximum.at(far, jt, _d_rows(z[ok], Cn[jt]))
         bad = np.maximum(s.rmax[touched] + shift, far) > cap * s.radius
@@ -544,14 +578,14 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) 
     out = np.full(len(rows), np.nan)
     if m == 0 or len(rows) == 0 or s.states <= 1:
         return out
-    C, W = s.centroids(), s.weight
+    C, W = Centroids.of(s), s.weight
     kk = min(m, k + 1)
-    _, idx = centroid_index(C).query(C[rows], k=kk, workers=-1)
+    _, idx = centroid_index(C).query(C.rows(rows), k=kk, workers=-1)
     idx = np.asarray(idx).reshape(len(rows), kk)
     # the spreads of the rows and their neighbours alone (the summary's are linear in M)
     used, inv = np.unique(np.concatenate([rows, idx.reshape(-1)]), return_inverse=True)
     inv = inv.ravel()
-    Cu = np.ascontiguousarray(C[used])
+    Cu = C.rows(used)
     Vu = spreads_of(W[used], s.linear[used], s.square[used])
     ii = np.repeat(inv[: len(rows)], kk)
     jj = inv[len(rows):]

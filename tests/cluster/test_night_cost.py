@@ -8,7 +8,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from curation.cluster.stage import _in_id_order
-from curation.cluster.summary import _d_rows, centroid_index, nearest_within
+from curation.cluster.summary import Centroids, _d_rows, centroid_index, nearest_within
 from curation.tagged import micro_ids
 
 pytestmark = pytest.mark.unit
@@ -90,5 +90,8 @@ def test_the_principal_axes_index_finds_the_plain_trees_neighbours() -> None:
     d_ref, i_ref = cKDTree(C).query(q, k=8, distance_upper_bound=4.0)
     _, i = index.query(q, k=8, distance_upper_bound=4.0 * (1 + 1e-9))
     assert np.array_equal(i, i_ref)
+    w = rng.integers(1, 5, len(C)).astype(float)    # a summary's centroids: linear / weight, row by row
+    _, i_w = centroid_index(Centroids(C * w[:, None], w)).query(q, k=21)
+    assert np.array_equal(i_w, cKDTree(C).query(q, k=21)[1])
     one = centroid_index(C[:1])           # too few rows for axes: the identity
     assert np.array_equal(one.axes, np.eye(27)) and one.query(C[:1], k=1)[1].tolist() == [0]
