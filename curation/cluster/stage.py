@@ -127,16 +127,22 @@ class Persisted:
 
 
 def _in_id_order(t: pa.Table) -> pa.Table:
-    """``micro_clusters`` sorted by micro_id. The table is written in id order but its files may be
-    read back in another: whole record batches are put back in order when each is a sorted run
+    """``micro_clusters`` sorted by micro_id. The table is written in id order but its files (and
+    the batches within them: the Delta writer interleaves its chunks) may be read back in another:
+    the runs of consecutive ids are put back in order as zero-copy slices when they tile 0..M-1
     (no row is copied), else the rows are sorted."""
-    batches = [b for b in t.to_batches() if b.num_rows]
-    ids = [b.column("micro_id").to_numpy() for b in batches]
-    if all(np.all(np.diff(x) == 1) for x in ids):
-        order = np.argsort([int(x[0]) for x in ids], kind="stable")
-        out = pa.Table.from_batches([batches[i] for i in order], schema=t.schema)
-        if np.array_equal(out.column("micro_id").to_numpy(), np.arange(t.num_rows)):
-            return out
+    runs: list[pa.RecordBatch] = []
+    for b in t.to_batches():
+        if not b.num_rows:
+            continue
+        ids = b.column("micro_id").to_numpy()
+        cuts = np.r_[0, np.flatnonzero(np.diff(ids) != 1) + 1, len(ids)]
+        runs += [b.slice(int(a), int(e - a)) for a, e in zip(cuts[:-1], cuts[1:], strict=True)]
+    first = np.array([r.column("micro_id")[0].as_py() for r in runs], np.int64)
+    order = np.argsort(first, kind="stable")
+    sizes = np.array([runs[i].num_rows for i in order], np.int64)
+    if len(runs) and np.array_equal(first[order], np.r_[0, np.cumsum(sizes)[:-1]]):
+        return pa.Table.from_batches([runs[i] for i in order], schema=t.schema)
     return t.take(pc.sort_indices(t.column("micro_id")))
 
 

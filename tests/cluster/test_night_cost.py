@@ -46,6 +46,9 @@ def test_in_id_order_reorders_sorted_batches_and_sorts_the_rest() -> None:
     out = _in_id_order(table([[4, 5, 6], [0, 1, 2, 3], [7]]))
     assert out.column("micro_id").to_pylist() == list(range(8))
     assert out.column("w").to_pylist() == [float(x) for x in range(8)]
+    interleaved = _in_id_order(table([[4, 5, 6, 0, 1], [2, 3, 7]]))   # runs within batches, as the writer leaves them
+    assert interleaved.column("micro_id").to_pylist() == list(range(8))
+    assert interleaved.column("w").to_pylist() == [float(x) for x in range(8)]
     mixed = _in_id_order(table([[3, 1], [0, 2]]))
     assert mixed.column("micro_id").to_pylist() == [0, 1, 2, 3]
 
