@@ -162,16 +162,24 @@ def load_summary(lake: Lake, radius: float) -> Persisted:
             for c in ("first_date", "last_date")}
     s = Summary(radius, t.column("weight").to_numpy().astype(np.float64), mat("linear", DIM), mat("square", N_SPREAD),
                 np.asarray(t.column("radius_max").fill_null(0.0).to_numpy(), np.float64), days["first_date"],
-                days["last_date"], np.asarray(t.column("representative_state_id").to_pylist(), object))
+                days["last_date"], np.asarray(t.column("representative_state_id").to_numpy(zero_copy_only=False), object))
     n_test = np.asarray(t.column("n_test").fill_null(0).to_numpy(), np.int64) if "n_test" in t.column_names \
         else test_states_per_micro(lake, m)
     out = Persisted(s, t.column("cluster_id").to_numpy().astype(np.int64),
                     np.asarray(t.column("typicality").fill_null(np.nan).to_numpy(), np.float64),
-                    np.asarray(t.column("created_run").to_pylist(), object), n_test)
+                    _objects(t.column("created_run")), n_test)
     # the read's scratch (decoding) goes back to the system: Arrow's pool keeps freed pages
     # otherwise, about as much again as the summary (2 GB at 2.7M micro-clusters)
     pa.default_memory_pool().release_unused()
     return out
+
+
+def _objects(col: pa.ChunkedArray) -> np.ndarray:
+    """(n,) object array of a string column (None for NULL), through its dictionary: a column of few
+    distinct values (run ids) takes no Python string per row."""
+    d = pc.dictionary_encode(col.combine_chunks())
+    values = np.asarray([*d.dictionary.to_pylist(), None], object)
+    return values[np.asarray(d.indices.fill_null(len(d.dictionary)).to_numpy(), np.int64)]
 
 
 def test_states_per_micro(lake: Lake, m: int) -> np.ndarray:
@@ -581,10 +589,10 @@ def _micro_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, n_te
         "n_test": pa.array(n_test, pa.int64()),
         "novelty": pa.array(novelty, pa.float64(), from_pandas=True),
         "typicality": pa.array(typicality, pa.float64(), from_pandas=True),
-        "representative_state_id": pa.array(s.representative.tolist(), pa.string()),
+        "representative_state_id": pa.array(s.representative, pa.string()),
         "first_date": _dates(s.first_day),
         "last_date": _dates(s.last_day),
-        "created_run": pa.array(created.tolist(), pa.string()),
+        "created_run": pa.array(created, pa.string()),
         "updated_run": pa.array([run_id] * m, pa.string()),
     }).cast(MICRO_CLUSTERS)
 
