@@ -162,6 +162,37 @@ def cross_pairs_nb(a: FloatArray, b: FloatArray, ii: IntArray, jj: IntArray, out
 
 
 @nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def d_to_group_nb(linear: FloatArray, weight: FloatArray, lab: IntArray, cen: FloatArray, out: FloatArray) -> None:
+    """out[i] = d(linear[i] / weight[i], cen[lab[i]]): each micro-cluster's centroid (divided as
+    ``Summary.centroids`` divides) to its group's, without an (M, 27) copy of either."""
+    m, dim = linear.shape
+    block = 4096
+    for b in nb.prange((m + block - 1) // block):
+        c = np.empty((1, dim))
+        for i in range(b * block, min(m, (b + 1) * block)):
+            w = max(weight[i], 1e-300)
+            for j in range(dim):
+                c[0, j] = linear[i, j] / w
+            out[i] = dist(c, 0, cen, lab[i])
+
+
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def group_nearest_and_days_nb(lab: IntArray, d: FloatArray, first_day: IntArray, last_day: IntArray,
+                              best: IntArray, d_min: IntArray, d_max: IntArray) -> None:
+    """Per group g of ``lab``: best[g] the row of least d (the first such row on ties), d_min[g] /
+    d_max[g] the least first_day / greatest last_day (pass best filled with -1, d_min / d_max with
+    the int32 bounds)."""
+    for i in range(lab.shape[0]):
+        g = lab[i]
+        if best[g] < 0 or d[i] < d[best[g]]:
+            best[g] = i
+        if first_day[i] < d_min[g]:
+            d_min[g] = first_day[i]
+        if last_day[i] > d_max[g]:
+            d_max[g] = last_day[i]
+
+
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
 def nearest_by_group_nb(z: FloatArray, order: IntArray, starts: IntArray, gcen: FloatArray, fcen: FloatArray,
                         out: FloatArray) -> None:
     """out[i] = min over f of d(z[i], fcen[f]) for every state i, exactly, by the triangle inequality

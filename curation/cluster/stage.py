@@ -603,7 +603,7 @@ def cluster_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, exa
     inactive. Centroids are exact (sums of the members' vectors); ``mean_radius`` is the weighted
     mean d of the micro-clusters' centroids to the cluster's (exact for the exact summary); the
     representative is the representative state of the micro-cluster nearest the centroid."""
-    from curation.cluster.summary import _d_rows
+    from curation.cluster.kernels import d_to_group_nb, group_nearest_and_days_nb
 
     uniq, lab = np.unique(cluster_of, return_inverse=True)
     lab = lab.ravel()
@@ -612,14 +612,15 @@ def cluster_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, exa
     cen = np.empty((k, DIM))
     for j in range(DIM):
         cen[:, j] = np.bincount(lab, weights=s.linear[:, j], minlength=k) / cnt
-    d = _d_rows(s.centroids(), cen[lab])
+    lab = lab.astype(np.int64)
+    d = np.empty(s.m)
+    d_to_group_nb(np.ascontiguousarray(s.linear, np.float64), np.asarray(s.weight, np.float64), lab, cen, d)
     radius = np.bincount(lab, weights=d * s.weight, minlength=k) / cnt
-    by = np.lexsort((np.arange(s.m), d, lab))
-    first_of = by[np.r_[0, np.flatnonzero(np.diff(lab[by])) + 1]]
-    d_min = np.full(k, np.iinfo(np.int32).max)
-    d_max = np.full(k, np.iinfo(np.int32).min)
-    np.minimum.at(d_min, lab, s.first_day)
-    np.maximum.at(d_max, lab, s.last_day)
+    first_of = np.full(k, -1, np.int64)          # per cluster, the micro-cluster nearest its centroid
+    d_min = np.full(k, np.iinfo(np.int32).max, np.int64)
+    d_max = np.full(k, np.iinfo(np.int32).min, np.int64)
+    group_nearest_and_days_nb(lab, d, s.first_day.astype(np.int64), s.last_day.astype(np.int64), first_of, d_min,
+                              d_max)
     prev = {r["cluster_id"]: r for r in previous.select(["cluster_id", "first_seen_run", "first_seen_at"]).to_pylist()}
     fut = cen[:, :24]
     inner = pa.ListArray.from_arrays(pa.array(np.arange(0, 24 * k + 1, 2, dtype=np.int32)), pa.array(fut.reshape(-1)))
