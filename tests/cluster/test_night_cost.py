@@ -98,3 +98,31 @@ def test_the_principal_axes_index_finds_the_plain_trees_neighbours() -> None:
     assert np.array_equal(i_w, cKDTree(C).query(q, k=21)[1])
     one = centroid_index(C[:1])           # too few rows for axes: the identity
     assert np.array_equal(one.axes, np.eye(27)) and one.query(C[:1], k=1)[1].tolist() == [0]
+
+
+def test_cluster_table_kernels_equal_the_array_computation() -> None:
+    """The distance of each micro-cluster to its cluster's centroid, the nearest micro-cluster (first
+    on ties) and the date range per cluster, as the (M, 27) array computation gives them."""
+    from curation.cluster.kernels import d_to_group_nb, group_nearest_and_days_nb
+
+    rng = np.random.default_rng(3)
+    m, k = 5000, 40
+    w = rng.integers(1, 6, m).astype(float)
+    linear = rng.normal(0, 3.0, (m, 27)) * w[:, None]
+    lab = rng.integers(0, k, m).astype(np.int64)
+    lab[:2] = [0, 0]
+    linear[1] = linear[0] / w[0] * w[1]           # a tie: the first row wins
+    cen = rng.normal(0, 1.0, (k, 27))
+    d = np.empty(m)
+    d_to_group_nb(linear, w, lab, cen, d)
+    C = linear / np.maximum(w, 1e-300)[:, None]
+    assert np.array_equal(d, _d_rows(C, cen[lab]))
+    first_day, last_day = rng.integers(0, 100, m), rng.integers(100, 200, m)
+    best, lo, hi = np.full(k, -1), np.full(k, np.iinfo(np.int32).max), np.full(k, np.iinfo(np.int32).min)
+    group_nearest_and_days_nb(lab, d, first_day, last_day, best, lo, hi)
+    by = np.lexsort((np.arange(m), d, lab))
+    assert np.array_equal(best, by[np.r_[0, np.flatnonzero(np.diff(lab[by])) + 1]])
+    want_lo, want_hi = np.full(k, 10**9), np.full(k, -1)
+    np.minimum.at(want_lo, lab, first_day)
+    np.maximum.at(want_hi, lab, last_day)
+    assert np.array_equal(lo, want_lo) and np.array_equal(hi, want_hi)
