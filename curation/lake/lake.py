@@ -15,6 +15,7 @@ from deltalake.exceptions import CommitFailedError
 
 from curation import tables
 from curation.errors import LakeError
+from curation.lake.panics import quiet_panics
 from curation.lake.delta import (bad_commit_file, conform, is_store_failure, open_table, read_table, store_error,
                                   write_table)
 from curation.lake.filesystems import (
@@ -200,6 +201,15 @@ class Lake(Files):
         t = self.delta(name)
         with self._store_errors(name, "cannot read"):
             return read_table(t, tables.SCHEMAS[name], columns, filters)
+
+    def vacuum(self, name: str, keep_hours: int) -> int:
+        """Delete the files of table ``name`` that commits replaced more than ``keep_hours`` ago
+        (Delta vacuum: versions older than that can no longer be read); returns how many."""
+        t = self.delta(name)
+        if t is None:
+            return 0
+        with self._store_errors(name, "cannot vacuum"), quiet_panics():
+            return len(t.vacuum(retention_hours=int(keep_hours), dry_run=False, enforce_retention_duration=False))
 
     def write(
         self,

@@ -163,6 +163,10 @@ def run_nightly(
                     log.info("select: %s states, manifest %s", sel.counts.get("selected"), sel.manifest_dir)
                     summary.steps["select"] = {"selected": sel.counts.get("selected"), "manifest": sel.manifest_dir}
                     did = True
+            if did:
+                t0 = time.perf_counter()
+                summary.steps["vacuum"] = vacuum_rewritten(lake, cfg.run.keep_hours)
+                summary.timings["vacuum_s"] = time.perf_counter() - t0
             summary.exit_code = EXIT_OK if did else EXIT_NOTHING_NEW
             status = "success" if did else "nothing_new"
             error = None
@@ -174,6 +178,17 @@ def run_nightly(
         summary.timings["total_s"] = time.perf_counter() - t_all
         _record(lake, summary, cfg, started, status, error)
     return summary
+
+
+#: the tables a night rewrites whole: each night leaves a full copy of them behind
+REWRITTEN = ("micro_clusters", "clusters")
+
+
+def vacuum_rewritten(lake: Lake, keep_hours: int) -> dict[str, int]:
+    """Delete the files of :data:`REWRITTEN` that rewrites replaced more than ``keep_hours`` ago
+    (Delta vacuum): otherwise the lake's disk grows by a copy of the summary every night. Returns
+    the files deleted per table."""
+    return {name: lake.vacuum(name, keep_hours) for name in REWRITTEN if lake.has_table(name)}
 
 
 def _record(lake: Lake, s: NightlySummary, cfg: NightlyConfig, started: dt.datetime, status: str,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import os
 import shutil
@@ -253,3 +254,30 @@ def test_run_ids_sort_in_creation_order(monkeypatch: pytest.MonkeyPatch) -> None
     now = dt.datetime.now(dt.UTC) + dt.timedelta(seconds=5)
     first, second = lake_mod.new_run_id(now), lake_mod.new_run_id(now)   # same instant, falling suffix
     assert first < second and first.endswith("-ffffffff") and second.endswith("-00000000")
+
+
+def test_a_night_deletes_the_rewritten_tables_old_files(logs: Path, tmp_path: Path) -> None:
+    """micro_clusters and clusters are rewritten whole every night: the files their rewrites replaced
+    are deleted once older than run.keep_hours (0: at once), so the disk does not keep a copy of the
+    summary per night; the default keeps a week of versions."""
+    from dataclasses import replace
+
+    from deltalake import DeltaTable
+
+    from curation.nightly.config import RunSection
+
+    def files_on_disk(lake: Path, name: str) -> int:
+        return len(list((lake / "tables" / name).glob("*.parquet")))
+
+    lake = copy_lake(logs, tmp_path / "lake")
+    keep = replace(CFG, run=RunSection(keep_hours=0))
+    days = sorted(p.name.split("=")[1] for p in (logs / "drive_logs").iterdir())
+    first = run_nightly(lake, date=dt.date.fromisoformat(days[0]), config=CFG)
+    assert first.steps["vacuum"] == {"micro_clusters": 0, "clusters": 0}
+    second = run_nightly(lake, date=dt.date.fromisoformat(days[1]), config=keep)
+    assert second.exit_code == EXIT_OK and second.steps["vacuum"]["micro_clusters"] > 0
+    for name in ("micro_clusters", "clusters"):
+        current = len(DeltaTable(str(lake / "tables" / name)).file_uris())
+        assert files_on_disk(lake, name) == current       # only the current version's files are left
+    assert Lake(lake).read("micro_clusters").num_rows > 0
+    assert run_nightly(lake, config=keep).exit_code == EXIT_NOTHING_NEW   # nothing new: nothing vacuumed
