@@ -146,13 +146,22 @@ def _in_id_order(t: pa.Table) -> pa.Table:
     return t.take(pc.sort_indices(t.column("micro_id")))
 
 
-def load_summary(lake: Lake, radius: float) -> Persisted:
+def read_summary_table(lake: Lake) -> pa.Table:
+    """``micro_clusters`` in micro_id order (ids 0..M-1, else a LakeError)."""
     t = lake.read("micro_clusters")
     m = t.num_rows
     if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
         t = _in_id_order(t)
     if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
         raise LakeError("micro_clusters ids are not 0..M-1", lake=str(lake.root), table="micro_clusters")
+    return t
+
+
+def load_summary(lake: Lake, radius: float, table: pa.Table | None = None) -> Persisted:
+    """The summary and what its micro-clusters carry, from ``micro_clusters`` (or ``table``, that
+    table as :func:`read_summary_table` read it)."""
+    t = read_summary_table(lake) if table is None else table
+    m = t.num_rows
 
     def mat(name: str, width: int) -> np.ndarray:
         col = t.column(name).combine_chunks()
@@ -163,8 +172,8 @@ def load_summary(lake: Lake, radius: float) -> Persisted:
     s = Summary(radius, t.column("weight").to_numpy().astype(np.float64), mat("linear", DIM), mat("square", N_SPREAD),
                 np.asarray(t.column("radius_max").fill_null(0.0).to_numpy(), np.float64), days["first_date"],
                 days["last_date"], np.asarray(t.column("representative_state_id").to_numpy(zero_copy_only=False), object))
-    n_test = np.asarray(t.column("n_test").fill_null(0).to_numpy(), np.int64) if "n_test" in t.column_names \
-        else test_states_per_micro(lake, m)
+    kept = "n_test" in t.column_names and t.column("n_test").null_count == 0
+    n_test = np.asarray(t.column("n_test").to_numpy(), np.int64) if kept else test_states_per_micro(lake, m)
     out = Persisted(s, t.column("cluster_id").to_numpy().astype(np.int64),
                     np.asarray(t.column("typicality").fill_null(np.nan).to_numpy(), np.float64),
                     _objects(t.column("created_run")), n_test)

@@ -23,7 +23,6 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.compute as pc
 from scipy.spatial import cKDTree
 
 from curation.cluster.distance import pair_distances
@@ -89,7 +88,7 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
     """Recompute the label-dependent tags of every micro-cluster and cluster from ``labels`` and
     ``assignments``; rewrite ``micro_clusters`` and ``clusters`` (one commit each) when they changed.
     ``with_typicality`` also re-estimates typicality for every micro-cluster."""
-    from curation.cluster.stage import labeled_per_micro, load_summary
+    from curation.cluster.stage import labeled_per_micro, load_summary, read_summary_table
     from curation.cluster.summary import summary_typicality
 
     lake = lake if isinstance(lake, Lake) else Lake(lake)
@@ -100,16 +99,15 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
         raise LakeError("the lake has no clusters yet: run `curation states` and `curation cluster` first",
                         lake=str(lake.root), table="micro_clusters")
     t0 = time.perf_counter()
-    p = load_summary(lake, 0.0)
+    micro = read_summary_table(lake)      # read once: the summary, and the table rewritten below
+    p = load_summary(lake, 0.0, micro)
     s = p.summary
     n_labeled = labeled_per_micro(lake, s.m)
     novelty, counts = micro_novelty(s.centroids(), s.weight, p.cluster_id, n_labeled)
-    micro = lake.read("micro_clusters")
-    micro = micro.take(pc.sort_indices(micro.column("micro_id")))
     old_lab = micro.column("n_labeled").to_numpy()
     old_nov = np.asarray(micro.column("novelty").fill_null(np.nan).to_numpy(), np.float64)
     changed = not (np.array_equal(old_lab, n_labeled)
-                   and np.array_equal(old_nov, novelty, equal_nan=True))
+                   and np.array_equal(old_nov, novelty, equal_nan=True)) or "n_test" not in micro.column_names
     typ = None
     if with_typicality:
         typ = summary_typicality(s)
@@ -120,6 +118,8 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
         t0 = time.perf_counter()
         cols = {"n_labeled": pa.array(n_labeled, pa.int64()), "novelty": pa.array(novelty, pa.float64(), from_pandas=True),
                 "updated_run": pa.array([run_id] * s.m, pa.string())}
+        if "n_test" not in micro.column_names:    # a summary written before it kept n_test: kept from now on
+            micro = micro.append_column("n_test", pa.array(p.n_test, pa.int64()))
         if typ is not None:
             cols["typicality"] = pa.array(typ, pa.float64(), from_pandas=True)
         for name, arr in cols.items():

@@ -200,6 +200,9 @@ def test_summary_without_test_counts_is_scanned_then_counted(tagged_lake: Path):
     assert test_states_per_micro(lake, len(want)).tolist() == want.tolist()
     radius = float(_last_cluster_run(lake)["params"]["summary_radius"])  # type: ignore[index]
     assert load_summary(lake, radius).n_test.tolist() == want.tolist()   # what a night starts from
+    from curation.tag import run_tag
+    run_tag(tagged_lake)          # what `labels add` runs: it keeps the count from then on
+    assert lake.read("micro_clusters").sort_by("micro_id").column("n_test").to_pylist() == want.tolist()
     run_cluster(tagged_lake, full=True)
     got = lake.read("micro_clusters").sort_by("micro_id").column("n_test").to_numpy()
     assert got.tolist() == want.tolist()
