@@ -79,10 +79,44 @@ def fut_array(col: pa.ChunkedArray | pa.Array, n: int, steps: int = 12) -> np.nd
 
 # ---- what is new ---------------------------------------------------------------------------------
 def inventory(lake: Lake, name: str) -> dict[dt.date, tuple[str, int]]:
-    """Per date of table ``name``: (the states runs that built its rows, joined; rows)."""
+    """Per date of table ``name``: (the states runs that built its rows, joined; rows). From the Delta
+    log's per-file statistics when every file has them and holds one states run (no data file is
+    read), else from a scan of the two columns."""
     t = lake.delta(name)
     if t is None:
         return {}
+    got = _inventory_from_stats(t)
+    return got if got is not None else _inventory_scan(t)
+
+
+def _inventory_from_stats(t: Any) -> dict[dt.date, tuple[str, int]] | None:
+    """:func:`inventory` from the files' row counts and states_run_id statistics (min, max, NULLs);
+    None when a file lacks them or mixes runs."""
+    need = ["partition.date", "num_records", "null_count.states_run_id", "min.states_run_id", "max.states_run_id"]
+    try:
+        actions = pa.table(t.get_add_actions(flatten=True))
+    except Exception:  # noqa: BLE001 - statistics are an optimisation: the scan answers instead
+        return None
+    if not set(need) <= set(actions.column_names):
+        return None
+    runs: dict[dt.date, set[str]] = {}
+    rows: dict[dt.date, int] = {}
+    for day, n, nulls, lo, hi in zip(*(actions.column(c).to_pylist() for c in need), strict=True):
+        if day is None or n is None or nulls is None:
+            return None
+        if n == 0:
+            continue
+        got = {""} if nulls else set()
+        if nulls < n:
+            if lo is None or lo != hi:
+                return None
+            got.add(lo)
+        runs.setdefault(day, set()).update(got)
+        rows[day] = rows.get(day, 0) + int(n)
+    return {d: (",".join(sorted(runs[d])), rows[d]) for d in runs}
+
+
+def _inventory_scan(t: Any) -> dict[dt.date, tuple[str, int]]:
     con = duckdb.connect(":memory:")
     try:
         con.register("t", t.to_pyarrow_dataset())

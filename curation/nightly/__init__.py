@@ -81,10 +81,14 @@ def _state_count(lake: Lake) -> int:
 
 
 def _newest_states_run(lake: Lake) -> str | None:
+    """The newest states run that built rows of ``trajectory_states``: from the Delta log's
+    per-file statistics (the dates' inventory), else from a scan of the column."""
+    from curation.cluster.stage import inventory
+
     if not lake.has_table("trajectory_states"):
         return None
-    col = lake.read("trajectory_states", columns=["states_run_id"]).column("states_run_id")
-    return None if len(col) == 0 else pc.max(col).as_py()
+    runs = [r for joined, _ in inventory(lake, "trajectory_states").values() for r in joined.split(",") if r]
+    return max(runs) if runs else None
 
 
 def run_nightly(

@@ -116,28 +116,37 @@ def select(
     The result depends only on the values, not on the row order of the inputs.
     """
     cfg = SelectConfig(budget=budget, alpha=alpha, beta=beta, seed=seed)
+    order, bounds, labeled_in = canonical_clusters(state_ids, cluster_ids, is_singleton, labeled)
+    sizes = np.diff(bounds)
+    group = np.repeat(np.arange(sizes.size), sizes)
+    avail = ~labeled_in  # unlabeled and not yet selected, in canonical order
+    n_labeled = np.bincount(group, weights=~avail, minlength=sizes.size).astype(np.int64)
+    p = plan(sizes, n_labeled, cfg)
+    pos, why = resolve(p, bounds[:-1], bounds[1:], avail)
+    return Selection(order[pos], why, p.novel_target, p.familiar_target)
+
+
+def canonical_clusters(state_ids: Any, cluster_ids: Any, is_singleton: Any, labeled: Any
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The inputs of :func:`select`, checked and in canonical order: (the (n,) permutation sorting
+    the states by (cluster_id, state_id), the (K + 1,) bounds of each cluster's run in it, the
+    (n,) labeled flags in that order)."""
     cid = _cluster_array(cluster_ids)
     n = cid.size
     single_in = _bool_array("is_singleton", is_singleton, n)
     labeled_in = _bool_array("labeled", labeled, n)
     if len(state_ids) != n:
         raise ConfigError(f"state_ids has {len(state_ids)} entries, cluster_ids has {n}")
-
     order = canonical_order(cid, state_ids)
     c_sorted = cid[order]
     starts = np.flatnonzero(np.r_[True, c_sorted[1:] != c_sorted[:-1]]) if n else np.zeros(0, np.int64)
     bounds = np.r_[starts, n].astype(np.int64)
     sizes = np.diff(bounds)
-    group = np.repeat(np.arange(sizes.size), sizes)
-    bad = np.flatnonzero(single_in[order] != (sizes == 1)[group])
+    bad = np.flatnonzero(single_in[order] != np.repeat(sizes == 1, sizes))
     if bad.size:
         raise ConfigError(f"is_singleton disagrees with the cluster sizes (cluster_id {int(c_sorted[bad[0]])}); "
                           "re-run `curation cluster`")
-    avail = ~labeled_in[order]  # unlabeled and not yet selected, in canonical order
-    n_labeled = np.bincount(group, weights=~avail, minlength=sizes.size).astype(np.int64)
-    p = plan(sizes, n_labeled, cfg)
-    pos, why = resolve(p, bounds[:-1], bounds[1:], avail)
-    return Selection(order[pos], why, p.novel_target, p.familiar_target)
+    return order, bounds, labeled_in[order]
 
 
 @dataclass(frozen=True)

@@ -126,3 +126,29 @@ def test_cluster_table_kernels_equal_the_array_computation() -> None:
     np.minimum.at(want_lo, lab, first_day)
     np.maximum.at(want_hi, lab, last_day)
     assert np.array_equal(lo, want_lo) and np.array_equal(hi, want_hi)
+
+
+def test_inventory_from_the_delta_log_equals_the_scan(tagged_lake, tmp_path) -> None:
+    """A night's plan reads each date's states runs and rows from the files' statistics: the same
+    as the scan of the columns; a file that mixes runs (or has no statistics) makes it scan."""
+    import datetime as dt
+
+    from deltalake import DeltaTable, write_deltalake
+
+    from curation.cluster.stage import _inventory_from_stats, _inventory_scan
+    from curation.lake import Lake
+
+    lake = Lake(tagged_lake)
+    for name in ("trajectory_states", "assignments"):
+        t = lake.delta(name)
+        got = _inventory_from_stats(t)
+        assert got is not None and got == _inventory_scan(t)
+    day = dt.date(2024, 1, 1)
+    mixed = pa.table({"date": [day, day, day], "states_run_id": ["r1", "r2", None], "x": [1, 2, 3]})
+    write_deltalake(str(tmp_path / "mixed"), mixed, partition_by=["date"])
+    t = DeltaTable(str(tmp_path / "mixed"))
+    assert _inventory_from_stats(t) is None and _inventory_scan(t) == {day: (",r1,r2", 3)}
+    nulls = pa.table({"date": [day, day], "states_run_id": pa.array([None, None], pa.string()), "x": [1, 2]})
+    write_deltalake(str(tmp_path / "nulls"), nulls, partition_by=["date"])
+    t = DeltaTable(str(tmp_path / "nulls"))
+    assert _inventory_from_stats(t) == _inventory_scan(t) == {day: ("", 2)}

@@ -15,51 +15,23 @@ import pytest
 
 import curation.select.stage as select_stage
 from curation.labels import add_labels
-from curation.errors import ConfigError
 from curation.lake import Lake
 from curation.select import run_select
 from curation.select.algorithm import (FAMILIAR, NOVEL_CLUSTER, NOVEL_SINGLETON, RANDOM_FILL, SelectConfig,
-                                       _bool_array, _cluster_array, canonical_order, depth_cap, select)
+                                       canonical_clusters, depth_cap, select)
 from curation.splits import DEFAULT_TEST_SHARE
 
 
-def reference_select(
-    state_ids: Any,
-    cluster_ids: Any,
-    is_singleton: Any,
-    labeled: Any,
-    budget: int,
-    alpha: float,
-    beta: float,
-    seed: int = 0,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The selection as it was drawn state by state over the whole canonical order (SPEC §6).
-
-    state_ids: (n,) unique strings; cluster_ids: (n,) int64 (no NULL); is_singleton: (n,) bool,
-    True exactly for the states alone in their cluster; labeled: (n,) bool, the labeled pool.
-    The result depends only on the values, not on the row order of the inputs.
-    """
+def reference_select(state_ids: Any, cluster_ids: Any, is_singleton: Any, labeled: Any, budget: int, alpha: float,
+                     beta: float, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """(positions, reasons): the selection drawn state by state over the whole canonical order, as
+    ``select`` did before it was split into a plan from counts and its resolution."""
     cfg = SelectConfig(budget=budget, alpha=alpha, beta=beta, seed=seed)
-    cid = _cluster_array(cluster_ids)
-    n = cid.size
-    single_in = _bool_array("is_singleton", is_singleton, n)
-    labeled_in = _bool_array("labeled", labeled, n)
-    if len(state_ids) != n:
-        raise ConfigError(f"state_ids has {len(state_ids)} entries, cluster_ids has {n}")
-
-    order = canonical_order(cid, state_ids)
-    c_sorted = cid[order]
-    starts = np.flatnonzero(np.r_[True, c_sorted[1:] != c_sorted[:-1]]) if n else np.zeros(0, np.int64)
-    bounds = np.r_[starts, n].astype(np.int64)
+    order, bounds, labeled_sorted = canonical_clusters(state_ids, cluster_ids, is_singleton, labeled)
     sizes = np.diff(bounds)
     k = sizes.size
     group = np.repeat(np.arange(k), sizes)
-    single = single_in[order]
-    bad = np.flatnonzero(single != (sizes == 1)[group])
-    if bad.size:
-        raise ConfigError(f"is_singleton disagrees with the cluster sizes (cluster_id {int(c_sorted[bad[0]])}); "
-                          "re-run `curation cluster`")
-    avail = ~labeled_in[order]  # unlabeled and not yet selected, in canonical order
+    avail = ~labeled_sorted  # unlabeled and not yet selected, in canonical order
     n_labeled = np.bincount(group, weights=~avail, minlength=k).astype(np.int64)
     caps = depth_cap(sizes, cfg.beta)
     rng = np.random.default_rng(cfg.seed)
