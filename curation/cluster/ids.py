@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from .kernels import first_index_nb
+from .unique import unique_ints
+
 
 def assign_stable_ids(prev_ids: np.ndarray, new_labels: np.ndarray, next_id: int | None = None,
                       weights: np.ndarray | None = None) -> np.ndarray:
@@ -20,11 +23,10 @@ def assign_stable_ids(prev_ids: np.ndarray, new_labels: np.ndarray, next_id: int
     if n == 0:
         return np.zeros(0, np.int64)
     w = np.ones(n) if weights is None else np.asarray(weights, dtype=np.float64)
-    _, lab = np.unique(lab, return_inverse=True)
+    _, lab = unique_ints(lab, return_inverse=True)
     lab = lab.ravel()
     k = int(lab.max()) + 1
-    first = np.full(k, n, np.int64)
-    np.minimum.at(first, lab, np.arange(n))
+    first = first_index_nb(lab, k)
     if next_id is None:
         next_id = int(prev.max()) + 1 if (prev >= 0).any() else 0
     out_c = np.full(k, -1, np.int64)
@@ -46,4 +48,4 @@ def assign_stable_ids(prev_ids: np.ndarray, new_labels: np.ndarray, next_id: int
     fresh = np.flatnonzero(out_c < 0)
     fresh = fresh[np.argsort(first[fresh], kind="stable")]
     out_c[fresh] = np.arange(next_id, next_id + len(fresh))
-    return out_c[lab]
+    return np.asarray(out_c[lab], np.int64)

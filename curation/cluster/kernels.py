@@ -516,3 +516,13 @@ def components_nb(m: int, ii: IntArray, jj: IntArray) -> tuple[int, IntArray]:
         else:
             label[x] = label[r]
     return k, label
+
+
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def first_index_nb(x: IntArray, k: int) -> IntArray:
+    """(k,) the first position of each value 0..k-1 in ``x`` (len(x) where absent)."""
+    n = len(x)
+    out = np.full(k, n, np.int64)
+    for i in range(n - 1, -1, -1):
+        out[x[i]] = i
+    return out

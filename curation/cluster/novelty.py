@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .kernels import nearest_by_group_nb
+from .unique import unique_ints
 
 
 @dataclass
@@ -31,7 +32,7 @@ def cluster_centroids(z: np.ndarray, ids: np.ndarray, weight: np.ndarray | None 
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(unique ids (k,), centroids (k, 27), inverse (n,)) of rows z (n, 27) grouped by ids; rows
     weighted by ``weight`` (default 1)."""
-    uniq, inv = np.unique(ids, return_inverse=True)
+    uniq, inv = unique_ints(ids, return_inverse=True)
     inv = inv.ravel()
     w = np.ones(len(z)) if weight is None else np.asarray(weight, np.float64)
     cnt = np.bincount(inv, weights=w, minlength=len(uniq))
@@ -51,7 +52,7 @@ def nearest_familiar_distance(z: np.ndarray, inv: np.ndarray, centroids: np.ndar
     if rows.size == 0 or not familiar.any():
         return np.asarray(out[rows], np.float64)
     order = rows[np.argsort(inv[rows], kind="stable")]
-    groups, starts = np.unique(inv[order], return_index=True)
+    groups, starts = unique_ints(inv[order], return_index=True)
     starts = np.append(starts, order.size).astype(np.int64)
     nearest_by_group_nb(np.ascontiguousarray(z, dtype=np.float64), order.astype(np.int64), starts,
                         np.ascontiguousarray(centroids[groups], dtype=np.float64),

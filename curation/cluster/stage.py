@@ -40,6 +40,8 @@ from curation.cluster.config import RUN_ONLY, StreamConfig
 from curation.cluster.distance import DIM, N_SPREAD, DistanceWeights, state_vectors
 from curation.cluster.ids import assign_stable_ids
 from curation.cluster.novelty import micro_novelty
+from curation.cluster.index import Background, CentroidIndex, build_in_background, load_index, save_index, summary_digest
+from curation.cluster.unique import unique_ints
 from curation.cluster.summary import (MacroReport, Summary, absorb_within_budget, cluster_summary,
                                       cluster_summary_incremental, summary_typicality)
 from curation.errors import ConfigError, LakeError
@@ -356,7 +358,7 @@ def run_cluster(
     timings["tags_s"] = time.perf_counter() - t0
     # 4. commit: summary, clusters, then the states' assignments
     t0 = time.perf_counter()
-    _commit(lake, ab, tags, mode, macro.exact, run_id, weights)
+    _commit(lake, ab, tags, mode, macro.exact, run_id, weights, timings if backend == "local" else None)
     pa.default_memory_pool().release_unused()
     timings["write_s"] = time.perf_counter() - t0
 
@@ -392,6 +394,7 @@ class _Absorbed:
     history_remap: np.ndarray | None  # old micro id -> new, when this run coarsened the summary
     old_clusters: pa.Table           # the clusters table before this run
     old_prev_ids: pa.Table | None    # a rebuild: state_id -> the cluster id before it
+    index: Background[CentroidIndex] | None = None  # the index over ``summary``, being built
 
 
 def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, Any] | None, cfg: StreamConfig,
@@ -415,6 +418,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
         old_prev_ids = None
     timings["load_s"] = time.perf_counter() - t0
     s = prev.summary
+    index = _saved_index(lake, s, timings) if mode == "incremental" and backend == "local" else None
     # the run holds the summary in ``s`` alone: the loaded copy is freed as soon as it is absorbed into
     prev = Persisted(Summary.empty(s.radius), prev.cluster_id, prev.typicality, prev.created_run, prev.n_test)
     m_before = s.m
@@ -432,7 +436,8 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
         m_prev = len(prev.cluster_id)
         s_old = s
         s, mic, rep, remap = absorb_within_budget(s, z, days, np.asarray(ids_t.column("state_id").to_pylist(), object),
-                                                  cfg, backend)
+                                                  cfg, backend, index=index)
+        index = None
         for k in absorbed:
             absorbed[k] += getattr(rep, k)
         if remap is not None:     # coarsened: earlier states of this run and the persisted columns follow
@@ -451,7 +456,30 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
         ["state_id", "date", "states_run_id"]).append_column("test", pa.array([], pa.bool_()))
     new_micro = np.concatenate(micro) if micro else np.zeros(0, np.int64)
     pending = new_assign.append_column("micro_id", pa.array(new_micro, pa.int64()))
-    return _Absorbed(s, prev, m_before, pending, absorbed, history_remap, old_clusters, old_prev_ids)
+    # the index over the summary after the night, for typicality and the next night: built while
+    # the linkage runs
+    building = build_in_background(s.linear, s.weight) if s.m else None
+    return _Absorbed(s, prev, m_before, pending, absorbed, history_remap, old_clusters, old_prev_ids, building)
+
+
+def _saved_index(lake: Lake, s: Summary, timings: dict[str, float]) -> CentroidIndex | None:
+    """The index the previous night saved, if it indexes ``s`` (curation.cluster.index)."""
+    t0 = time.perf_counter()
+    index = load_index(lake, summary_digest(s.linear, s.weight)) if s.m else None
+    timings["index_load_s"] = time.perf_counter() - t0
+    log.info("centroid index: %s", "the saved one" if index is not None else "built (none saved for this summary)")
+    return index
+
+
+def _save_index(lake: Lake, ab: _Absorbed, timings: dict[str, float]) -> None:
+    """Save the night's index for the next night; a failure is logged (it only costs a build)."""
+    t0 = time.perf_counter()
+    try:
+        assert ab.index is not None
+        save_index(lake, ab.index.result(), summary_digest(ab.summary.linear, ab.summary.weight))
+    except Exception as exc:  # noqa: BLE001 — the index is a cache
+        log.warning("the centroid index could not be saved (%s): the next night builds it", exc)
+    timings["index_save_s"] = time.perf_counter() - t0
 
 
 def _previous_cluster_of(ab: _Absorbed) -> np.ndarray:
@@ -499,14 +527,15 @@ def _tags(lake: Lake, ab: _Absorbed, mode: str, labels: np.ndarray) -> _Tags:
     typ[: len(prev.typicality)] = prev.typicality
     # typicality is estimated when a micro-cluster is created (a rebuild or coarsening: for all)
     redo = np.arange(ab.m_before, s.m) if mode == "incremental" and ab.history_remap is None else np.arange(s.m)
-    typ[redo] = summary_typicality(s, rows=redo)
+    typ[redo] = summary_typicality(s, rows=redo, index=ab.index.result() if ab.index is not None else None)
     return _Tags(cluster_of, n_labeled, novelty, typ, tag_counts)
 
 
 def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_id: str,
-            weights: DistanceWeights) -> None:
+            weights: DistanceWeights, timings: dict[str, float] | None) -> None:
     """Step 4: rewrite ``micro_clusters`` and ``clusters``, then append (or, after a rebuild or a
-    coarsening, rewrite) ``assignments``."""
+    coarsening, rewrite) ``assignments``. With ``timings`` (the local backend), the summary's index
+    is saved for the next night meanwhile."""
     s, prev = ab.summary, ab.prev
     now = dt.datetime.now(dt.UTC)
     created = np.full(s.m, run_id, object)
@@ -514,6 +543,8 @@ def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_
     lake.write("micro_clusters", _micro_table(s, tags.cluster_of, tags.n_labeled, _test_states(ab), tags.novelty,
                                               tags.typicality, created, run_id),
                mode="overwrite", description=f"clustering summary ({run_id})")
+    saving = Background(lambda: _save_index(lake, ab, timings), "save-index") \
+        if timings is not None and ab.index is not None else None
     clusters = cluster_table(s, tags.cluster_of, tags.n_labeled, exact, ab.old_clusters, run_id, now, weights)
     lake.write("clusters", clusters, mode="overwrite", description=f"clusters ({run_id})")
     failpoint("cluster.summary_committed")
@@ -526,6 +557,9 @@ def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_
         lake.write("assignments", rows, mode="overwrite", description=f"assignments ({run_id})")
     elif rows.num_rows:
         lake.write("assignments", rows, mode="append", description=f"assignments ({run_id})")
+    if saving is not None:
+        saving.result()
+    ab.index = None
 
 
 def _test_states(ab: _Absorbed) -> np.ndarray:
@@ -542,7 +576,7 @@ def _test_states(ab: _Absorbed) -> np.ndarray:
 def _counts(ab: _Absorbed, tags: _Tags, macro: MacroReport, mode: str, cfg: StreamConfig) -> dict[str, Any]:
     """What the run's ``runs`` row counts."""
     s = ab.summary
-    sizes = np.bincount(np.unique(tags.cluster_of, return_inverse=True)[1].ravel(), weights=s.weight)
+    sizes = np.bincount(unique_ints(tags.cluster_of, return_inverse=True)[1], weights=s.weight)
     return {
         "states": s.states, "new_states": int(ab.pending.num_rows), "micro_clusters": s.m,
         "new_micro_clusters": s.m - ab.m_before if mode == "incremental" else s.m,
@@ -648,7 +682,7 @@ def cluster_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, exa
     representative is the representative state of the micro-cluster nearest the centroid."""
     from curation.cluster.kernels import d_to_group_nb, group_nearest_and_days_nb
 
-    uniq, lab = np.unique(cluster_of, return_inverse=True)
+    uniq, lab = unique_ints(cluster_of, return_inverse=True)
     lab = lab.ravel()
     k = len(uniq)
     cnt = np.bincount(lab, weights=s.weight, minlength=k)

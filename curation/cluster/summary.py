@@ -31,7 +31,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from . import kernels as K
 from .radius_pairs import estimate_edges, radius_pairs_d
@@ -39,6 +38,8 @@ from .sparse_upgma import build_rows, sparse_upgma
 from .config import StreamConfig
 from .distance import DIM, N_POINTS, N_SPREAD
 from .engine import dedup, micro_clusters
+from .index import CentroidIndex, Centroids, centroid_index
+from .unique import unique_ints
 
 log = logging.getLogger(__name__)
 
@@ -130,86 +131,18 @@ def _d_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
-@dataclass
-class CentroidIndex:
-    """A k-d tree over centroids in their principal axes. The rotation keeps every L2 distance (to
-    rounding), so a query finds the neighbours the plain tree finds; but the tree's axis-aligned
-    splits then follow the data (a future path's 24 coordinates are strongly correlated), which
-    makes k-NN queries on the summary 2–3× faster (``docs/benchmarks/streaming.md``)."""
-
-    tree: cKDTree
-    mean: np.ndarray   # (27,)
-    axes: np.ndarray   # (27, 27) orthonormal columns, by decreasing variance
-
-    def rotate(self, x: np.ndarray) -> np.ndarray:
-        return np.asarray((np.asarray(x, np.float64) - self.mean) @ self.axes)
-
-    def query(self, x: np.ndarray, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
-        d, idx = self.tree.query(self.rotate(x), **kwargs)
-        return np.asarray(d), np.asarray(idx)
-
-
-#: rows of the centroids the principal axes are estimated from, at most (an even stride)
-AXES_SAMPLE = 200_000
-_CHUNK = 262_144
-
-
-@dataclass
-class Centroids:
-    """A summary's centroids, computed for the rows asked for (``linear / weight``, as
-    :meth:`Summary.centroids`): searches over the summary hold no (M, 27) copy of them."""
-
-    linear: np.ndarray   # (M, 27)
-    weight: np.ndarray   # (M,)
-
-    @classmethod
-    def of(cls, x: Summary | np.ndarray) -> Centroids:
-        if isinstance(x, Summary):
-            return cls(x.linear, x.weight)
-        x = np.asarray(x, np.float64)
-        return cls(x, np.ones(len(x)))
-
-    def __len__(self) -> int:
-        return len(self.weight)
-
-    def rows(self, idx: np.ndarray | slice) -> np.ndarray:
-        return np.asarray(self.linear[idx] / np.maximum(self.weight[idx], 1e-300)[:, None], np.float64)
-
-
-def centroid_index(C: Centroids | Summary | np.ndarray) -> CentroidIndex:
-    """:class:`CentroidIndex` over the centroids (rows of an array, or a summary's). Its tree splits
-    at the sliding midpoint rather than the median: as fast to build, and in the principal axes both
-    the radius-bounded and the k-NN queries of the summary are faster on it. The rotated copy is
-    the index's only (M, 27) array."""
-    cen = C if isinstance(C, Centroids) else Centroids.of(C)
-    m, dim = cen.linear.shape
-    total = np.zeros(dim)
-    for a in range(0, m, _CHUNK):
-        total += cen.rows(slice(a, a + _CHUNK)).sum(axis=0)
-    mean = total / max(m, 1)
-    axes = np.eye(dim)
-    if m > dim:
-        sample = cen.rows(slice(None, None, max(1, m // AXES_SAMPLE))) - mean
-        w, v = np.linalg.eigh(sample.T @ sample)
-        if np.isfinite(v).all():
-            axes = v[:, ::-1]
-    rotated = np.empty((m, dim))
-    for a in range(0, m, _CHUNK):
-        np.matmul(cen.rows(slice(a, a + _CHUNK)) - mean, axes, out=rotated[a:a + _CHUNK])
-    return CentroidIndex(cKDTree(rotated, balanced_tree=False), mean, axes)
-
-
-def nearest_within(C: Centroids | np.ndarray, z: np.ndarray, radius: float, k: int = 8, chunk: int = 200_000
-                   ) -> np.ndarray:
+def nearest_within(C: Centroids | np.ndarray, z: np.ndarray, radius: float, k: int = 8, chunk: int = 200_000,
+                   index: CentroidIndex | None = None) -> np.ndarray:
     """(n,) index of the centroid of C nearest in d to each row of z among its ``k`` nearest in L2,
-    if within ``radius`` (d >= L2, so every centroid within radius is an L2 candidate), else -1."""
+    if within ``radius`` (d >= L2, so every centroid within radius is an L2 candidate), else -1.
+    ``index``: :func:`centroid_index` of C, when the caller has it (else it is built)."""
     C = C if isinstance(C, Centroids) else Centroids.of(C)
     n, m = len(z), len(C)
     out = -np.ones(n, np.int64)
     if n == 0 or m == 0:
         return out
     lim = max(radius, EXACT_TOLERANCE)
-    tree = centroid_index(C)
+    tree = index if index is not None else centroid_index(C)
     k = min(k, m)
     for s in range(0, n, chunk):
         q = z[s:s + chunk]
@@ -251,17 +184,18 @@ class AbsorbReport:
 
 
 def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, cap: float = 2.0,
-           backend: str = "local") -> tuple[Summary, np.ndarray, AbsorbReport]:
+           backend: str = "local", index: CentroidIndex | None = None) -> tuple[Summary, np.ndarray, AbsorbReport]:
     """Add the states ``z`` (n, 27) (their dates as days since epoch, their ids) to the summary.
 
     Returns (the new summary, (n,) micro-cluster id of each state, report). Ids of existing
-    micro-clusters never change; new ones are appended. Deterministic for a given order of z."""
+    micro-clusters never change; new ones are appended. Deterministic for a given order of z.
+    ``index``: :func:`centroid_index` of ``s``, when the caller has it (the local backend uses it)."""
     z = np.ascontiguousarray(z, dtype=np.float64)
     n = len(z)
     rep = AbsorbReport(states=n)
     if n == 0:
         return s, -np.ones(0, np.int64), rep
-    micro = _absorbing_micro_clusters(s, z, cap, backend, rep)
+    micro = _absorbing_micro_clusters(s, z, cap, backend, rep, index)
     rep.absorbed = int((micro >= 0).sum())
     rest = np.flatnonzero(micro < 0)
     new = Summary.empty(s.radius)
@@ -273,7 +207,8 @@ def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, 
     return out, micro, rep
 
 
-def _absorbing_micro_clusters(s: Summary, z: np.ndarray, cap: float, backend: str, rep: AbsorbReport) -> np.ndarray:
+def _absorbing_micro_clusters(s: Summary, z: np.ndarray, cap: float, backend: str, rep: AbsorbReport,
+                              index: CentroidIndex | None = None) -> np.ndarray:
     """(n,) the existing micro-cluster each state joins, -1 for none: the nearest centroid in d
     within the radius, unless the micro-cluster's bound would pass ``cap · radius`` (centroids
     frozen for the night)."""
@@ -290,7 +225,7 @@ def _absorbing_micro_clusters(s: Summary, z: np.ndarray, cap: float, backend: st
                            {"C": C, "radius": s.radius}, backend)
         cand = np.concatenate(parts)
     else:
-        cand = nearest_within(C, z, s.radius)
+        cand = nearest_within(C, z, s.radius, index=index)
     ok = cand >= 0
     if s.radius > 0 and ok.any():
         # the touched micro-clusters' features after the night, for them alone (memory: the night's size)
@@ -493,10 +428,10 @@ def _linkage(C: np.ndarray, V: np.ndarray, W: np.ndarray, tau: float, backend: s
 
 def _first_seen_labels(lab: np.ndarray) -> np.ndarray:
     """Labels 0..k-1 numbered in order of first occurrence."""
-    _, first, inv = np.unique(lab, return_index=True, return_inverse=True)
+    _, first, inv = unique_ints(lab, return_index=True, return_inverse=True)
     rank = np.empty(len(first), np.int64)
     rank[np.argsort(first, kind="stable")] = np.arange(len(first))
-    return rank[inv.ravel()]
+    return np.asarray(rank[inv.ravel()], np.int64)
 
 
 def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 30e6, backend: str = "local",
@@ -543,10 +478,10 @@ def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *,
     t0 = time.perf_counter()
     old = previous >= 0
     if blob_min_states > 1 and old.any():
-        _, inv = np.unique(previous[old], return_inverse=True)
+        _, inv = unique_ints(previous[old], return_inverse=True)
         small = np.bincount(inv.ravel(), weights=s.weight[old])[inv.ravel()] < blob_min_states
         old[np.flatnonzero(old)[small]] = False
-    _, blob = np.unique(previous[old], return_inverse=True)
+    _, blob = unique_ints(previous[old], return_inverse=True)
     blob = blob.ravel()
     k = int(blob.max()) + 1 if len(blob) else 0
     Wb = np.bincount(blob, weights=s.weight[old], minlength=k)
@@ -568,11 +503,13 @@ def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *,
     return _first_seen_labels(lab), rep
 
 
-def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) -> np.ndarray:
+def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None,
+                       index: CentroidIndex | None = None) -> np.ndarray:
     """Typicality (Hacohen et al.: 1 / mean d to the k nearest other states) of a state of each
     micro-cluster in ``rows`` (default: all), from the summary: the k nearest states are taken from
     the micro-clusters nearest in L2 (own members first), each at its expected blob distance
-    (``dist_c``); exact distances where micro-clusters are single state vectors."""
+    (``dist_c``); exact distances where micro-clusters are single state vectors. ``index``:
+    :func:`centroid_index` of ``s``, when the caller has it (else it is built)."""
     m = s.m
     rows = np.arange(m) if rows is None else np.asarray(rows, np.int64)
     out = np.full(len(rows), np.nan)
@@ -580,7 +517,7 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) 
         return out
     C, W = Centroids.of(s), s.weight
     kk = min(m, k + 1)
-    _, idx = centroid_index(C).query(C.rows(rows), k=kk, workers=-1)
+    _, idx = (index if index is not None else centroid_index(C)).query(C.rows(rows), k=kk, workers=-1)
     idx = np.asarray(idx).reshape(len(rows), kk)
     # the spreads of the rows and their neighbours alone (the summary's are linear in M)
     used, inv = np.unique(np.concatenate([rows, idx.reshape(-1)]), return_inverse=True)
@@ -605,12 +542,13 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None) 
 
 
 def absorb_within_budget(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, cfg: StreamConfig,
-                         backend: str = "local") -> tuple[Summary, np.ndarray, AbsorbReport, np.ndarray | None]:
+                         backend: str = "local", index: CentroidIndex | None = None
+                         ) -> tuple[Summary, np.ndarray, AbsorbReport, np.ndarray | None]:
     """:func:`absorb`, then, when an exact summary has outgrown the exact budget
     (``cfg.exact_max_states`` distinct states and ``cfg.exact_max_pairs`` τ-pairs), :func:`coarsen`
     it to ``cfg.radius`` for good. Returns (summary, (n,) micro-cluster of each new state, report,
     the (M_before,) remap of the earlier micro-clusters when this call coarsened, else None)."""
-    s2, micro, rep = absorb(s, z, day, state_id, cap=cfg.absorb_cap, backend=backend)
+    s2, micro, rep = absorb(s, z, day, state_id, cap=cfg.absorb_cap, backend=backend, index=index)
     if s2.radius > 0 or s2.m <= cfg.exact_max_states:
         return s2, micro, rep, None
     if cfg.exact_max_pairs > 0 and estimate_edges(s2.centroids(), cfg.tau) <= cfg.exact_max_pairs:

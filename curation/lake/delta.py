@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
-from deltalake import DeltaTable, write_deltalake
+from deltalake import ColumnProperties, DeltaTable, WriterProperties, write_deltalake
 from deltalake.exceptions import DeltaError, TableNotFoundError
 
 from curation.errors import LakeError
@@ -40,6 +40,24 @@ def read_table(table: DeltaTable | None, schema: pa.Schema, columns: Sequence[st
         return empty.select(list(columns)) if columns else empty
     ds = in_partition_order(table.to_pyarrow_dataset())
     return ds.to_table(columns=list(columns) if columns else None, filter=filters)
+
+
+#: Parquet settings per table where the defaults do not suit it: ``micro_clusters`` is rewritten
+#: whole every night and read whole the next, and its bulk (the sums: 42 floats a row) neither
+#: compresses nor dictionary-encodes, so it is written plain (a quarter faster to write, 15 % larger)
+WRITER_PROPERTIES: dict[str, dict[str, Any]] = {
+    "micro_clusters": {"compression": "UNCOMPRESSED",
+                       "plain": ["linear", "square", "radius_max", "novelty", "typicality"]},
+}
+
+
+def writer_properties(name: str) -> WriterProperties | None:
+    """deltalake's :class:`WriterProperties` for table ``name`` (None: the defaults)."""
+    p = WRITER_PROPERTIES.get(name)
+    if p is None:
+        return None
+    return WriterProperties(compression=p["compression"],
+                            column_properties={c: ColumnProperties(dictionary_enabled=False) for c in p["plain"]})
 
 
 def write_table(
@@ -73,6 +91,7 @@ def write_table(
             description=description,
             storage_options=storage_options,
             schema_mode=schema_mode,
+            writer_properties=writer_properties(name),
         )
 
 

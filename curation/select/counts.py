@@ -26,6 +26,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
+from curation.cluster.unique import unique_ints
 from curation.lake import Lake
 from curation.select.algorithm import Plan, SelectConfig, plan, resolve
 from curation.splits import DEFAULT_TEST_SHARE, test_split_mask
@@ -85,7 +86,7 @@ def counts_pool(lake: Lake, test_share: float) -> CountsPool | None:
         hit = got.column("micro_id").to_numpy()
         per_micro_lab = np.bincount(lut[hit[hit < len(lut)]], minlength=len(mid)).astype(np.int64)
     sel = mc.column("weight").to_numpy() - (mc.column("n_test").to_numpy() if test_share > 0 else 0)
-    uniq, inv = np.unique(mc.column("cluster_id").to_numpy(), return_inverse=True)
+    uniq, inv = unique_ints(mc.column("cluster_id").to_numpy(), return_inverse=True)
     size = np.bincount(inv.ravel(), weights=sel, minlength=len(uniq)).astype(np.int64)
     n_lab = np.bincount(inv.ravel(), weights=per_micro_lab, minlength=len(uniq)).astype(np.int64)
     keep_c = size > 0

@@ -31,6 +31,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 
 from curation import sqlfiles
+from curation.cluster.unique import unique_ints
 from curation.errors import LakeError
 from curation.failpoints import failpoint
 from curation.lake import Lake, Location, is_url, join, location, new_run_id, record_run
@@ -229,7 +230,7 @@ def _by_scan(lake: Lake, cfg: SelectConfig, test_share: float, timings: dict[str
     if test_share > 0 and n_all:
         states = states.filter(pa.array(~test_split_mask(states.column("log_id"), test_share)))
         ids = np.asarray(states.column("cluster_id").combine_chunks(), dtype=np.int64)
-        _, inv, cnt = np.unique(ids, return_inverse=True, return_counts=True)
+        _, inv, cnt = unique_ints(ids, return_inverse=True, return_counts=True)
         states = states.set_column(states.schema.get_field_index("is_singleton"), "is_singleton",
                                    pa.array(cnt[inv.ravel()] == 1))
     labeled = labeled_mask(lake, states.column("state_id"))
@@ -239,7 +240,7 @@ def _by_scan(lake: Lake, cfg: SelectConfig, test_share: float, timings: dict[str
                  labeled, cfg.budget, cfg.alpha, cfg.beta, cfg.seed)
     timings["select_s"] = time.perf_counter() - t0
     cid = np.asarray(states.column("cluster_id").combine_chunks(), np.int64)
-    uniq, inv = np.unique(cid, return_inverse=True)
+    uniq, inv = unique_ints(cid, return_inverse=True)
     per_cluster = pa.table({"cluster_id": uniq,
                             "size": np.bincount(inv.ravel(), minlength=len(uniq)).astype(np.int64),
                             "n_labeled": np.bincount(inv.ravel(), weights=labeled, minlength=len(uniq)).astype(np.int64)})

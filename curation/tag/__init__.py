@@ -26,6 +26,7 @@ import pyarrow as pa
 from scipy.spatial import cKDTree
 
 from curation.cluster.distance import pair_distances
+from curation.cluster.unique import unique_ints
 from curation.cluster.novelty import Tags, cluster_centroids, compute_tags, micro_novelty, nearest_familiar_distance
 from curation.errors import LakeError
 from curation.lake import Lake, new_run_id, record_run
@@ -127,7 +128,7 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
         lake.write("micro_clusters", micro, mode="overwrite", description=f"novelty tags ({run_id})")
         clusters = lake.read("clusters")
         cid = clusters.column("cluster_id").to_numpy()
-        uniq, inv = np.unique(p.cluster_id, return_inverse=True)
+        uniq, inv = unique_ints(p.cluster_id, return_inverse=True)
         lab = np.bincount(inv.ravel(), weights=n_labeled.astype(np.float64), minlength=len(uniq)).astype(np.int64)
         pos = np.searchsorted(uniq, cid)
         hit = (pos < len(uniq)) & (uniq[np.minimum(pos, len(uniq) - 1)] == cid)

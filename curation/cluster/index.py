@@ -1,0 +1,199 @@
+"""The summary's nearest-centroid index: a k-d tree over the micro-clusters' centroids.
+
+A night searches the summary's centroids twice: the night's states for the micro-cluster to join
+(:func:`~curation.cluster.summary.nearest_within`, over the summary as loaded) and the new
+micro-clusters for their nearest neighbours (typicality, over the summary after the night). Each
+search needs a k-d tree over every centroid, and building one is linear in the summary (6–7 s at
+2.6M micro-clusters on one core), so a night builds one tree, not two:
+
+- the tree over the summary after the night is built in a background thread while the linkage
+  runs (scipy builds it without the GIL), used for typicality, and written to the lake next to the
+  summary (:func:`save_index`);
+- the next night loads it (:func:`load_index`) instead of building the tree over the summary it
+  loads, which is that same summary. The file says which summary it indexes (a SHA-256 of the
+  micro-clusters' sums and counts) and is used only when the loaded summary has that digest, so a
+  summary changed in between (a rebuild, a coarsening, another writer) gets a fresh tree, never a
+  stale one. The file is a cache: any failure to read or write it costs a build, nothing else.
+
+The tree is scipy's ``cKDTree`` over the centroids in their principal axes (:class:`CentroidIndex`);
+the file holds its own state arrays (no pickle) and the scipy version that wrote them.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Generic, TypeVar
+
+import numpy as np
+import scipy
+from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from curation.lake import Lake
+
+log = logging.getLogger("curation.cluster.index")
+
+#: rows of the centroids the principal axes are estimated from, at most (an even stride)
+AXES_SAMPLE = 200_000
+_CHUNK = 262_144
+#: where the index of the current summary lies, under the lake root
+INDEX_DIR = "index/micro_clusters"
+_FORMAT = 1
+
+
+@dataclass
+class Centroids:
+    """A summary's centroids, computed for the rows asked for (``linear / weight``, as
+    :meth:`Summary.centroids`): searches over the summary hold no (M, 27) copy of them."""
+
+    linear: np.ndarray   # (M, 27)
+    weight: np.ndarray   # (M,)
+
+    @classmethod
+    def of(cls, x: Any) -> Centroids:
+        """Of a :class:`~curation.cluster.summary.Summary` (its sums) or of an (M, 27) array."""
+        if hasattr(x, "linear") and hasattr(x, "weight"):
+            return cls(x.linear, x.weight)
+        x = np.asarray(x, np.float64)
+        return cls(x, np.ones(len(x)))
+
+    def __len__(self) -> int:
+        return len(self.weight)
+
+    def rows(self, idx: np.ndarray | slice) -> np.ndarray:
+        return np.asarray(self.linear[idx] / np.maximum(self.weight[idx], 1e-300)[:, None], np.float64)
+
+
+@dataclass
+class CentroidIndex:
+    """A k-d tree over centroids in their principal axes. The rotation keeps every L2 distance (to
+    rounding), so a query finds the neighbours the plain tree finds; but the tree's axis-aligned
+    splits then follow the data (a future path's 24 coordinates are strongly correlated), which
+    makes k-NN queries on the summary 2–3× faster (``docs/benchmarks/streaming.md``)."""
+
+    tree: cKDTree
+    mean: np.ndarray   # (27,)
+    axes: np.ndarray   # (27, 27) orthonormal columns, by decreasing variance
+
+    def rotate(self, x: np.ndarray) -> np.ndarray:
+        return np.asarray((np.asarray(x, np.float64) - self.mean) @ self.axes)
+
+    def query(self, x: np.ndarray, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
+        d, idx = self.tree.query(self.rotate(x), **kwargs)
+        return np.asarray(d), np.asarray(idx)
+
+
+def centroid_index(C: Any) -> CentroidIndex:
+    """:class:`CentroidIndex` over the centroids (rows of an array, or a summary's, or
+    :class:`Centroids`). Its tree splits at the sliding midpoint rather than the median: as fast to
+    build, and in the principal axes both the radius-bounded and the k-NN queries of the summary
+    are faster on it. The rotated copy is the index's only (M, 27) array."""
+    cen = C if isinstance(C, Centroids) else Centroids.of(C)
+    m, dim = cen.linear.shape
+    total = np.zeros(dim)
+    for a in range(0, m, _CHUNK):
+        total += cen.rows(slice(a, a + _CHUNK)).sum(axis=0)
+    mean = total / max(m, 1)
+    axes = np.eye(dim)
+    if m > dim:
+        sample = cen.rows(slice(None, None, max(1, m // AXES_SAMPLE))) - mean
+        w, v = np.linalg.eigh(sample.T @ sample)
+        if np.isfinite(v).all():
+            axes = v[:, ::-1]
+    rotated = np.empty((m, dim))
+    for a in range(0, m, _CHUNK):
+        np.matmul(cen.rows(slice(a, a + _CHUNK)) - mean, axes, out=rotated[a:a + _CHUNK])
+    return CentroidIndex(cKDTree(rotated, balanced_tree=False), mean, axes)
+
+
+def summary_digest(linear: np.ndarray, weight: np.ndarray) -> str:
+    """SHA-256 of a summary's sums and counts as ``micro_clusters`` stores them (counts as int64):
+    equal digests, equal centroids, the same tree."""
+    h = hashlib.sha256()
+    h.update(np.asarray(linear.shape, np.int64).tobytes())
+    h.update(memoryview(np.ascontiguousarray(linear, np.float64)).cast("B"))
+    h.update(memoryview(np.rint(weight).astype(np.int64)).cast("B"))
+    return h.hexdigest()
+
+
+T = TypeVar("T")
+
+
+class Background(Generic[T]):
+    """``fn()`` in a thread started now; :meth:`result` waits for it (and raises what it raised)."""
+
+    def __init__(self, fn: Callable[[], T], name: str) -> None:
+        self._out: list[T] = []
+        self._err: list[BaseException] = []
+
+        def run() -> None:
+            try:
+                self._out.append(fn())
+            except BaseException as exc:  # noqa: BLE001 — re-raised in the caller's thread by result()
+                self._err.append(exc)
+
+        self._thread = threading.Thread(target=run, name=name, daemon=True)
+        self._thread.start()
+
+    def result(self) -> T:
+        self._thread.join()
+        if self._err:
+            raise self._err[0]
+        return self._out[0]
+
+
+def build_in_background(linear: np.ndarray, weight: np.ndarray) -> Background[CentroidIndex]:
+    """Start building the index over these centroids (the arrays must not change meanwhile)."""
+    return Background(lambda: centroid_index(Centroids(linear, weight)), "centroid-index")
+
+
+# ---- on disk ------------------------------------------------------------------------------------
+def _state_arrays(index: CentroidIndex) -> dict[str, np.ndarray]:
+    st = index.tree.__getstate__()
+    names = ("tree", "data", "n", "m", "leafsize", "maxes", "mins", "indices", "boxsize", "boxsize_data")
+    if len(st) != len(names) or st[8] is not None or st[9] is not None:
+        raise ValueError("unexpected cKDTree state layout")
+    out = {f"s_{k}": np.asarray(v) for k, v in zip(names[:8], st[:8], strict=True)}
+    return out | {"mean": index.mean, "axes": index.axes}
+
+
+def save_index(lake: Lake, index: CentroidIndex, digest: str) -> None:
+    """Write ``index`` (over the summary of ``digest``) as the lake's current index, replacing the
+    previous one. Written under a temporary name and moved into place."""
+    fs, folder = lake.fs, str(lake.path(*INDEX_DIR.split("/")))
+    meta = {"format": _FORMAT, "digest": digest, "scipy": scipy.__version__, "m": int(index.tree.n)}
+    arrays = _state_arrays(index) | {"meta": np.array(json.dumps(meta))}
+    fs.makedirs(folder, exist_ok=True)
+    final, tmp = f"{folder}/{digest[:16]}.npz", f"{folder}/{digest[:16]}.npz.tmp"
+    with fs.open(tmp, "wb") as f:
+        np.savez(f, **arrays)  # type: ignore[arg-type]
+    fs.mv(tmp, final)
+    for p in fs.ls(folder, detail=False):
+        if str(p).rstrip("/").split("/")[-1] != final.split("/")[-1]:
+            fs.rm(p)
+
+
+def load_index(lake: Lake, digest: str) -> CentroidIndex | None:
+    """The lake's saved index if it indexes the summary of ``digest`` (and this scipy reads it),
+    else None."""
+    fs, folder = lake.fs, str(lake.path(*INDEX_DIR.split("/")))
+    path = f"{folder}/{digest[:16]}.npz"
+    try:
+        if not fs.exists(path):
+            return None
+        # a local lake: numpy reads the file itself (about 4x faster than through fsspec)
+        with (open(path, "rb") if lake.local else fs.open(path, "rb")) as f, np.load(f, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            if (meta.get("format"), meta.get("digest"), meta.get("scipy")) != (_FORMAT, digest, scipy.__version__):
+                return None
+            tree = cKDTree.__new__(cKDTree)
+            st = [z[f"s_{k}"] for k in ("tree", "data", "n", "m", "leafsize", "maxes", "mins", "indices")]
+            tree.__setstate__((st[0], st[1], int(st[2]), int(st[3]), int(st[4]), st[5], st[6], st[7], None, None))
+            return CentroidIndex(tree, z["mean"], z["axes"])
+    except Exception as exc:  # noqa: BLE001 — a cache: an unreadable file means a build, logged
+        log.warning("the saved centroid index at %s could not be read (%s): building it", path, exc)
+        return None

@@ -1,0 +1,150 @@
+"""The summary's centroid index on disk, and the sort-free unique of small integers: each gives
+exactly what the plain computation gives."""
+from __future__ import annotations
+
+import logging
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy
+
+from curation.cluster import StreamConfig
+from curation.cluster.index import (INDEX_DIR, Centroids, build_in_background, centroid_index, load_index,
+                                    save_index, summary_digest)
+from curation.cluster.stage import run_cluster
+from curation.cluster.unique import unique_ints
+from curation.lake import Lake
+from curation.states import run_states
+from curation.synth import SynthConfig, synthesize
+
+
+COARSE = StreamConfig(exact_max_states=500, exact_max_pairs=0)
+
+
+def _summary(rng: np.random.Generator, m: int = 4000) -> tuple[np.ndarray, np.ndarray]:
+    w = rng.integers(1, 9, m).astype(np.float64)
+    return rng.normal(0, 2.0, (m, 27)) * w[:, None], w
+
+
+@pytest.mark.unit
+def test_saved_index_answers_as_the_built_one(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    lin, w = _summary(rng)
+    lake = Lake(tmp_path / "lake")
+    built = build_in_background(lin, w).result()
+    digest = summary_digest(lin, w)
+    save_index(lake, built, digest)
+    got = load_index(lake, digest)
+    assert got is not None
+    q = Centroids(lin, w).rows(slice(None)) + rng.normal(0, 0.1, (4000, 27))
+    for kw in ({"k": 8, "distance_upper_bound": 1.0}, {"k": 21}):
+        a, b = built.query(q, **kw), got.query(q, **kw)
+        assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert np.array_equal(got.mean, built.mean) and np.array_equal(got.axes, built.axes)
+    # the background build is the plain build
+    plain = centroid_index(Centroids(lin, w))
+    assert np.array_equal(plain.tree.data, built.tree.data) and np.array_equal(plain.tree.indices, built.tree.indices)
+
+
+@pytest.mark.unit
+def test_an_index_of_another_summary_or_a_bad_file_is_not_used(tmp_path: Path, caplog: pytest.LogCaptureFixture
+                                                                ) -> None:
+    rng = np.random.default_rng(4)
+    lin, w = _summary(rng)
+    lake = Lake(tmp_path / "lake")
+    digest = summary_digest(lin, w)
+    save_index(lake, centroid_index(Centroids(lin, w)), digest)
+    lin2 = lin.copy()
+    lin2[17, 3] += 1e-9                       # one centroid moved: another summary
+    assert summary_digest(lin2, w) != digest
+    assert load_index(lake, summary_digest(lin2, w)) is None
+    w2 = w.copy()
+    w2[5] += 1
+    assert load_index(lake, summary_digest(lin, w2)) is None
+    folder = Path(lake.root) / INDEX_DIR
+    (only,) = list(folder.iterdir())
+    only.write_bytes(only.read_bytes()[:1000])    # a torn file
+    with caplog.at_level(logging.WARNING, logger="curation.cluster.index"):
+        assert load_index(lake, digest) is None
+    assert "could not be read" in caplog.text
+
+
+@pytest.mark.unit
+def test_an_index_written_by_another_scipy_is_not_used(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(5)
+    lin, w = _summary(rng, 500)
+    lake = Lake(tmp_path / "lake")
+    digest = summary_digest(lin, w)
+    monkeypatch.setattr(scipy, "__version__", "0.0.1")
+    save_index(lake, centroid_index(Centroids(lin, w)), digest)
+    monkeypatch.undo()
+    assert load_index(lake, digest) is None
+
+
+@pytest.mark.unit
+def test_saving_keeps_one_index(tmp_path: Path) -> None:
+    rng = np.random.default_rng(6)
+    lake = Lake(tmp_path / "lake")
+    for _ in range(3):
+        lin, w = _summary(rng, 300)
+        save_index(lake, centroid_index(Centroids(lin, w)), summary_digest(lin, w))
+    assert len(list((Path(lake.root) / INDEX_DIR).iterdir())) == 1
+
+
+def add_day(src: Path, lake: Path, d: str) -> None:
+    shutil.copytree(src / "drive_logs" / f"date={d}", lake / "drive_logs" / f"date={d}")
+
+
+@pytest.fixture(scope="module")
+def three_days(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("idx") / "lake"
+    synthesize(root, SynthConfig(vehicles=2, days=3, seed=11, rows_target=45_000))
+    return root
+
+
+def test_a_night_on_the_saved_index_equals_a_night_that_builds_it(three_days: Path, tmp_path: Path,
+                                                                   caplog: pytest.LogCaptureFixture) -> None:
+    """Nights 2 and 3 of an approximate summary start from the index the night before saved; the
+    same nights without it (deleted before each) give the same tables."""
+    lakes = {}
+    for kind in ("saved", "built"):
+        lake = tmp_path / kind
+        for i, d in enumerate(["2024-01-01", "2024-01-02", "2024-01-03"]):
+            add_day(three_days, lake, d)
+            run_states(lake)
+            if kind == "built":
+                shutil.rmtree(lake / INDEX_DIR, ignore_errors=True)
+            caplog.clear()
+            with caplog.at_level(logging.INFO, logger="curation.cluster.stage"):
+                s = run_cluster(lake, config=COARSE)
+            assert (lake / INDEX_DIR).is_dir() and len(list((lake / INDEX_DIR).iterdir())) == 1
+            if i:
+                assert s.mode == "incremental" and not s.counts["exact"]
+                used = "centroid index: the saved one" in caplog.text
+                assert used == (kind == "saved"), caplog.text
+                assert "index_load_s" in s.timings
+        lakes[kind] = Lake(lake)
+    for name, drop in (("micro_clusters", ["created_run", "updated_run"]), ("assignments", ["run_id", "states_run_id"]),
+                       ("clusters", ["first_seen_run", "first_seen_at", "last_seen_run", "last_seen_at"])):
+        a, b = (lakes[k].read(name).drop_columns(drop) for k in ("saved", "built"))
+        key = a.column_names[0] if name != "assignments" else "state_id"
+        assert a.sort_by(key).equals(b.sort_by(key)), name
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("seed", range(6))
+def test_unique_ints_is_np_unique(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    cases = [rng.integers(0, 40, 1000), rng.integers(0, 50_000, 3000).astype(np.int32), np.array([7]),
+             rng.integers(-5, 5, 100), rng.integers(0, 10**12, 100), np.zeros(0, np.int64), rng.normal(size=50)]
+    for x in cases:
+        for flags in ((False, False, False), (True, False, False), (False, True, False), (False, False, True),
+                      (True, True, True)):
+            want = np.unique(x, *flags)
+            got = unique_ints(x, return_index=flags[0], return_inverse=flags[1], return_counts=flags[2])
+            want, got = (want, got) if isinstance(want, tuple) else ((want,), (got,))
+            assert len(want) == len(got)
+            for a, b in zip(want, got, strict=True):
+                assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
