@@ -102,7 +102,7 @@ def main() -> None:
     ap.add_argument("--nights", type=int, default=25)
     ap.add_argument("--start", type=dt.date.fromisoformat, default=dt.date(2024, 1, 1))
     ap.add_argument("--vehicles", type=int, default=50)
-    ap.add_argument("--config", type=Path, default=Path("jobs/nightly.toml"))
+    ap.add_argument("--config", type=Path, default=Path("benchmarks/streaming.toml"))
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--json-out", type=Path, default=None, help="also write the per-night rows as JSON")
     ap.add_argument("--resume", action="store_true",

@@ -155,7 +155,7 @@ def nearest_within(C: Centroids | np.ndarray, z: np.ndarray, radius: float, k: i
             continue
         r, c = np.nonzero(ok)
         d = np.empty(len(r))
-        cand, at = np.unique(idx[r, c], return_inverse=True)
+        cand, at = unique_ints(idx[r, c], return_inverse=True)
         K.cross_pairs_nb(q, C.rows(cand), r.astype(np.int64), at.ravel().astype(np.int64), d)
         dd = np.full((len(q), k), np.inf)
         dd[r, c] = d
@@ -520,7 +520,7 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None,
     _, idx = (index if index is not None else centroid_index(C)).query(C.rows(rows), k=kk, workers=-1)
     idx = np.asarray(idx).reshape(len(rows), kk)
     # the spreads of the rows and their neighbours alone (the summary's are linear in M)
-    used, inv = np.unique(np.concatenate([rows, idx.reshape(-1)]), return_inverse=True)
+    used, inv = unique_ints(np.concatenate([rows, idx.reshape(-1)]), return_inverse=True)
     inv = inv.ravel()
     Cu = C.rows(used)
     Vu = spreads_of(W[used], s.linear[used], s.square[used])
