@@ -526,3 +526,26 @@ def first_index_nb(x: IntArray, k: int) -> IntArray:
     for i in range(n - 1, -1, -1):
         out[x[i]] = i
     return out
+
+
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def group_sum_nb(idx: IntArray, k: int, values: FloatArray, w: FloatArray) -> FloatArray:
+    """(k, c) column sums of ``values`` (n, c) times ``w`` (n,) (empty: unweighted) grouped by
+    ``idx`` (n,), rows with idx < 0 left out. Rows are added in order, as ``np.bincount`` adds a
+    column's weights, so each sum equals ``np.bincount(idx, weights=values[:, j] * w)`` bit for
+    bit; one pass over the rows instead of one per column."""
+    c = values.shape[1]
+    out = np.zeros((k, c))
+    weighted = len(w) > 0
+    for i in range(len(idx)):
+        g = idx[i]
+        if g < 0:
+            continue
+        if weighted:
+            wi = w[i]
+            for j in range(c):
+                out[g, j] += values[i, j] * wi
+        else:
+            for j in range(c):
+                out[g, j] += values[i, j]
+    return out

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import nearest_by_group_nb
+from .kernels import group_sum_nb, nearest_by_group_nb
 from .unique import unique_ints
 
 
@@ -36,9 +36,7 @@ def cluster_centroids(z: np.ndarray, ids: np.ndarray, weight: np.ndarray | None 
     inv = inv.ravel()
     w = np.ones(len(z)) if weight is None else np.asarray(weight, np.float64)
     cnt = np.bincount(inv, weights=w, minlength=len(uniq))
-    cen = np.empty((len(uniq), z.shape[1]))
-    for j in range(z.shape[1]):
-        cen[:, j] = np.bincount(inv, weights=z[:, j] * w, minlength=len(uniq)) / cnt
+    cen = group_sum_nb(np.asarray(inv, np.int64), len(uniq), np.ascontiguousarray(z, np.float64), w) / cnt[:, None]
     return uniq, cen, inv
 
 

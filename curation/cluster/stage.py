@@ -193,21 +193,33 @@ def read_summary_table(lake: Lake) -> pa.Table:
     return t
 
 
-def load_summary(lake: Lake, radius: float, table: pa.Table | None = None) -> Persisted:
+def load_summary(lake: Lake, radius: float, table: pa.Table | None = None, reserve: int = 0) -> Persisted:
     """The summary and what its micro-clusters carry, from ``micro_clusters`` (or ``table``, that
-    table as :func:`read_summary_table` read it)."""
+    table as :func:`read_summary_table` read it). ``reserve``: rows of room after the sums for the
+    micro-clusters a night adds (:func:`~curation.cluster.summary.absorb` fills them in place
+    instead of copying the sums into larger arrays)."""
     t = read_summary_table(lake) if table is None else table
     m = t.num_rows
 
     def mat(name: str, width: int) -> np.ndarray:
-        col = t.column(name).combine_chunks()
-        return np.asarray(col.flatten(), np.float64).reshape(m, width)
+        buf = np.empty((m + max(int(reserve), 0), width))
+        at = 0
+        for chunk in t.column(name).chunks:     # copied once, chunk by chunk, into the reserved array
+            values = np.asarray(chunk.flatten(), np.float64)
+            n = len(chunk)
+            if chunk.null_count or len(values) != n * width:
+                raise LakeError(f"micro_clusters.{name} must hold {width} values in every row",
+                                lake=str(lake.root), table="micro_clusters")
+            buf[at:at + n] = values.reshape(n, width)
+            at += n
+        return buf[:m]
 
     days = {c: np.asarray(t.column(c).combine_chunks().cast(pa.int32()).fill_null(0), np.int32)
             for c in ("first_date", "last_date")}
     s = Summary(radius, t.column("weight").to_numpy().astype(np.float64), mat("linear", DIM), mat("square", N_SPREAD),
                 np.asarray(t.column("radius_max").fill_null(0.0).to_numpy(), np.float64), days["first_date"],
-                days["last_date"], np.asarray(t.column("representative_state_id").to_numpy(zero_copy_only=False), object))
+                days["last_date"], np.asarray(t.column("representative_state_id").to_numpy(zero_copy_only=False), object),
+                room=reserve > 0)
     kept = "n_test" in t.column_names and t.column("n_test").null_count == 0
     n_test = np.asarray(t.column("n_test").to_numpy(), np.int64) if kept else test_states_per_micro(lake, m)
     out = Persisted(s, t.column("cluster_id").to_numpy().astype(np.int64),
@@ -413,7 +425,11 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
             else CLUSTERS.empty_table()
     else:
         assert last is not None
-        prev = load_summary(lake, float(last["params"]["summary_radius"]))
+        radius = float(last["params"]["summary_radius"])
+        # an approximate summary gains at most one micro-cluster per new state: room for them
+        reserve = sum(n for d, (_, n) in inventory(lake, "trajectory_states").items() if d in set(dates)) \
+            if radius > 0 and mode == "incremental" else 0
+        prev = load_summary(lake, radius, reserve=reserve)
         old_clusters = lake.read("clusters")
         old_prev_ids = None
     timings["load_s"] = time.perf_counter() - t0

@@ -62,6 +62,9 @@ class Summary:
     first_day: np.ndarray              # (M,) int32 days since 1970-01-01 of the earliest member
     last_day: np.ndarray               # (M,) int32 of the latest member
     representative: np.ndarray         # (M,) object: state id of the member nearest the centroid when created
+    #: ``linear`` and ``square`` are the first rows of larger arrays reserved for the micro-clusters
+    #: a night adds (``load_summary(reserve=...)``): :func:`absorb` writes them there
+    room: bool = field(default=False, compare=False, repr=False)
 
     @classmethod
     def empty(cls, radius: float) -> Summary:
@@ -113,11 +116,12 @@ def spreads_of(weight: np.ndarray, linear: np.ndarray, square: np.ndarray) -> np
 
 
 def _group_sum(idx: np.ndarray, k: int, values: np.ndarray) -> np.ndarray:
-    """Column sums of ``values`` (n, c) grouped by ``idx`` (n,) into (k, c), in row order."""
-    out = np.empty((k, values.shape[1]))
-    for j in range(values.shape[1]):
-        out[:, j] = np.bincount(idx, weights=values[:, j], minlength=k)
-    return out
+    """Column sums of ``values`` (n, c) grouped by ``idx`` (n,) into (k, c), in row order (rows with
+    idx < 0 left out)."""
+    return K.group_sum_nb(np.asarray(idx, np.int64), int(k), np.ascontiguousarray(values, np.float64), _NO_WEIGHTS)
+
+
+_NO_WEIGHTS = np.zeros(0)
 
 
 def _d_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -246,13 +250,28 @@ def _absorbing_micro_clusters(s: Summary, z: np.ndarray, cap: float, backend: st
     return micro
 
 
+def _grown(a: np.ndarray, b: np.ndarray, room: bool) -> np.ndarray:
+    """``np.vstack([a, b])``; with ``room`` (``a`` is the start of a larger array reserved for more
+    rows, :attr:`Summary.room`) and room enough, ``b`` is written into it and no row of ``a`` is
+    copied: the result then shares ``a``'s memory."""
+    base = a.base
+    if (room and isinstance(base, np.ndarray) and base.ndim == 2 and base.flags.c_contiguous and a.flags.c_contiguous
+            and base.shape[1] == a.shape[1] == b.shape[1] and base.dtype == a.dtype
+            and a.ctypes.data == base.ctypes.data and base.shape[0] >= len(a) + len(b)):
+        out = base[: len(a) + len(b)]
+        out[len(a):] = b
+        return out
+    return np.vstack([a, b])
+
+
 def _with_absorbed(s: Summary, z: np.ndarray, day: np.ndarray, micro: np.ndarray, rep: AbsorbReport,
                    new: Summary) -> Summary:
     """The summary after the night: the existing micro-clusters with the absorbed states' features
-    added, then ``new`` (one copy of the arrays, updated in place)."""
+    added, then ``new`` (one copy of the arrays, updated in place; the sums are not copied when
+    ``s`` has room for ``new``, and ``s`` must then not be used after: its sums are the result's)."""
     m0 = s.m
-    out = Summary(s.radius, np.concatenate([s.weight, new.weight]), np.vstack([s.linear, new.linear]),
-                  np.vstack([s.square, new.square]), np.concatenate([s.rmax, new.rmax]),
+    out = Summary(s.radius, np.concatenate([s.weight, new.weight]), _grown(s.linear, new.linear, s.room),
+                  _grown(s.square, new.square, s.room), np.concatenate([s.rmax, new.rmax]),
                   np.concatenate([s.first_day, new.first_day]), np.concatenate([s.last_day, new.last_day]),
                   np.concatenate([s.representative, new.representative]))
     a = np.flatnonzero((micro >= 0) & (micro < m0))
@@ -485,8 +504,10 @@ def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *,
     blob = blob.ravel()
     k = int(blob.max()) + 1 if len(blob) else 0
     Wb = np.bincount(blob, weights=s.weight[old], minlength=k)
-    Lb = _group_sum(blob, k, s.linear[old])
-    Vb = spreads_of(Wb, Lb, _group_sum(blob, k, s.square[old]))
+    blob_of = np.full(s.m, -1, np.int64)     # the sums run over the summary's rows: no (M, 27) copy of them
+    blob_of[old] = blob
+    Lb = _group_sum(blob_of, k, s.linear)
+    Vb = spreads_of(Wb, Lb, _group_sum(blob_of, k, s.square))
     new = np.flatnonzero(~old)
     sn = s.take(new)
     group, Cn, Vn, Wn = _macro_points(sn.centroids(), sn.spreads(), sn.weight, tau, max_pairs, rep)

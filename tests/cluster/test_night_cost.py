@@ -152,3 +152,35 @@ def test_inventory_from_the_delta_log_equals_the_scan(tagged_lake, tmp_path) -> 
     write_deltalake(str(tmp_path / "nulls"), nulls, partition_by=["date"])
     t = DeltaTable(str(tmp_path / "nulls"))
     assert _inventory_from_stats(t) == _inventory_scan(t) == {day: ("", 2)}
+
+
+def test_absorb_into_reserved_rows_equals_absorb_into_new_arrays() -> None:
+    """A summary loaded with room for the night's micro-clusters (load_summary(reserve=...)) is
+    grown in place; the result equals the copying path, and a summary without room is left alone."""
+    from curation.cluster.summary import Summary, _grown, absorb
+
+    rng = np.random.default_rng(8)
+    m, n = 3000, 2500
+    z0 = rng.normal(0, 3.0, (m, 27))
+    w = rng.integers(1, 5, m).astype(np.float64)
+    sq = rng.uniform(0, 1, (m, 15)) * w[:, None]
+
+    def summary(room: bool) -> Summary:
+        lin, sqr = np.empty((m + n, 27)), np.empty((m + n, 15))
+        lin[:m], sqr[:m] = z0 * w[:, None], sq
+        return Summary(1.0, w.copy(), lin[:m], sqr[:m], np.full(m, 0.5), np.zeros(m, np.int32),
+                       np.zeros(m, np.int32), np.array([f"r{i}" for i in range(m)], object), room=room)
+
+    z = np.vstack([z0[rng.integers(0, m, n // 2)] + rng.normal(0, 0.05, (n // 2, 27)),
+                   rng.normal(0, 6.0, (n - n // 2, 27))])
+    day = np.full(n, 19000, np.int32)
+    ids = np.array([f"s{i}" for i in range(n)], object)
+    copied, mic_c, _ = absorb(summary(False), z, day, ids)
+    grown_in, mic_g, _ = absorb(summary(True), z, day, ids)
+    assert np.array_equal(mic_c, mic_g) and copied.m > m
+    for f in ("weight", "linear", "square", "rmax", "first_day", "last_day", "representative"):
+        assert np.array_equal(getattr(copied, f), getattr(grown_in, f)), f
+    assert grown_in.linear.base is not None and grown_in.linear.base.shape[0] == m + n     # no copy was made
+    base = np.zeros((10, 3))
+    out = _grown(base[:4], np.ones((2, 3)), room=False)
+    assert not base[4:].any() and out.shape == (6, 3)         # without room: a new array, the base untouched
