@@ -49,12 +49,16 @@ from curation.cluster.engine import ClusterConfig, cluster
 from curation.cluster.summary import Summary, absorb_within_budget, cluster_summary, cluster_summary_incremental
 
 
-def exact(z: np.ndarray, tau: float, matrix_max: int) -> tuple[np.ndarray, str, float]:
+def exact(z: np.ndarray, tau: float, matrix_max: int, levels_above: int) -> tuple[np.ndarray, str, float]:
+    """Exact UPGMA labels: the matrix reference up to matrix_max states; the engine's exact paths
+    with their default budgets up to levels_above; above it exact by levels forced on (no pair
+    budget: about 34 min and 3.6 GB at 1M states on this machine, cluster_levels_forced.md)."""
     t0 = time.perf_counter()
     if len(z) <= matrix_max:
         lab, _, _ = reference(z, tau)
         return lab, "matrix", time.perf_counter() - t0
-    r = cluster(z, tau, ClusterConfig(tau=tau))
+    forced = {"levels_max_pairs": 1e12} if len(z) > levels_above else {}
+    r = cluster(z, tau, ClusterConfig(tau=tau, **forced))
     if not r.exact.all():
         raise SystemExit(f"the engine could not cluster {len(z)} states exactly (mode {r.report.get('mode')})")
     return r.labels, str(r.report.get("mode", "exact")), time.perf_counter() - t0
@@ -102,7 +106,7 @@ def _draw(z: np.ndarray, ref: np.ndarray, seed: int, a: argparse.Namespace, job:
           forced: StreamConfig) -> dict:
     """Every variant on the lake moved by 1 mm (noise seed ``seed``), against the reference."""
     zn = z + np.random.default_rng(seed).normal(0.0, a.noise_m, z.shape)
-    lab, _, _ = exact(zn, a.tau, a.matrix_max)
+    lab, _, _ = exact(zn, a.tau, a.matrix_max, a.levels_above)
     j_lab, j_rep = stream(zn, job)
     f_lab, f_rep = stream(zn, forced)
     g_lab, g_rep = stream(zn, forced, group=a.group * a.tau)
@@ -131,6 +135,8 @@ def main() -> None:
     ap.add_argument("--noise-m", type=float, default=1e-3)
     ap.add_argument("--nights", type=int, default=5)
     ap.add_argument("--matrix-max", type=int, default=40_000)
+    ap.add_argument("--levels-above", type=int, default=500_000,
+                    help="above this many states the reference is exact UPGMA by levels forced on (no pair budget)")
     ap.add_argument("--tau", type=float, default=10.0)
     ap.add_argument("--group", type=float, default=0.3, help="grouping radius of the 'grouped' variant, in tau")
     ap.add_argument("--json", type=Path, default=Path(".bench/streaming_quality.json"),
@@ -151,7 +157,7 @@ def main() -> None:
         if ref_file.exists() and "exact_path" in row:
             ref = np.load(ref_file)
         else:
-            ref, row["exact_path"], row["exact_s"] = exact(z, a.tau, a.matrix_max)
+            ref, row["exact_path"], row["exact_s"] = exact(z, a.tau, a.matrix_max, a.levels_above)
             np.save(ref_file, ref)
         for k in range(a.noise_seeds):
             seed = str(1000 + k)
