@@ -120,6 +120,22 @@ def summary_digest(linear: np.ndarray, weight: np.ndarray) -> str:
     return h.hexdigest()
 
 
+def indexes(index: CentroidIndex, C: Any, sample: int = 256) -> bool:
+    """Whether ``index`` holds the centroids of ``C`` (a summary, :class:`Centroids` or an array):
+    as many, and ``sample`` of them, evenly spread, where the index has them (to rounding). A check
+    against pairing a saved index with the wrong summary where no digest of the sums was taken."""
+    cen = C if isinstance(C, Centroids) else Centroids.of(C)
+    m = len(cen)
+    if int(index.tree.n) != m:
+        return False
+    if m == 0:
+        return True
+    rows = np.unique(np.linspace(0, m - 1, min(sample, m)).astype(np.int64))
+    want = index.rotate(cen.rows(rows))
+    got = np.asarray(index.tree.data)[rows]
+    return bool(np.allclose(got, want, rtol=1e-9, atol=1e-9))
+
+
 T = TypeVar("T")
 
 

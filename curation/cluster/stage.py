@@ -29,7 +29,9 @@ import json
 import logging
 import time
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from functools import partial
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import duckdb
 import numpy as np
@@ -40,7 +42,9 @@ from curation.cluster.config import RUN_ONLY, StreamConfig
 from curation.cluster.distance import DIM, N_SPREAD, DistanceWeights, state_vectors
 from curation.cluster.ids import assign_stable_ids
 from curation.cluster.novelty import micro_novelty
-from curation.cluster.index import Background, CentroidIndex, build_in_background, load_index, save_index, summary_digest
+from curation.cluster.snapshot import load_snapshot, publish_snapshot, read_micro_clusters, stage_snapshot
+from curation.cluster.index import (Background, CentroidIndex, build_in_background, indexes, load_index, save_index,
+                                    summary_digest)
 from curation.cluster.unique import unique_ints
 from curation.cluster.summary import (MacroReport, Summary, absorb_within_budget, cluster_summary,
                                       cluster_summary_incremental, summary_typicality)
@@ -52,6 +56,7 @@ from curation.splits import DEFAULT_TEST_SHARE, test_split_mask
 from curation.tables import ASSIGNMENTS, CLUSTERS, MICRO_CLUSTERS
 
 log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 _READ = ["state_id", "date", "states_run_id", "log_id", "fut_xy", "v", "a", "h"]
 _EPOCH = dt.date(1970, 1, 1)
@@ -160,6 +165,23 @@ class Persisted:
     typicality: np.ndarray   # (M,) NaN where not computed yet
     created_run: np.ndarray  # (M,) object
     n_test: np.ndarray       # (M,) states of the fixed test split (default share)
+    n_labeled: np.ndarray | None = None  # (M,) labeled states, as the summary's last writer counted them
+
+
+#: key of ``micro_clusters``' commit metadata: the version of ``labels`` its ``n_labeled`` counts
+LABELS_COUNTED = "curation.labels_version"
+
+
+def labels_version(lake: Lake) -> str:
+    """The version of ``labels`` now, as :data:`LABELS_COUNTED` records it ("none": no table)."""
+    v = lake.version("labels")
+    return "none" if v is None else str(v)
+
+
+def labels_counted(lake: Lake) -> bool:
+    """Whether ``micro_clusters.n_labeled`` counts the labels as they are now: its writer recorded
+    the version of ``labels`` it counted, and ``labels`` is still at that version."""
+    return lake.commit_metadata("micro_clusters").get(LABELS_COUNTED) == labels_version(lake)
 
 
 def _in_id_order(t: pa.Table) -> pa.Table:
@@ -183,14 +205,22 @@ def _in_id_order(t: pa.Table) -> pa.Table:
 
 
 def read_summary_table(lake: Lake) -> pa.Table:
-    """``micro_clusters`` in micro_id order (ids 0..M-1, else a LakeError)."""
-    t = lake.read("micro_clusters")
+    """``micro_clusters`` in micro_id order (ids 0..M-1, else a LakeError), from its snapshot when
+    that is current (:mod:`curation.cluster.snapshot`)."""
+    return summary_source(lake)[0]
+
+
+def summary_source(lake: Lake) -> tuple[pa.Table, str | None]:
+    """(``micro_clusters`` in micro_id order, the digest of its sums when its snapshot names it)."""
+    snap = load_snapshot(lake)
+    t = lake.read("micro_clusters") if snap is None else snap.table
+    digest = None if snap is None else snap.digest
     m = t.num_rows
     if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
         t = _in_id_order(t)
     if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
         raise LakeError("micro_clusters ids are not 0..M-1", lake=str(lake.root), table="micro_clusters")
-    return t
+    return t, digest
 
 
 def load_summary(lake: Lake, radius: float, table: pa.Table | None = None, reserve: int = 0) -> Persisted:
@@ -224,7 +254,8 @@ def load_summary(lake: Lake, radius: float, table: pa.Table | None = None, reser
     n_test = np.asarray(t.column("n_test").to_numpy(), np.int64) if kept else test_states_per_micro(lake, m)
     out = Persisted(s, t.column("cluster_id").to_numpy().astype(np.int64),
                     np.asarray(t.column("typicality").fill_null(np.nan).to_numpy(), np.float64),
-                    _objects(t.column("created_run")), n_test)
+                    _objects(t.column("created_run")), n_test,
+                    np.asarray(t.column("n_labeled").fill_null(0).to_numpy(), np.int64))
     # the read's scratch (decoding) goes back to the system: Arrow's pool keeps freed pages
     # otherwise, about as much again as the summary (2 GB at 2.7M micro-clusters)
     pa.default_memory_pool().release_unused()
@@ -311,7 +342,7 @@ def _plan(lake: Lake, cfg: StreamConfig, weights: DistanceWeights, full: bool
     if changed:
         return "rebuild", f"{len(changed)} date(s) were rebuilt or removed since the last run", all_dates, last
     n_placed = sum(n for _, n in placed.values())
-    in_summary = pc.sum(lake.read("micro_clusters", columns=["weight"]).column("weight")).as_py() or 0
+    in_summary = pc.sum(read_micro_clusters(lake, ["weight"]).column("weight")).as_py() or 0
     if not n_placed == in_summary == int(last["counts"].get("states", -1)):
         return "rebuild", "the summary does not match the assignments (an interrupted run)", all_dates, last
     new = [d for d in all_dates if d not in placed]
@@ -364,13 +395,15 @@ def run_cluster(
     t0 = time.perf_counter()
     labels, macro = _link(ab, mode, cfg, backend)
     timings["cluster_s"] = time.perf_counter() - t0
+    # the summary's digest, and (the local backend) its index saved for the next run, meanwhile
+    saving = Background(partial(_save_index, lake, ab, backend == "local"), "save-index")
     # 3. stable ids, tags per micro-cluster
     t0 = time.perf_counter()
     tags = _tags(lake, ab, mode, labels)
     timings["tags_s"] = time.perf_counter() - t0
     # 4. commit: summary, clusters, then the states' assignments
     t0 = time.perf_counter()
-    _commit(lake, ab, tags, mode, macro.exact, run_id, weights, timings if backend == "local" else None)
+    _commit(lake, ab, tags, mode, macro.exact, run_id, weights, saving, timings)
     pa.default_memory_pool().release_unused()
     timings["write_s"] = time.perf_counter() - t0
 
@@ -407,6 +440,7 @@ class _Absorbed:
     old_clusters: pa.Table           # the clusters table before this run
     old_prev_ids: pa.Table | None    # a rebuild: state_id -> the cluster id before it
     index: Background[CentroidIndex] | None = None  # the index over ``summary``, being built
+    labels_counted: str | None = None  # the version of ``labels`` the loaded summary's n_labeled counts
 
 
 def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, Any] | None, cfg: StreamConfig,
@@ -416,6 +450,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     summary, one date at a time, so memory stays one date plus the summary)."""
     t0 = time.perf_counter()
     old_prev_ids: pa.Table | None
+    counted: str | None = None
     if mode == "rebuild":
         prev = Persisted(Summary.empty(0.0), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, object),
                          np.zeros(0, np.int64))
@@ -429,14 +464,21 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
         # an approximate summary gains at most one micro-cluster per new state: room for them
         reserve = sum(n for d, (_, n) in inventory(lake, "trajectory_states").items() if d in set(dates)) \
             if radius > 0 and mode == "incremental" else 0
-        prev = load_summary(lake, radius, reserve=reserve)
+        counted = lake.commit_metadata("micro_clusters").get(LABELS_COUNTED)
+        table, digest = summary_source(lake)
+        # the snapshot names its sums' digest: their saved index is read while the summary loads
+        saved = Background(lambda: load_index(lake, digest), "load-index") \
+            if digest is not None and mode == "incremental" and backend == "local" else None
+        prev = load_summary(lake, radius, table, reserve=reserve)
+        del table
         old_clusters = lake.read("clusters")
         old_prev_ids = None
     timings["load_s"] = time.perf_counter() - t0
     s = prev.summary
-    index = _saved_index(lake, s, timings) if mode == "incremental" and backend == "local" else None
+    index = _saved_index(lake, s, timings, saved) if mode == "incremental" and backend == "local" else None
     # the run holds the summary in ``s`` alone: the loaded copy is freed as soon as it is absorbed into
-    prev = Persisted(Summary.empty(s.radius), prev.cluster_id, prev.typicality, prev.created_run, prev.n_test)
+    prev = Persisted(Summary.empty(s.radius), prev.cluster_id, prev.typicality, prev.created_run, prev.n_test,
+                     prev.n_labeled)
     m_before = s.m
     placed: list[pa.Table] = []      # per date: state_id, date, states_run_id
     micro: list[np.ndarray] = []     # per date: micro-cluster of each state
@@ -475,27 +517,38 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     # the index over the summary after the night, for typicality and the next night: built while
     # the linkage runs
     building = build_in_background(s.linear, s.weight) if s.m else None
-    return _Absorbed(s, prev, m_before, pending, absorbed, history_remap, old_clusters, old_prev_ids, building)
+    return _Absorbed(s, prev, m_before, pending, absorbed, history_remap, old_clusters, old_prev_ids, building,
+                     counted)
 
 
-def _saved_index(lake: Lake, s: Summary, timings: dict[str, float]) -> CentroidIndex | None:
-    """The index the previous night saved, if it indexes ``s`` (curation.cluster.index)."""
+def _saved_index(lake: Lake, s: Summary, timings: dict[str, float],
+                 saved: Background[CentroidIndex | None] | None = None) -> CentroidIndex | None:
+    """The index the previous night saved, if it indexes ``s`` (curation.cluster.index): ``saved``,
+    the one being read for the digest the summary's snapshot names, else the one of ``s``'s digest."""
     t0 = time.perf_counter()
-    index = load_index(lake, summary_digest(s.linear, s.weight)) if s.m else None
+    if saved is not None:
+        index = saved.result()
+        if index is not None and not indexes(index, s):
+            log.warning("the saved centroid index does not match the summary's snapshot: building it")
+            index = None
+    else:
+        index = load_index(lake, summary_digest(s.linear, s.weight)) if s.m else None
     timings["index_load_s"] = time.perf_counter() - t0
     log.info("centroid index: %s", "the saved one" if index is not None else "built (none saved for this summary)")
     return index
 
 
-def _save_index(lake: Lake, ab: _Absorbed, timings: dict[str, float]) -> None:
-    """Save the night's index for the next night; a failure is logged (it only costs a build)."""
+def _save_index(lake: Lake, ab: _Absorbed, save: bool) -> tuple[str, float]:
+    """(the digest of the summary's sums, seconds spent saving): with ``save``, the night's index
+    is saved for the next night under that digest; a failure is logged (it costs a build)."""
+    digest = summary_digest(ab.summary.linear, ab.summary.weight)
     t0 = time.perf_counter()
-    try:
-        assert ab.index is not None
-        save_index(lake, ab.index.result(), summary_digest(ab.summary.linear, ab.summary.weight))
-    except Exception as exc:  # noqa: BLE001 — the index is a cache
-        log.warning("the centroid index could not be saved (%s): the next night builds it", exc)
-    timings["index_save_s"] = time.perf_counter() - t0
+    if save and ab.index is not None:
+        try:
+            save_index(lake, ab.index.result(), digest)
+        except Exception as exc:  # noqa: BLE001 — the index is a cache
+            log.warning("the centroid index could not be saved (%s): the next night builds it", exc)
+    return digest, time.perf_counter() - t0
 
 
 def _previous_cluster_of(ab: _Absorbed) -> np.ndarray:
@@ -526,6 +579,7 @@ class _Tags:
     novelty: np.ndarray
     typicality: np.ndarray
     counts: dict[str, int]
+    labels_counted: str              # the version of ``labels`` that n_labeled counts
 
 
 def _tags(lake: Lake, ab: _Absorbed, mode: str, labels: np.ndarray) -> _Tags:
@@ -536,31 +590,48 @@ def _tags(lake: Lake, ab: _Absorbed, mode: str, labels: np.ndarray) -> _Tags:
         cluster_of = _stable_ids_by_state(ab.old_prev_ids, ab.pending, labels, max_old + 1)
     else:
         cluster_of = assign_stable_ids(_previous_cluster_of(ab), labels, next_id=max_old + 1, weights=s.weight)
-    n_labeled = labeled_per_micro(lake, s.m, ab.pending, ab.history_remap) if mode == "incremental" \
-        else _labeled_in(lake, ab.pending, s.m)
+    n_labeled, counted = _labeled(lake, ab, mode)
     novelty, tag_counts = micro_novelty(s.centroids(), s.weight, cluster_of, n_labeled)
     typ = np.full(s.m, np.nan)
     typ[: len(prev.typicality)] = prev.typicality
     # typicality is estimated when a micro-cluster is created (a rebuild or coarsening: for all)
     redo = np.arange(ab.m_before, s.m) if mode == "incremental" and ab.history_remap is None else np.arange(s.m)
     typ[redo] = summary_typicality(s, rows=redo, index=ab.index.result() if ab.index is not None else None)
-    return _Tags(cluster_of, n_labeled, novelty, typ, tag_counts)
+    return _Tags(cluster_of, n_labeled, novelty, typ, tag_counts, counted)
+
+
+def _labeled(lake: Lake, ab: _Absorbed, mode: str) -> tuple[np.ndarray, str]:
+    """((M,) labeled states per micro-cluster after the run, the version of ``labels`` counted).
+    An incremental run whose summary already counts the labels as they are now
+    (:func:`labels_counted`) adds the night's labeled states to its counts; else ``labels`` is
+    joined with ``assignments``, a scan of the lake's states."""
+    version = labels_version(lake)       # before reading labels: a later write makes it stale, never wrong
+    m = ab.summary.m
+    if mode != "incremental":
+        return _labeled_in(lake, ab.pending, m), version
+    prev = ab.prev.n_labeled
+    if ab.history_remap is None and prev is not None and ab.labels_counted == version:
+        out = _labeled_in(lake, ab.pending, m)
+        out[: len(prev)] += prev
+        return out, version
+    return labeled_per_micro(lake, m, ab.pending, ab.history_remap), version
 
 
 def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_id: str,
-            weights: DistanceWeights, timings: dict[str, float] | None) -> None:
+            weights: DistanceWeights, saving: Background[tuple[str, float]], timings: dict[str, float]) -> None:
     """Step 4: rewrite ``micro_clusters`` and ``clusters``, then append (or, after a rebuild or a
-    coarsening, rewrite) ``assignments``. With ``timings`` (the local backend), the summary's index
-    is saved for the next night meanwhile."""
+    coarsening, rewrite) ``assignments``. The summary's snapshot is written meanwhile and published
+    last, under the digest ``saving`` gives (:mod:`curation.cluster.snapshot`)."""
     s, prev = ab.summary, ab.prev
     now = dt.datetime.now(dt.UTC)
     created = np.full(s.m, run_id, object)
     created[: len(prev.created_run)] = prev.created_run
-    lake.write("micro_clusters", _micro_table(s, tags.cluster_of, tags.n_labeled, _test_states(ab), tags.novelty,
-                                              tags.typicality, created, run_id),
-               mode="overwrite", description=f"clustering summary ({run_id})")
-    saving = Background(lambda: _save_index(lake, ab, timings), "save-index") \
-        if timings is not None and ab.index is not None else None
+    micro = _micro_table(s, tags.cluster_of, tags.n_labeled, _test_states(ab), tags.novelty, tags.typicality,
+                         created, run_id)
+    staging = Background(partial(_timed, stage_snapshot, lake, micro), "stage-snapshot")
+    version = lake.write("micro_clusters", micro, mode="overwrite", description=f"clustering summary ({run_id})",
+                         metadata={LABELS_COUNTED: tags.labels_counted})
+    del micro        # held by the staging thread until it is written
     clusters = cluster_table(s, tags.cluster_of, tags.n_labeled, exact, ab.old_clusters, run_id, now, weights)
     lake.write("clusters", clusters, mode="overwrite", description=f"clusters ({run_id})")
     failpoint("cluster.summary_committed")
@@ -573,9 +644,15 @@ def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_
         lake.write("assignments", rows, mode="overwrite", description=f"assignments ({run_id})")
     elif rows.num_rows:
         lake.write("assignments", rows, mode="append", description=f"assignments ({run_id})")
-    if saving is not None:
-        saving.result()
+    staged, timings["snapshot_save_s"] = staging.result()
+    digest, timings["index_save_s"] = saving.result()
+    publish_snapshot(lake, staged, version, digest)
     ab.index = None
+
+
+def _timed(fn: Callable[..., T], *args: Any) -> tuple[T, float]:
+    t0 = time.perf_counter()
+    return fn(*args), time.perf_counter() - t0
 
 
 def _test_states(ab: _Absorbed) -> np.ndarray:

@@ -8,12 +8,12 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
-from deltalake import ColumnProperties, DeltaTable, WriterProperties, write_deltalake
+from deltalake import ColumnProperties, CommitProperties, DeltaTable, WriterProperties, write_deltalake
 from deltalake.exceptions import DeltaError, TableNotFoundError
 
 from curation.errors import LakeError
@@ -41,6 +41,9 @@ def read_table(table: DeltaTable | None, schema: pa.Schema, columns: Sequence[st
     ds = in_partition_order(table.to_pyarrow_dataset())
     return ds.to_table(columns=list(columns) if columns else None, filter=filters)
 
+
+#: prefix of the keys of a commit's metadata that ``curation`` writes (``Lake.write(metadata=...)``)
+METADATA_PREFIX = "curation."
 
 #: Parquet settings per table where the defaults do not suit it: ``micro_clusters`` is rewritten
 #: whole every night and read whole the next, and its bulk (the sums: 42 floats a row) neither
@@ -71,6 +74,7 @@ def write_table(
     description: str | None = None,
     storage_options: dict[str, str] | None = None,
     schema_mode: str | None = None,
+    metadata: Mapping[str, str] | None = None,
 ) -> None:
     """Write ``data`` (in its contract schema: :func:`conform`) to the table at ``uri`` as ONE Delta
     commit. ``mode='overwrite'`` with a ``predicate`` replaces only the matching rows (replaceWhere);
@@ -85,7 +89,7 @@ def write_table(
             mode=mode,
             predicate=predicate,
             partition_by=partition_by,
-            commit_properties=None,
+            commit_properties=CommitProperties(custom_metadata=dict(metadata)) if metadata else None,
             configuration=None,
             name=name,
             description=description,

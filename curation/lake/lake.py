@@ -16,7 +16,7 @@ from deltalake.exceptions import CommitFailedError
 from curation import tables
 from curation.errors import LakeError
 from curation.lake.panics import quiet_panics
-from curation.lake.delta import (bad_commit_file, conform, is_store_failure, open_table, read_table, store_error,
+from curation.lake.delta import (METADATA_PREFIX, bad_commit_file, conform, is_store_failure, open_table, read_table, store_error,
                                   write_table)
 from curation.lake.filesystems import (
     Files,
@@ -193,6 +193,16 @@ class Lake(Files):
         t = self.delta(name)
         return None if t is None else t.version()
 
+    def commit_metadata(self, name: str) -> dict[str, str]:
+        """The ``metadata`` the latest commit of table ``name`` was written with ({} for none, or
+        when the table does not exist)."""
+        t = self.delta(name)
+        if t is None:
+            return {}
+        with self._store_errors(name, "cannot read"):
+            info = next(iter(t.history(1)), {})
+        return {k: str(v) for k, v in info.items() if k.startswith(METADATA_PREFIX)}
+
     def read(self, name: str, columns: Sequence[str] | None = None, filters: Any = None) -> pa.Table:
         """Read a whole table (optionally some columns / a pyarrow filter expression).
 
@@ -219,11 +229,13 @@ class Lake(Files):
         mode: str = "append",
         predicate: str | None = None,
         description: str | None = None,
+        metadata: Mapping[str, str] | None = None,
     ) -> int:
         """Write ``data`` to table ``name`` as ONE Delta commit and return the new version.
 
         ``mode='overwrite'`` with a ``predicate`` replaces only the matching rows (replaceWhere);
-        readers see either the old or the new version, never a mix.
+        readers see either the old or the new version, never a mix. ``metadata``: string pairs kept
+        in the commit's info (:meth:`commit_metadata` reads them back).
         """
         data = conform(data, tables.SCHEMAS[name])
         path = self.table_path(name)
@@ -234,7 +246,8 @@ class Lake(Files):
         with self._store_errors(name, "cannot write"):
             write_table(str(path), data, name=name, mode=mode, predicate=predicate,
                         partition_by=tables.PARTITION_BY.get(name), description=description,
-                        storage_options=self.storage_options, schema_mode="overwrite" if migrate else None)
+                        storage_options=self.storage_options, schema_mode="overwrite" if migrate else None,
+                        metadata=metadata)
         v = self.version(name)
         assert v is not None
         return v

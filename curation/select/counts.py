@@ -6,7 +6,10 @@ clusters drawn from (:func:`~curation.select.algorithm.resolve`). So when the su
 current, a selection reads
 
 - ``micro_clusters``: each micro-cluster's cluster, states and states of the fixed test split;
-- ``labels`` joined with ``assignments``: the labeled states per micro-cluster;
+- the labeled states per micro-cluster: ``micro_clusters.n_labeled`` when it counts the labels as
+  they are now (its writer recorded the version of ``labels`` it counted,
+  :func:`curation.cluster.stage.labels_counted`), less the labeled states of the test split; else
+  ``labels`` joined with ``assignments``;
 - the members of the drawn clusters: ``assignments`` rows of their micro-clusters and those states'
   rows of ``trajectory_states``;
 
@@ -56,7 +59,8 @@ class CountsPool:
 
 def counts_pool(lake: Lake, test_share: float) -> CountsPool | None:
     """The per-cluster counts of the selectable states, or None when they cannot be trusted (module doc)."""
-    from curation.cluster.stage import inventory
+    from curation.cluster.snapshot import read_micro_clusters
+    from curation.cluster.stage import inventory, labels_counted
 
     if test_share not in (0.0, DEFAULT_TEST_SHARE) or not lake.has_table("micro_clusters"):
         return None
@@ -66,7 +70,8 @@ def counts_pool(lake: Lake, test_share: float) -> CountsPool | None:
     states = inventory(lake, "trajectory_states")
     if not states or states != inventory(lake, "assignments"):
         return None
-    mc = lake.read("micro_clusters", columns=["micro_id", "cluster_id", "weight", "n_test", "novelty"])
+    counted = labels_counted(lake)        # before reading labels: a later write makes it stale, never wrong
+    mc = read_micro_clusters(lake, ["micro_id", "cluster_id", "weight", "n_test", "novelty", "n_labeled"])
     if mc.column("n_test").null_count:
         return None
     n_states = sum(n for _, n in states.values())
@@ -81,10 +86,14 @@ def counts_pool(lake: Lake, test_share: float) -> CountsPool | None:
     per_micro_lab = np.zeros(len(mid), np.int64)
     if lab.num_rows:
         keep = ~test_split_mask(lab.column("log_id"), test_share) if test_share > 0 else np.ones(lab.num_rows, bool)
-        got = lake.read("assignments", columns=["micro_id"],
-                        filters=pc.field("state_id").isin(lab.column("state_id").filter(pa.array(keep))))
-        hit = got.column("micro_id").to_numpy()
-        per_micro_lab = np.bincount(lut[hit[hit < len(lut)]], minlength=len(mid)).astype(np.int64)
+        if counted and mc.column("n_labeled").null_count == 0:
+            # the summary counts every labeled state: less those of the test split (none, as a rule)
+            per_micro_lab = mc.column("n_labeled").to_numpy().astype(np.int64)
+            if not keep.all():
+                per_micro_lab = per_micro_lab - _labeled_per_row(lake, lab.column("state_id").filter(pa.array(~keep)),
+                                                                 lut, len(mid))
+        else:
+            per_micro_lab = _labeled_per_row(lake, lab.column("state_id").filter(pa.array(keep)), lut, len(mid))
     sel = mc.column("weight").to_numpy() - (mc.column("n_test").to_numpy() if test_share > 0 else 0)
     uniq, inv = unique_ints(mc.column("cluster_id").to_numpy(), return_inverse=True)
     size = np.bincount(inv.ravel(), weights=sel, minlength=len(uniq)).astype(np.int64)
@@ -92,6 +101,14 @@ def counts_pool(lake: Lake, test_share: float) -> CountsPool | None:
     keep_c = size > 0
     return CountsPool(uniq[keep_c], size[keep_c], n_lab[keep_c], mc.select(["micro_id", "cluster_id", "novelty"]),
                       pc.unique(lab.column("state_id").combine_chunks()), test_share, n_states, n_states - int(size.sum()))
+
+
+def _labeled_per_row(lake: Lake, state_ids: pa.ChunkedArray | pa.Array, lut: np.ndarray, m: int) -> np.ndarray:
+    """(m,) of ``state_ids``, how many lie in each row of ``micro_clusters`` (``lut``: micro_id ->
+    row), from ``assignments``: a scan of the lake's states."""
+    got = lake.read("assignments", columns=["micro_id"], filters=pc.field("state_id").isin(state_ids))
+    hit = got.column("micro_id").to_numpy()
+    return np.bincount(lut[hit[hit < len(lut)]], minlength=m).astype(np.int64)
 
 
 def picks_from_counts(lake: Lake, pool: CountsPool, cfg: SelectConfig) -> tuple[pa.Table, np.ndarray, Plan] | None:

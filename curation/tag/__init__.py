@@ -30,6 +30,8 @@ from curation.cluster.unique import unique_ints
 from curation.cluster.novelty import Tags, cluster_centroids, compute_tags, micro_novelty, nearest_familiar_distance
 from curation.errors import LakeError
 from curation.lake import Lake, new_run_id, record_run
+from curation.lake.delta import conform
+from curation.tables import MICRO_CLUSTERS
 
 __all__ = ["TYPICALITY_K", "Tags", "TagSummary", "cluster_centroids", "compute_tags", "micro_novelty",
            "nearest_familiar_distance", "run_tag", "typicality"]
@@ -89,7 +91,9 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
     """Recompute the label-dependent tags of every micro-cluster and cluster from ``labels`` and
     ``assignments``; rewrite ``micro_clusters`` and ``clusters`` (one commit each) when they changed.
     ``with_typicality`` also re-estimates typicality for every micro-cluster."""
-    from curation.cluster.stage import labeled_per_micro, load_summary, read_summary_table
+    from curation.cluster.index import summary_digest
+    from curation.cluster.snapshot import save_snapshot
+    from curation.cluster.stage import LABELS_COUNTED, labeled_per_micro, labels_version, load_summary, summary_source
     from curation.cluster.summary import summary_typicality
 
     lake = lake if isinstance(lake, Lake) else Lake(lake)
@@ -100,7 +104,8 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
         raise LakeError("the lake has no clusters yet: run `curation states` and `curation cluster` first",
                         lake=str(lake.root), table="micro_clusters")
     t0 = time.perf_counter()
-    micro = read_summary_table(lake)      # read once: the summary, and the table rewritten below
+    stale = lake.commit_metadata("micro_clusters").get(LABELS_COUNTED) != (version := labels_version(lake))
+    micro, digest = summary_source(lake)  # read once: the summary, and the table rewritten below
     p = load_summary(lake, 0.0, micro)
     s = p.summary
     n_labeled = labeled_per_micro(lake, s.m)
@@ -108,7 +113,8 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
     old_lab = micro.column("n_labeled").to_numpy()
     old_nov = np.asarray(micro.column("novelty").fill_null(np.nan).to_numpy(), np.float64)
     changed = not (np.array_equal(old_lab, n_labeled)
-                   and np.array_equal(old_nov, novelty, equal_nan=True)) or "n_test" not in micro.column_names
+                   and np.array_equal(old_nov, novelty, equal_nan=True)) or "n_test" not in micro.column_names \
+        or stale          # written for the summary's record of which labels it counts
     typ = None
     if with_typicality:
         typ = summary_typicality(s)
@@ -125,7 +131,10 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
             cols["typicality"] = pa.array(typ, pa.float64(), from_pandas=True)
         for name, arr in cols.items():
             micro = micro.set_column(micro.schema.get_field_index(name), name, arr)
-        lake.write("micro_clusters", micro, mode="overwrite", description=f"novelty tags ({run_id})")
+        written = lake.write("micro_clusters", micro, mode="overwrite", description=f"novelty tags ({run_id})",
+                             metadata={LABELS_COUNTED: version})
+        # the sums did not change: the snapshot keeps their digest (and so the saved index)
+        save_snapshot(lake, conform(micro, MICRO_CLUSTERS), written, digest or summary_digest(s.linear, s.weight))
         clusters = lake.read("clusters")
         cid = clusters.column("cluster_id").to_numpy()
         uniq, inv = unique_ints(p.cluster_id, return_inverse=True)

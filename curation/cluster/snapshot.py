@@ -1,0 +1,182 @@
+"""A memory-mapped copy of ``micro_clusters`` beside the Delta table: the summary a night starts from.
+
+Every night reads the whole summary and every command that changes it (``curation cluster``,
+``curation tag`` / ``labels add``) rewrites it. Read from the Delta table, that is a Parquet
+decode of every row (4.4 s at 2.7M micro-clusters on the project's machine, plus 2.8 s to unpack
+it); the same rows in Arrow's own file layout open memory-mapped, without reading anything, and
+unpack in 1.5 s. So whoever writes ``micro_clusters`` writes the same table as an Arrow IPC file
+too (:func:`save_snapshot`), and the next reader takes that file instead of the Delta table
+(:func:`read_micro_clusters`) — but only while the Delta table is still at the version written
+with it, holding the same data files. Any other writer, a restore, or a rewrite since makes the
+file stale and the reader goes to the Delta table, which is the table of record: analysts, other
+engines and the tests read only it. The file is a cache: failing to write or read it costs one
+Delta read, nothing else.
+
+The file also names the digest of the sums it holds (:func:`~curation.cluster.index.summary_digest`,
+computed when it was written), which identifies the saved centroid index of that summary without
+hashing the loaded sums again, so the index can be read while the summary is.
+
+Local lakes only (a memory map needs a local file); on an object store nothing is written and the
+Delta table is always read. Layout: ``<lake>/index/snapshots/micro_clusters.json`` (format, Delta
+version, data files, rows, digest) naming ``micro_clusters-<version>.arrow``. A new file is written
+under a temporary name and moved into place, then the JSON is replaced, then older files are
+removed: a reader sees the old pair or the new one, and a mapped file stays readable after it is
+removed.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import os
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from curation.tables import MICRO_CLUSTERS
+
+if TYPE_CHECKING:
+    from curation.lake import Lake
+
+log = logging.getLogger("curation.cluster.snapshot")
+
+#: where the snapshots lie, under the lake root
+SNAPSHOT_DIR = "index/snapshots"
+_FORMAT = 1
+_TABLE = "micro_clusters"
+
+
+@dataclass
+class Snapshot:
+    """``micro_clusters`` as the file holds it (memory-mapped; the run-id columns dictionary-encoded)
+    and the digest of its sums (or None)."""
+
+    table: pa.Table
+    digest: str | None
+    version: int
+
+
+def _folder(lake: Lake) -> Path:
+    return Path(str(lake.root)) / SNAPSHOT_DIR
+
+
+def _delta_state(lake: Lake) -> tuple[int, list[str]] | None:
+    """(version, sorted data files, relative to the table: a copied lake keeps its snapshot) of
+    ``micro_clusters`` now, or None when it does not exist."""
+    t = lake.delta(_TABLE)
+    if t is None:
+        return None
+    root = str(lake.table_path(_TABLE))
+    return int(t.version()), sorted(os.path.relpath(str(f), root) for f in t.file_uris())
+
+
+#: columns of few distinct values (run ids), kept dictionary-encoded in the file
+_DICTIONARY = ("created_run", "updated_run")
+
+
+def _file_schema() -> pa.Schema:
+    fields = [pa.field(f.name, pa.dictionary(pa.int32(), pa.string()), f.nullable) if f.name in _DICTIONARY else f
+              for f in MICRO_CLUSTERS]
+    return pa.schema(fields)
+
+
+@dataclass
+class Staged:
+    """A snapshot file written but not yet named by the JSON (:func:`publish_snapshot`)."""
+
+    path: Path
+    rows: int
+
+
+def stage_snapshot(lake: Lake, table: pa.Table) -> Staged | None:
+    """Write ``table`` (``micro_clusters`` in micro_id order, its contract schema) as a snapshot file,
+    not used until :func:`publish_snapshot` names it: it can be written while the Delta commit is.
+    None on an object store or when writing fails (logged)."""
+    if not lake.local:
+        return None
+    try:
+        folder = _folder(lake)
+        folder.mkdir(parents=True, exist_ok=True)
+        table = table.cast(MICRO_CLUSTERS)
+        for name in _DICTIONARY:
+            i = table.schema.get_field_index(name)
+            table = table.set_column(i, _file_schema().field(name), pc.dictionary_encode(table.column(name)))
+        path = folder / f"{_TABLE}-{uuid.uuid4().hex}.arrow"
+        tmp = folder / f".{path.name}.tmp"
+        with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
+            writer.write_table(table)
+        os.replace(tmp, path)
+        return Staged(path, table.num_rows)
+    except Exception as exc:  # noqa: BLE001 — a cache: the next reader goes to the Delta table
+        log.warning("the snapshot of %s could not be written (%s): the next run reads the Delta table", _TABLE, exc)
+        return None
+
+
+def publish_snapshot(lake: Lake, staged: Staged | None, version: int, digest: str | None) -> bool:
+    """Make ``staged`` the lake's snapshot of ``micro_clusters`` as committed at Delta ``version``
+    (``digest``: of its sums, or None) and remove the older files. Not when the table has moved
+    past ``version`` already (the file is removed). Returns whether it was published."""
+    if staged is None:
+        return False
+    folder = _folder(lake)
+    try:
+        state = _delta_state(lake)
+        if state is None or state[0] != version:
+            staged.path.unlink(missing_ok=True)
+            return False
+        meta = {"format": _FORMAT, "version": version, "files": state[1], "rows": staged.rows,
+                "digest": digest, "file": staged.path.name}
+        tmp = folder / f".{_TABLE}.json.tmp"
+        tmp.write_text(json.dumps(meta))
+        os.replace(tmp, folder / f"{_TABLE}.json")
+        for p in folder.iterdir():
+            if p.name != staged.path.name and (p.name.startswith(f"{_TABLE}-") or p.name.endswith(".arrow.tmp")):
+                p.unlink(missing_ok=True)
+        return True
+    except Exception as exc:  # noqa: BLE001 — a cache
+        log.warning("the snapshot of %s could not be written (%s): the next run reads the Delta table", _TABLE, exc)
+        return False
+
+
+def save_snapshot(lake: Lake, table: pa.Table, version: int, digest: str | None) -> bool:
+    """Write ``table`` — ``micro_clusters`` as committed at Delta ``version``, in micro_id order —
+    as the lake's snapshot (:func:`stage_snapshot` then :func:`publish_snapshot`)."""
+    return publish_snapshot(lake, stage_snapshot(lake, table), version, digest)
+
+
+def load_snapshot(lake: Lake) -> Snapshot | None:
+    """The snapshot, if it is the Delta table's current version (same version, same data files),
+    else None."""
+    if not lake.local:
+        return None
+    folder = _folder(lake)
+    try:
+        meta_file = folder / f"{_TABLE}.json"
+        if not meta_file.exists():
+            return None
+        meta = json.loads(meta_file.read_text())
+        if meta.get("format") != _FORMAT:
+            return None
+        state = _delta_state(lake)
+        if state is None or (state[0], state[1]) != (meta.get("version"), meta.get("files")):
+            log.info("the snapshot of %s is stale (the table was written since): reading the Delta table", _TABLE)
+            return None
+        table = pa.ipc.open_file(pa.memory_map(str(folder / meta["file"]), "r")).read_all()
+        if table.num_rows != meta.get("rows") or not table.schema.remove_metadata().equals(_file_schema()):
+            log.warning("the snapshot of %s does not hold the table's rows or schema: reading the Delta table", _TABLE)
+            return None
+        return Snapshot(table, meta.get("digest"), int(meta["version"]))
+    except Exception as exc:  # noqa: BLE001 — a cache: an unreadable snapshot means a Delta read, logged
+        log.warning("the snapshot of %s could not be read (%s): reading the Delta table", _TABLE, exc)
+        return None
+
+
+def read_micro_clusters(lake: Lake, columns: list[str] | None = None) -> pa.Table:
+    """``micro_clusters`` (those ``columns``): from the snapshot when it is current, else the Delta table."""
+    snap = load_snapshot(lake)
+    if snap is None:
+        return lake.read(_TABLE, columns=columns)
+    return snap.table.select(columns) if columns else snap.table

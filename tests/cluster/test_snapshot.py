@@ -1,0 +1,171 @@
+"""The summary's snapshot beside ``micro_clusters`` and the record of which labels its counts
+count: a night that starts from them gives exactly what a night that reads the Delta table and
+recounts the labels gives, and neither is used once the table or the labels moved on."""
+from __future__ import annotations
+
+import datetime as dt
+import json
+import logging
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+
+from curation.cluster import StreamConfig
+from curation.cluster.snapshot import SNAPSHOT_DIR, load_snapshot, read_micro_clusters, save_snapshot
+from curation.cluster.stage import LABELS_COUNTED, labeled_per_micro, labels_counted, read_summary_table, run_cluster
+from curation.lake import Lake
+from curation.select.counts import counts_pool
+from curation.splits import DEFAULT_TEST_SHARE
+from curation.states import run_states
+from curation.synth import SynthConfig, synthesize
+from curation.tag import run_tag
+
+COARSE = StreamConfig(exact_max_states=500, exact_max_pairs=0)
+DAYS = ["2024-01-01", "2024-01-02", "2024-01-03"]
+
+
+@pytest.fixture(scope="module")
+def three_days(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("snap") / "lake"
+    synthesize(root, SynthConfig(vehicles=2, days=3, seed=12, rows_target=45_000))
+    return root
+
+
+def _add_day(src: Path, lake: Path, d: str) -> None:
+    shutil.copytree(src / "drive_logs" / f"date={d}", lake / "drive_logs" / f"date={d}")
+
+
+def _label_some(lake: Lake, k: int, seed: int, *, behind_the_back: bool) -> None:
+    """Label k random clustered states: recorded as ``labels add`` does then re-tagged (``run_tag``),
+    or written straight to ``labels`` (another tool), leaving the summary's counts behind."""
+    ids = lake.read("assignments", columns=["state_id"]).column("state_id").to_numpy(zero_copy_only=False)
+    pick = np.random.default_rng(seed).choice(len(ids), size=k, replace=False)
+    st = lake.read("trajectory_states", columns=["state_id", "log_id", "timestamp_us"])
+    rows = st.filter(pa.compute.is_in(st.column("state_id"), value_set=pa.array(ids[pick])))
+    n = rows.num_rows
+    lake.write("labels", pa.table({
+        "state_id": rows.column("state_id"), "log_id": rows.column("log_id"),
+        "timestamp_us": rows.column("timestamp_us"),
+        "labeled_at": pa.array([dt.datetime(2024, 2, 1, tzinfo=dt.UTC)] * n, pa.timestamp("us", tz="UTC")),
+        "manifest_run_id": pa.array([None] * n, pa.string()), "source": pa.array(["test"] * n, pa.string()),
+        "run_id": pa.array(["test"] * n, pa.string())}), mode="append")
+    if not behind_the_back:
+        run_tag(lake)
+
+
+def _tables(lake: Lake) -> dict[str, pa.Table]:
+    drops = {"micro_clusters": ["created_run", "updated_run"], "assignments": ["run_id", "states_run_id"],
+             "clusters": ["first_seen_run", "first_seen_at", "last_seen_run", "last_seen_at"]}
+    out = {}
+    for name, drop in drops.items():
+        t = lake.read(name).drop_columns(drop)
+        out[name] = t.sort_by("state_id" if name == "assignments" else t.column_names[0])
+    return out
+
+
+@pytest.mark.parametrize("behind_the_back", [False, True])
+def test_nights_from_the_snapshot_equal_nights_from_the_delta_table(three_days: Path, tmp_path: Path,
+                                                                    caplog: pytest.LogCaptureFixture,
+                                                                    behind_the_back: bool) -> None:
+    """Three nights of an approximate summary, labels added after nights 1 and 2: starting from the
+    snapshot (and the summary's own labeled counts where they are current) or from the Delta
+    table with every snapshot deleted gives the same tables, and the counts equal a recount."""
+    lakes = {}
+    for kind in ("snapshot", "delta"):
+        root = tmp_path / kind
+        lake = Lake(root)
+        for i, d in enumerate(DAYS):
+            _add_day(three_days, root, d)
+            run_states(root)
+            if kind == "delta":
+                shutil.rmtree(root / SNAPSHOT_DIR, ignore_errors=True)
+            elif i:
+                assert load_snapshot(lake) is not None
+                assert labels_counted(lake) == (not behind_the_back)
+            caplog.clear()
+            with caplog.at_level(logging.INFO, logger="curation.cluster.snapshot"):
+                s = run_cluster(root, config=COARSE)
+            assert s.mode == ("incremental" if i else "rebuild")
+            assert "stale" not in caplog.text     # labels written elsewhere leave micro_clusters as it was
+            snap = load_snapshot(lake)
+            assert snap is not None and labels_counted(lake)
+            delta = lake.read("micro_clusters")
+            assert snap.table.cast(delta.schema).equals(delta)
+            n_lab = lake.read("micro_clusters", columns=["n_labeled"]).column("n_labeled").to_numpy()
+            assert np.array_equal(n_lab, labeled_per_micro(lake, len(n_lab)))
+            if i < 2:
+                _label_some(lake, 40, seed=i, behind_the_back=behind_the_back)
+        lakes[kind] = _tables(lake)
+    for name in lakes["delta"]:
+        assert lakes["snapshot"][name].equals(lakes["delta"][name]), name
+
+
+def test_a_snapshot_the_table_moved_past_is_not_used(three_days: Path, tmp_path: Path,
+                                                     caplog: pytest.LogCaptureFixture) -> None:
+    root = tmp_path / "lake"
+    _add_day(three_days, root, DAYS[0])
+    run_states(root)
+    run_cluster(root, config=COARSE)
+    lake = Lake(root)
+    snap = load_snapshot(lake)
+    assert snap is not None and snap.digest is not None
+    assert snap.table.num_rows == lake.read("micro_clusters").num_rows
+    # another writer rewrites the table (one micro-cluster's novelty changed): the snapshot is stale
+    t = lake.read("micro_clusters")
+    nov = t.column("novelty").to_numpy(zero_copy_only=False).copy()
+    nov[0] = 123.0
+    lake.write("micro_clusters", t.set_column(t.schema.get_field_index("novelty"), "novelty", pa.array(nov)),
+               mode="overwrite")
+    with caplog.at_level(logging.INFO, logger="curation.cluster.snapshot"):
+        assert load_snapshot(lake) is None
+    assert "stale" in caplog.text
+    assert read_summary_table(lake).column("novelty")[0].as_py() == 123.0
+    assert read_micro_clusters(lake, ["novelty"]).column("novelty")[0].as_py() == 123.0
+    # nor does the record of counted labels survive another writer
+    assert LABELS_COUNTED not in lake.commit_metadata("micro_clusters") and not labels_counted(lake)
+
+
+def test_a_torn_or_foreign_snapshot_falls_back_to_the_table(three_days: Path, tmp_path: Path,
+                                                            caplog: pytest.LogCaptureFixture) -> None:
+    root = tmp_path / "lake"
+    _add_day(three_days, root, DAYS[0])
+    run_states(root)
+    run_cluster(root, config=COARSE)
+    lake = Lake(root)
+    meta = json.loads((root / SNAPSHOT_DIR / "micro_clusters.json").read_text())
+    arrow = root / SNAPSHOT_DIR / meta["file"]
+    arrow.write_bytes(arrow.read_bytes()[: arrow.stat().st_size // 2])
+    with caplog.at_level(logging.WARNING, logger="curation.cluster.snapshot"):
+        assert load_snapshot(lake) is None
+    assert "could not be read" in caplog.text
+    # a snapshot of another table version is never published
+    t = lake.read("micro_clusters")
+    assert not save_snapshot(lake, t, lake.version("micro_clusters") - 1, None)
+    assert save_snapshot(lake, t, lake.version("micro_clusters"), None)
+    assert load_snapshot(lake) is not None
+    assert [p.name.endswith(".arrow") for p in (root / SNAPSHOT_DIR).iterdir()].count(True) == 1
+
+
+def test_selection_counts_from_the_summary_equal_the_join(three_days: Path, tmp_path: Path,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """The selection's labeled counts per cluster from ``micro_clusters.n_labeled`` (current) equal
+    those from labels joined with assignments, with labeled states of the test split among them."""
+    root = tmp_path / "lake"
+    for d in DAYS[:2]:
+        _add_day(three_days, root, d)
+    run_states(root)
+    run_cluster(root, config=COARSE)
+    lake = Lake(root)
+    _label_some(lake, 300, seed=5, behind_the_back=False)
+    assert labels_counted(lake)
+    fast = counts_pool(lake, DEFAULT_TEST_SHARE)
+    import curation.cluster.stage as stage
+
+    monkeypatch.setattr(stage, "labels_counted", lambda lake: False)
+    slow = counts_pool(lake, DEFAULT_TEST_SHARE)
+    assert fast is not None and slow is not None
+    assert fast.per_cluster().equals(slow.per_cluster())
+    assert int(np.sum(fast.n_labeled)) > 0
