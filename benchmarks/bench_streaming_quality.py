@@ -102,24 +102,36 @@ def stream(z: np.ndarray, cfg: StreamConfig, nights: int = 1, group: float | Non
 VARIANTS = ("band", "job", "forced", "grouped", "nights", "nightly", "nightly_vs_once", "nights_vs_once")
 
 
-def _draw(z: np.ndarray, ref: np.ndarray, seed: int, a: argparse.Namespace, job: StreamConfig,
-          forced: StreamConfig) -> dict:
-    """Every variant on the lake moved by 1 mm (noise seed ``seed``), against the reference."""
-    zn = z + np.random.default_rng(seed).normal(0.0, a.noise_m, z.shape)
-    lab, _, _ = exact(zn, a.tau, a.matrix_max, a.levels_above)
+def _moved(z: np.ndarray, seed: int, a: argparse.Namespace) -> np.ndarray:
+    """The lake with every coordinate moved by N(0, noise_m²) (noise seed ``seed``)."""
+    return z + np.random.default_rng(seed).normal(0.0, a.noise_m, z.shape)
+
+
+def _draw(zn: np.ndarray, ref: np.ndarray, a: argparse.Namespace, job: StreamConfig, forced: StreamConfig) -> dict:
+    """Every streaming variant on the moved lake ``zn``, against the reference (the band, exact
+    UPGMA of the same copy, is measured after: :func:`_band`)."""
     j_lab, j_rep = stream(zn, job)
     f_lab, f_rep = stream(zn, forced)
     g_lab, g_rep = stream(zn, forced, group=a.group * a.tau)
     n_lab, n_rep = stream(zn, forced, a.nights)
     i_lab, i_rep = stream(zn, forced, a.nights, nightly_linkage=True)
-    return {"band": stats(ref, lab), "job": stats(ref, j_lab) | j_rep, "forced": stats(ref, f_lab) | f_rep,
+    return {"job": stats(ref, j_lab) | j_rep, "forced": stats(ref, f_lab) | f_rep,
             "grouped": stats(ref, g_lab) | g_rep, "nights": stats(ref, n_lab) | n_rep,
             "nightly": stats(ref, i_lab) | i_rep, "nightly_vs_once": stats(f_lab, i_lab),
             "nights_vs_once": stats(f_lab, n_lab), "load": os.getloadavg()[0]}
 
 
+def _band(zn: np.ndarray, ref: np.ndarray, a: argparse.Namespace) -> dict:
+    """Exact UPGMA of the moved lake against the reference: one draw of exact's own band."""
+    lab, _, seconds = exact(zn, a.tau, a.matrix_max, a.levels_above)
+    return stats(ref, lab) | {"seconds": seconds}
+
+
 def _cell(draws: list[dict], variant: str, band_min: float | None = None) -> str:
     """'median (min–max) / lowest singleton agreement', marked when the median is below band_min."""
+    draws = [d for d in draws if variant in d]
+    if not draws:
+        return "not run"
     ari = [d[variant]["ari"] for d in draws]
     sg = min(d[variant]["singleton_agree"] for d in draws)
     med = statistics.median(ari)
@@ -137,6 +149,8 @@ def main() -> None:
     ap.add_argument("--matrix-max", type=int, default=40_000)
     ap.add_argument("--levels-above", type=int, default=500_000,
                     help="above this many states the reference is exact UPGMA by levels forced on (no pair budget)")
+    ap.add_argument("--skip-band", action="store_true",
+                    help="measure the streaming variants only (exact of each moved copy, the band, later)")
     ap.add_argument("--tau", type=float, default=10.0)
     ap.add_argument("--group", type=float, default=0.3, help="grouping radius of the 'grouped' variant, in tau")
     ap.add_argument("--json", type=Path, default=Path(".bench/streaming_quality.json"),
@@ -159,13 +173,20 @@ def main() -> None:
         else:
             ref, row["exact_path"], row["exact_s"] = exact(z, a.tau, a.matrix_max, a.levels_above)
             np.save(ref_file, ref)
+            a.json.write_text(json.dumps(done, indent=1))
         for k in range(a.noise_seeds):
             seed = str(1000 + k)
-            if seed in row["draws"]:
+            d = row["draws"].get(seed)
+            if d is not None and "band" in d:
                 continue
-            row["draws"][seed] = _draw(z, ref, 1000 + k, a, job, forced)
-            a.json.write_text(json.dumps(done, indent=1))
-            print(n, seed, json.dumps({v: round(row["draws"][seed][v]["ari"], 4) for v in VARIANTS}), flush=True)
+            zn = _moved(z, 1000 + k, a)
+            if d is None:       # the streaming variants first, kept: the band's exact run is the long one
+                d = row["draws"][seed] = _draw(zn, ref, a, job, forced)
+                a.json.write_text(json.dumps(done, indent=1))
+            if not a.skip_band:
+                d["band"] = _band(zn, ref, a)
+                a.json.write_text(json.dumps(done, indent=1))
+            print(n, seed, json.dumps({v: round(d[v]["ari"], 4) for v in VARIANTS if v in d}), flush=True)
     emit(_render(done, a, forced), a.out)
 
 
@@ -190,17 +211,22 @@ def _render(done: dict, a: argparse.Namespace, forced: StreamConfig) -> list[str
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        draws = [r["draws"][str(1000 + k)] for k in range(a.noise_seeds)]
-        lo = min(d["band"]["ari"] for d in draws)
+        draws = [r["draws"][str(1000 + k)] for k in range(a.noise_seeds) if str(1000 + k) in r["draws"]]
+        bands = [d["band"]["ari"] for d in draws if "band" in d]
+        lo = min(bands) if bands else None
         j = draws[0]["job"]
         res = "exact" if j["exact"] else f"{j['radius'] / a.tau:.2g} τ"
         mic = statistics.median(d["forced"]["micro_clusters"] for d in draws)
         lines.append(
-            f"| {r['n']:,} | {r['exact_path']} ({r['exact_s']:.0f}) | {_cell(draws, 'band')} "
+            f"| {r['n']:,} | {r['exact_path']} ({_seconds(r.get('exact_s'))}) | {_cell(draws, 'band')} "
             f"| {_cell(draws, 'job', lo)} ({res}) | {_cell(draws, 'forced', lo)} ({mic:,.0f}) "
             f"| {_cell(draws, 'grouped', lo)} | {_cell(draws, 'nights', lo)} | {_cell(draws, 'nightly', lo)} "
             f"| {_cell(draws, 'nightly_vs_once', lo)} |")
     return lines
+
+
+def _seconds(s: float | None) -> str:
+    return "time not recorded" if s is None else f"{s:.0f}"
 
 
 if __name__ == "__main__":

@@ -629,11 +629,13 @@ def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_
     micro = _micro_table(s, tags.cluster_of, tags.n_labeled, _test_states(ab), tags.novelty, tags.typicality,
                          created, run_id)
     staging = Background(partial(_timed, stage_snapshot, lake, micro), "stage-snapshot")
+    # the clusters table is computed while the summary's commit is written (the commits keep their order)
+    clustering = Background(partial(cluster_table, s, tags.cluster_of, tags.n_labeled, exact, ab.old_clusters, run_id,
+                                    now, weights), "clusters-table")
     version = lake.write("micro_clusters", micro, mode="overwrite", description=f"clustering summary ({run_id})",
                          metadata={LABELS_COUNTED: tags.labels_counted})
     del micro        # held by the staging thread until it is written
-    clusters = cluster_table(s, tags.cluster_of, tags.n_labeled, exact, ab.old_clusters, run_id, now, weights)
-    lake.write("clusters", clusters, mode="overwrite", description=f"clusters ({run_id})")
+    lake.write("clusters", clustering.result(), mode="overwrite", description=f"clusters ({run_id})")
     failpoint("cluster.summary_committed")
     rows = ab.pending.append_column("run_id", pa.array([run_id] * ab.pending.num_rows, pa.string())).select(
         ASSIGNMENTS.names).cast(ASSIGNMENTS)

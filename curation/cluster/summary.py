@@ -148,10 +148,15 @@ def nearest_within(C: Centroids | np.ndarray, z: np.ndarray, radius: float, k: i
     lim = max(radius, EXACT_TOLERANCE)
     tree = index if index is not None else centroid_index(C)
     k = min(k, m)
+    # searched in spatial order (each state's answer is its own; nearby states search the same nodes)
+    order = tree.order(z)
+    z_all, out_all = z, out
+    z, out = z_all[order], np.empty_like(out_all)
+    out[:] = -1
     for s in range(0, n, chunk):
         q = z[s:s + chunk]
         # the bound's slack covers the rotation's rounding; d (>= L2, exact) decides below
-        dl, idx = tree.query(q, k=k, distance_upper_bound=lim * (1 + 1e-9), workers=-1)
+        dl, idx = tree.query(q, k=k, distance_upper_bound=lim * (1 + 1e-9), workers=-1, ordered=True)
         dl = dl.reshape(len(q), k)
         idx = idx.reshape(len(q), k)
         ok = np.isfinite(dl)
@@ -167,7 +172,8 @@ def nearest_within(C: Centroids | np.ndarray, z: np.ndarray, radius: float, k: i
         bd = dd[np.arange(len(q)), best]
         hit = bd <= lim
         out[s:s + chunk][hit] = idx[np.arange(len(q)), best][hit]
-    return out
+    out_all[order] = out
+    return out_all
 
 
 def _assign_piece(rows: np.ndarray, C: Centroids, radius: float) -> np.ndarray:

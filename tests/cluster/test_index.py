@@ -49,6 +49,36 @@ def test_saved_index_answers_as_the_built_one(tmp_path: Path) -> None:
 
 
 @pytest.mark.unit
+def test_queries_in_spatial_order_answer_as_in_the_given_order() -> None:
+    """The index searches the rows in grid order and puts the answers back: each row's neighbours
+    and distances are those of the plain search in the rows' own order."""
+    rng = np.random.default_rng(8)
+    lin, w = _summary(rng)
+    idx = centroid_index(Centroids(lin, w))
+    near = Centroids(lin, w).rows(rng.integers(0, len(w), 3000)) + rng.normal(0, 0.15, (3000, 27))
+    q = np.vstack([near, rng.normal(0, 2.0, (2000, 27))])[rng.permutation(5000)]
+    order = idx.order(q)
+    assert sorted(order.tolist()) == list(range(len(q))) and not np.array_equal(order, np.arange(len(q)))
+    for kw in ({"k": 8, "distance_upper_bound": 4.0}, {"k": 21}, {"k": 1}):
+        d0, i0 = idx.tree.query(idx.rotate(q), **kw)
+        d1, i1 = idx.query(q, **kw)
+        assert np.array_equal(d0, d1) and np.array_equal(i0, i1)
+    from curation.cluster.summary import _d_rows, nearest_within
+
+    C = Centroids(lin, w)
+    got = nearest_within(C, q, 4.0, index=idx, chunk=700)
+    want = -np.ones(len(q), np.int64)
+    d0, i0 = idx.tree.query(idx.rotate(q), k=8, distance_upper_bound=4.0 * (1 + 1e-9))
+    for r in range(len(q)):
+        cand = i0[r][np.isfinite(d0[r])]
+        if len(cand):
+            d = _d_rows(np.repeat(q[r:r + 1], len(cand), axis=0), C.rows(cand))
+            if d.min() <= 4.0:
+                want[r] = cand[int(np.argmin(d))]
+    assert np.array_equal(got, want) and (got >= 0).sum() > 100
+
+
+@pytest.mark.unit
 def test_an_index_of_another_summary_or_a_bad_file_is_not_used(tmp_path: Path, caplog: pytest.LogCaptureFixture
                                                                 ) -> None:
     rng = np.random.default_rng(4)
