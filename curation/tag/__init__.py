@@ -19,6 +19,7 @@ import datetime as dt
 import logging
 import time
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -91,8 +92,8 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
     """Recompute the label-dependent tags of every micro-cluster and cluster from ``labels`` and
     ``assignments``; rewrite ``micro_clusters`` and ``clusters`` (one commit each) when they changed.
     ``with_typicality`` also re-estimates typicality for every micro-cluster."""
-    from curation.cluster.index import summary_digest
-    from curation.cluster.snapshot import save_snapshot
+    from curation.cluster.index import Background, summary_digest
+    from curation.cluster.snapshot import publish_snapshot, stage_snapshot
     from curation.cluster.stage import LABELS_COUNTED, labeled_per_micro, labels_version, load_summary, summary_source
     from curation.cluster.summary import summary_typicality
 
@@ -131,10 +132,12 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
             cols["typicality"] = pa.array(typ, pa.float64(), from_pandas=True)
         for name, arr in cols.items():
             micro = micro.set_column(micro.schema.get_field_index(name), name, arr)
+        # the snapshot is written while the commit is; the sums did not change, so it keeps their
+        # digest (and the saved index stays the summary's)
+        staging = Background(partial(stage_snapshot, lake, conform(micro, MICRO_CLUSTERS)), "stage-snapshot")
         written = lake.write("micro_clusters", micro, mode="overwrite", description=f"novelty tags ({run_id})",
                              metadata={LABELS_COUNTED: version})
-        # the sums did not change: the snapshot keeps their digest (and so the saved index)
-        save_snapshot(lake, conform(micro, MICRO_CLUSTERS), written, digest or summary_digest(s.linear, s.weight))
+        publish_snapshot(lake, staging.result(), written, digest or summary_digest(s.linear, s.weight))
         clusters = lake.read("clusters")
         cid = clusters.column("cluster_id").to_numpy()
         uniq, inv = unique_ints(p.cluster_id, return_inverse=True)

@@ -103,13 +103,17 @@ def test_nights_from_the_snapshot_equal_nights_from_the_delta_table(three_days: 
         assert lakes["snapshot"][name].equals(lakes["delta"][name]), name
 
 
-def test_a_snapshot_the_table_moved_past_is_not_used(three_days: Path, tmp_path: Path,
-                                                     caplog: pytest.LogCaptureFixture) -> None:
+def _one_night(src: Path, tmp_path: Path) -> tuple[Path, Lake]:
     root = tmp_path / "lake"
-    _add_day(three_days, root, DAYS[0])
+    _add_day(src, root, DAYS[0])
     run_states(root)
     run_cluster(root, config=COARSE)
-    lake = Lake(root)
+    return root, Lake(root)
+
+
+def test_a_snapshot_the_table_moved_past_is_not_used(three_days: Path, tmp_path: Path,
+                                                     caplog: pytest.LogCaptureFixture) -> None:
+    root, lake = _one_night(three_days, tmp_path)
     snap = load_snapshot(lake)
     assert snap is not None and snap.digest is not None
     assert snap.table.num_rows == lake.read("micro_clusters").num_rows
@@ -130,11 +134,7 @@ def test_a_snapshot_the_table_moved_past_is_not_used(three_days: Path, tmp_path:
 
 def test_a_torn_or_foreign_snapshot_falls_back_to_the_table(three_days: Path, tmp_path: Path,
                                                             caplog: pytest.LogCaptureFixture) -> None:
-    root = tmp_path / "lake"
-    _add_day(three_days, root, DAYS[0])
-    run_states(root)
-    run_cluster(root, config=COARSE)
-    lake = Lake(root)
+    root, lake = _one_night(three_days, tmp_path)
     meta = json.loads((root / SNAPSHOT_DIR / "micro_clusters.json").read_text())
     arrow = root / SNAPSHOT_DIR / meta["file"]
     arrow.write_bytes(arrow.read_bytes()[: arrow.stat().st_size // 2])
