@@ -6,8 +6,8 @@ decode of every row (4.4 s at 2.7M micro-clusters on the project's machine, plus
 it); the same rows in Arrow's own file layout open memory-mapped, without reading anything, and
 unpack in 1.5 s. So whoever writes ``micro_clusters`` writes the same table as an Arrow IPC file
 too (:func:`save_snapshot`), and the next reader takes that file instead of the Delta table
-(:func:`read_micro_clusters`) — but only while the Delta table is still at the version written
-with it, holding the same data files. Any other writer, a restore, or a rewrite since makes the
+(:func:`read_micro_clusters`) — but only while the Delta table's last write is still the one it
+was written with (a vacuum's commits since do not count), holding the same data files. Any other writer, a restore, or a rewrite since makes the
 file stale and the reader goes to the Delta table, which is the table of record: analysts, other
 engines and the tests read only it. The file is a cache: failing to write or read it costs one
 Delta read, nothing else.
@@ -64,13 +64,15 @@ def _folder(lake: Lake) -> Path:
 
 
 def _delta_state(lake: Lake) -> tuple[int, list[str]] | None:
-    """(version, sorted data files, relative to the table: a copied lake keeps its snapshot) of
-    ``micro_clusters`` now, or None when it does not exist."""
+    """(version of the last write, sorted data files, relative to the table: a copied lake keeps
+    its snapshot) of ``micro_clusters`` now, or None when it does not exist. A vacuum's commits
+    after that write do not count (:meth:`~curation.lake.Lake.last_write`)."""
     t = lake.delta(_TABLE)
-    if t is None:
+    last = lake.last_write(_TABLE)
+    if t is None or last is None:
         return None
     root = str(lake.table_path(_TABLE))
-    return int(t.version()), sorted(os.path.relpath(str(f), root) for f in t.file_uris())
+    return last[0], sorted(os.path.relpath(str(f), root) for f in t.file_uris())
 
 
 #: columns of few distinct values (run ids), kept dictionary-encoded in the file

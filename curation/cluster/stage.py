@@ -173,9 +173,10 @@ LABELS_COUNTED = "curation.labels_version"
 
 
 def labels_version(lake: Lake) -> str:
-    """The version of ``labels`` now, as :data:`LABELS_COUNTED` records it ("none": no table)."""
-    v = lake.version("labels")
-    return "none" if v is None else str(v)
+    """The version of ``labels``' last write, as :data:`LABELS_COUNTED` records it ("none": no
+    table; a vacuum's commits do not count)."""
+    last = lake.last_write("labels")
+    return "none" if last is None else str(last[0])
 
 
 def labels_counted(lake: Lake) -> bool:

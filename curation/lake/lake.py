@@ -193,15 +193,25 @@ class Lake(Files):
         t = self.delta(name)
         return None if t is None else t.version()
 
-    def commit_metadata(self, name: str) -> dict[str, str]:
-        """The ``metadata`` the latest commit of table ``name`` was written with ({} for none, or
-        when the table does not exist)."""
+    def last_write(self, name: str) -> tuple[int, dict[str, str]] | None:
+        """(version, ``metadata``) of the latest commit of table ``name`` that changed its data: a
+        vacuum's commits (VACUUM START / END) only delete files no version still reads, so they are
+        passed over. None when the table does not exist or no such commit is in its history."""
         t = self.delta(name)
         if t is None:
-            return {}
+            return None
         with self._store_errors(name, "cannot read"):
-            info = next(iter(t.history(1)), {})
-        return {k: str(v) for k, v in info.items() if k.startswith(METADATA_PREFIX)}
+            for info in t.history(_HISTORY_SCAN):
+                if info.get("operation") not in _NO_DATA_CHANGE:
+                    meta = {k: str(v) for k, v in info.items() if k.startswith(METADATA_PREFIX)}
+                    return int(info["version"]), meta
+        return None
+
+    def commit_metadata(self, name: str) -> dict[str, str]:
+        """The ``metadata`` the latest data-changing commit of table ``name`` (:meth:`last_write`)
+        was written with ({} for none, or when the table does not exist)."""
+        last = self.last_write(name)
+        return {} if last is None else last[1]
 
     def read(self, name: str, columns: Sequence[str] | None = None, filters: Any = None) -> pa.Table:
         """Read a whole table (optionally some columns / a pyarrow filter expression).
@@ -251,6 +261,12 @@ class Lake(Files):
         v = self.version(name)
         assert v is not None
         return v
+
+
+#: Delta operations whose commits change no data a reader sees
+_NO_DATA_CHANGE = frozenset({"VACUUM START", "VACUUM END"})
+#: commits of a table's history :meth:`Lake.last_write` looks back through, at most
+_HISTORY_SCAN = 32
 
 
 def _warn_unsafe_rename(root: str, options: Mapping[str, str]) -> None:

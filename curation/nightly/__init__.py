@@ -20,6 +20,7 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -120,6 +121,8 @@ def run_nightly(
     with run_context(run_id), LakeLock(lake, run_id, cfg.run.stale_lock_hours * 3600) as lock:
         if lock.took_over:
             summary.steps["stale_lock_taken_over"] = lock.took_over
+        pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vacuum")
+        vacuuming: Future[tuple[dict[str, int], float]] | None = None
         try:
             t0 = time.perf_counter()
             st = run_states(lake, [date] if date else None, cfg.states,
@@ -156,6 +159,8 @@ def run_nightly(
                                             "exact": cl.counts.get("exact"),
                                             "resolution": cl.counts.get("resolution")}
                 did |= cl.mode != "nothing_new"
+                if did:      # the rewritten tables' replaced files go while the selection runs
+                    vacuuming = pool.submit(_timed_vacuum, lake, cfg.run.keep_hours)
 
                 failpoint("nightly.before_select")
                 newest, last_sel = _newest_states_run(lake), _last_selection(lake)
@@ -167,18 +172,23 @@ def run_nightly(
                     log.info("select: %s states, manifest %s", sel.counts.get("selected"), sel.manifest_dir)
                     summary.steps["select"] = {"selected": sel.counts.get("selected"), "manifest": sel.manifest_dir}
                     did = True
-            if did:
+            if vacuuming is None and did:
+                vacuuming = pool.submit(_timed_vacuum, lake, cfg.run.keep_hours)
+            if vacuuming is not None:
                 t0 = time.perf_counter()
-                summary.steps["vacuum"] = vacuum_rewritten(lake, cfg.run.keep_hours)
-                summary.timings["vacuum_s"] = time.perf_counter() - t0
+                summary.steps["vacuum"], summary.timings["vacuum_s"] = vacuuming.result()
+                summary.timings["vacuum_wait_s"] = time.perf_counter() - t0
             summary.exit_code = EXIT_OK if did else EXIT_NOTHING_NEW
             status = "success" if did else "nothing_new"
             error = None
         except Exception as exc:
             status, error = "failed", f"{type(exc).__name__}: {exc}"
+            _settle(vacuuming)
+            pool.shutdown()
             summary.timings["total_s"] = time.perf_counter() - t_all
             _record(lake, summary, cfg, started, status, error)
             raise
+        pool.shutdown()
         summary.timings["total_s"] = time.perf_counter() - t_all
         _record(lake, summary, cfg, started, status, error)
     return summary
@@ -186,6 +196,22 @@ def run_nightly(
 
 #: the tables a night rewrites whole: each night leaves a full copy of them behind
 REWRITTEN = ("micro_clusters", "clusters")
+
+
+def _settle(vacuuming: Future[tuple[dict[str, int], float]] | None) -> None:
+    """Wait for a vacuum still running when the night failed (under the lake's lock); its own
+    failure is logged, the night's error is the one reported."""
+    if vacuuming is None:
+        return
+    try:
+        vacuuming.result()
+    except Exception as exc:  # noqa: BLE001 — the night already failed for another reason
+        log.warning("the vacuum of the rewritten tables failed too: %s", exc)
+
+
+def _timed_vacuum(lake: Lake, keep_hours: int) -> tuple[dict[str, int], float]:
+    t0 = time.perf_counter()
+    return vacuum_rewritten(lake, keep_hours), time.perf_counter() - t0
 
 
 def vacuum_rewritten(lake: Lake, keep_hours: int) -> dict[str, int]:

@@ -132,6 +132,21 @@ def test_a_snapshot_the_table_moved_past_is_not_used(three_days: Path, tmp_path:
     assert LABELS_COUNTED not in lake.commit_metadata("micro_clusters") and not labels_counted(lake)
 
 
+def test_a_vacuum_keeps_the_snapshot_and_the_labels_record(three_days: Path, tmp_path: Path) -> None:
+    """The nightly vacuum commits VACUUM START / END to ``micro_clusters`` (and may to ``labels``):
+    no data changes, so the next night still starts from the snapshot and the summary's counts."""
+    from curation.nightly import vacuum_rewritten
+
+    root, lake = _one_night(three_days, tmp_path)
+    _label_some(lake, 30, seed=2, behind_the_back=False)
+    version = lake.version("micro_clusters")
+    assert load_snapshot(lake) is not None and labels_counted(lake)
+    vacuum_rewritten(lake, 0)
+    lake.vacuum("labels", 0)
+    assert lake.version("micro_clusters") == version + 2
+    assert load_snapshot(lake) is not None and labels_counted(lake)
+
+
 def test_a_torn_or_foreign_snapshot_falls_back_to_the_table(three_days: Path, tmp_path: Path,
                                                             caplog: pytest.LogCaptureFixture) -> None:
     root, lake = _one_night(three_days, tmp_path)
