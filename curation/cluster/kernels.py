@@ -549,3 +549,25 @@ def group_sum_nb(idx: IntArray, k: int, values: FloatArray, w: FloatArray) -> Fl
             for j in range(c):
                 out[g, j] += values[i, j]
     return out
+
+
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def centroids_spreads_nb(weight: FloatArray, linear: FloatArray, square: FloatArray, rows: IntArray,
+                         C: FloatArray, V: FloatArray) -> None:
+    """C[t], V[t] = the centroid and the spreads (``summary.spreads_of``) of micro-cluster
+    ``rows[t]``, from the summary's sums, bit for bit as ``linear / w`` and ``spreads_of`` compute
+    them, without copying the rows' sums out first."""
+    for t in nb.prange(rows.shape[0]):
+        i = rows[t]
+        w = max(weight[i], 1e-300)
+        for j in range(DIM):
+            C[t, j] = linear[i, j] / w
+        for k in range(N_SPREAD):
+            if k < N_POINTS:
+                cx = C[t, 2 * k]
+                cy = C[t, 2 * k + 1]
+                v = (square[i, k] / w - (cx * cx + cy * cy)) * 0.5
+            else:
+                c = C[t, 2 * N_POINTS + k - N_POINTS]
+                v = square[i, k] / w - c * c
+            V[t, k] = 0.0 if weight[i] <= 1 or not v > 0.0 else v

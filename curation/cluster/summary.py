@@ -549,8 +549,8 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None,
     # the spreads of the rows and their neighbours alone (the summary's are linear in M)
     used, inv = unique_ints(np.concatenate([rows, idx.reshape(-1)]), return_inverse=True)
     inv = inv.ravel()
-    Cu = C.rows(used)
-    Vu = spreads_of(W[used], s.linear[used], s.square[used])
+    Cu, Vu = np.empty((len(used), DIM)), np.empty((len(used), N_SPREAD))
+    K.centroids_spreads_nb(np.asarray(W, np.float64), s.linear, s.square, np.asarray(used, np.int64), Cu, Vu)
     ii = np.repeat(inv[: len(rows)], kk)
     jj = inv[len(rows):]
     flat = np.empty(len(ii))

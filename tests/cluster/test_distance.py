@@ -53,3 +53,22 @@ def test_layout_and_bound():
 def test_state_vectors_shape_check():
     with pytest.raises(ValueError):
         state_vectors(np.zeros((3, 10, 2)), np.zeros(3), np.zeros(3), np.zeros(3))
+
+
+def test_centroids_and_spreads_of_chosen_rows_equal_the_summary_arrays_bit_for_bit() -> None:
+    from curation.cluster import kernels as K
+    from curation.cluster.index import Centroids
+    from curation.cluster.summary import spreads_of, squares
+
+    rng = np.random.default_rng(7)
+    m = 500
+    w = rng.integers(1, 40, m).astype(np.float64)
+    z = rng.normal(0, 3, (m, 27))
+    linear = z * w[:, None]
+    square = squares(z, w) + rng.uniform(0, 2, (m, 15)) * (w[:, None] > 1)   # some spread where w > 1
+    square[::7] = squares(z[::7], w[::7])                                    # and rows with none (rounding)
+    rows = rng.choice(m, 200, replace=False).astype(np.int64)
+    C, V = np.empty((len(rows), 27)), np.empty((len(rows), 15))
+    K.centroids_spreads_nb(w, linear, square, rows, C, V)
+    assert np.array_equal(C, Centroids(linear, w).rows(rows))
+    assert np.array_equal(V, spreads_of(w[rows], linear[rows], square[rows]))
