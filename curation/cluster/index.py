@@ -16,7 +16,8 @@ search needs a k-d tree over every centroid, and building one is linear in the s
   stale one. The file is a cache: any failure to read or write it costs a build, nothing else.
 
 The tree is scipy's ``cKDTree`` over the centroids in their principal axes (:class:`CentroidIndex`);
-the file holds its own state arrays (no pickle) and the scipy version that wrote them.
+the file holds its own state arrays in `.npy` format, one after another (no pickle, no archive), and
+the scipy version that wrote them.
 """
 from __future__ import annotations
 
@@ -42,7 +43,7 @@ AXES_SAMPLE = 200_000
 _CHUNK = 262_144
 #: where the index of the current summary lies, under the lake root
 INDEX_DIR = "index/micro_clusters"
-_FORMAT = 1
+_FORMAT = 2
 
 
 @dataclass
@@ -132,19 +133,22 @@ def centroid_index(C: Any) -> CentroidIndex:
     are faster on it. The rotated copy is the index's only (M, 27) array."""
     cen = C if isinstance(C, Centroids) else Centroids.of(C)
     m, dim = cen.linear.shape
+    # the centroids are computed once, into the array that then holds them rotated, chunk by chunk
+    rotated = np.empty((m, dim))
     total = np.zeros(dim)
     for a in range(0, m, _CHUNK):
-        total += cen.rows(slice(a, a + _CHUNK)).sum(axis=0)
+        b = min(a + _CHUNK, m)
+        np.divide(cen.linear[a:b], np.maximum(cen.weight[a:b], 1e-300)[:, None], out=rotated[a:b])
+        total += rotated[a:b].sum(axis=0)
     mean = total / max(m, 1)
     axes = np.eye(dim)
     if m > dim:
-        sample = cen.rows(slice(None, None, max(1, m // AXES_SAMPLE))) - mean
+        sample = rotated[:: max(1, m // AXES_SAMPLE)] - mean
         w, v = np.linalg.eigh(sample.T @ sample)
         if np.isfinite(v).all():
             axes = v[:, ::-1]
-    rotated = np.empty((m, dim))
     for a in range(0, m, _CHUNK):
-        np.matmul(cen.rows(slice(a, a + _CHUNK)) - mean, axes, out=rotated[a:a + _CHUNK])
+        np.matmul(rotated[a:a + _CHUNK] - mean, axes, out=rotated[a:a + _CHUNK])
     return CentroidIndex(cKDTree(rotated, balanced_tree=False), mean, axes)
 
 
@@ -206,25 +210,34 @@ def build_in_background(linear: np.ndarray, weight: np.ndarray) -> Background[Ce
 
 
 # ---- on disk ------------------------------------------------------------------------------------
+#: the cKDTree state arrays the file keeps (its state but the periodic box, which is never used)
+_STATE = ("tree", "data", "n", "m", "leafsize", "maxes", "mins", "indices")
+#: the arrays of the file, in their order: the metadata first
+_ARRAYS = ("meta", *(f"s_{k}" for k in _STATE), "mean", "axes")
+_SUFFIX = ".npy-seq"
+
+
 def _state_arrays(index: CentroidIndex) -> dict[str, np.ndarray]:
     st = index.tree.__getstate__()
-    names = ("tree", "data", "n", "m", "leafsize", "maxes", "mins", "indices", "boxsize", "boxsize_data")
-    if len(st) != len(names) or st[8] is not None or st[9] is not None:
+    if len(st) != len(_STATE) + 2 or st[8] is not None or st[9] is not None:   # + boxsize, boxsize_data
         raise ValueError("unexpected cKDTree state layout")
-    out = {f"s_{k}": np.asarray(v) for k, v in zip(names[:8], st[:8], strict=True)}
+    out = {f"s_{k}": np.asarray(v) for k, v in zip(_STATE, st[:8], strict=True)}
     return out | {"mean": index.mean, "axes": index.axes}
 
 
 def save_index(lake: Lake, index: CentroidIndex, digest: str) -> None:
     """Write ``index`` (over the summary of ``digest``) as the lake's current index, replacing the
-    previous one. Written under a temporary name and moved into place."""
+    previous one. Written under a temporary name and moved into place. The file is the arrays of
+    :data:`_ARRAYS` one after another, each in numpy's ``.npy`` format (no archive to checksum:
+    written and read at the speed of the disk)."""
     fs, folder = lake.fs, str(lake.path(*INDEX_DIR.split("/")))
     meta = {"format": _FORMAT, "digest": digest, "scipy": scipy.__version__, "m": int(index.tree.n)}
     arrays = _state_arrays(index) | {"meta": np.array(json.dumps(meta))}
     fs.makedirs(folder, exist_ok=True)
-    final, tmp = f"{folder}/{digest[:16]}.npz", f"{folder}/{digest[:16]}.npz.tmp"
+    final, tmp = f"{folder}/{digest[:16]}{_SUFFIX}", f"{folder}/{digest[:16]}{_SUFFIX}.tmp"
     with fs.open(tmp, "wb") as f:
-        np.savez(f, **arrays)  # type: ignore[arg-type]
+        for name in _ARRAYS:
+            np.lib.format.write_array(f, np.asarray(arrays[name]), allow_pickle=False)
     fs.mv(tmp, final)
     for p in fs.ls(folder, detail=False):
         if str(p).rstrip("/").split("/")[-1] != final.split("/")[-1]:
@@ -235,19 +248,22 @@ def load_index(lake: Lake, digest: str) -> CentroidIndex | None:
     """The lake's saved index if it indexes the summary of ``digest`` (and this scipy reads it),
     else None."""
     fs, folder = lake.fs, str(lake.path(*INDEX_DIR.split("/")))
-    path = f"{folder}/{digest[:16]}.npz"
+    path = f"{folder}/{digest[:16]}{_SUFFIX}"
     try:
         if not fs.exists(path):
             return None
         # a local lake: numpy reads the file itself (about 4x faster than through fsspec)
-        with (open(path, "rb") if lake.local else fs.open(path, "rb")) as f, np.load(f, allow_pickle=False) as z:
-            meta = json.loads(str(z["meta"]))
+        with open(path, "rb") if lake.local else fs.open(path, "rb") as f:
+            meta = json.loads(str(np.lib.format.read_array(f, allow_pickle=False)))
             if (meta.get("format"), meta.get("digest"), meta.get("scipy")) != (_FORMAT, digest, scipy.__version__):
                 return None
-            tree = cKDTree.__new__(cKDTree)
-            st = [z[f"s_{k}"] for k in ("tree", "data", "n", "m", "leafsize", "maxes", "mins", "indices")]
-            tree.__setstate__((st[0], st[1], int(st[2]), int(st[3]), int(st[4]), st[5], st[6], st[7], None, None))
-            return CentroidIndex(tree, z["mean"], z["axes"])
+            z = {name: np.lib.format.read_array(f, allow_pickle=False) for name in _ARRAYS[1:]}
+            if f.read(1):
+                raise ValueError("data after the index's arrays")
+        tree = cKDTree.__new__(cKDTree)
+        st = [z[f"s_{k}"] for k in _STATE]
+        tree.__setstate__((st[0], st[1], int(st[2]), int(st[3]), int(st[4]), st[5], st[6], st[7], None, None))
+        return CentroidIndex(tree, z["mean"], z["axes"])
     except Exception as exc:  # noqa: BLE001 — a cache: an unreadable file means a build, logged
         log.warning("the saved centroid index at %s could not be read (%s): building it", path, exc)
         return None

@@ -245,18 +245,23 @@ def load_summary(lake: Lake, radius: float, table: pa.Table | None = None, reser
             at += n
         return buf[:m]
 
-    days = {c: np.asarray(t.column(c).combine_chunks().cast(pa.int32()).fill_null(0), np.int32)
-            for c in ("first_date", "last_date")}
-    s = Summary(radius, t.column("weight").to_numpy().astype(np.float64), mat("linear", DIM), mat("square", N_SPREAD),
-                np.asarray(t.column("radius_max").fill_null(0.0).to_numpy(), np.float64), days["first_date"],
-                days["last_date"], np.asarray(t.column("representative_state_id").to_numpy(zero_copy_only=False), object),
+    def owned(name: str, dtype: type, fill: Any = None) -> np.ndarray:
+        # a copy, never a view: a view would keep a memory-mapped snapshot (the whole file, 1.2 GB
+        # at 2.6M micro-clusters) mapped and resident for the rest of the run
+        col = t.column(name).combine_chunks()
+        col = col.cast(pa.int32()) if pa.types.is_date(col.type) else col
+        col = col.fill_null(fill) if fill is not None else col
+        return np.array(col.to_numpy(zero_copy_only=False), dtype=dtype, copy=True)
+
+    days = {c: owned(c, np.int32, 0) for c in ("first_date", "last_date")}
+    s = Summary(radius, owned("weight", np.float64), mat("linear", DIM), mat("square", N_SPREAD),
+                owned("radius_max", np.float64, 0.0), days["first_date"], days["last_date"],
+                np.asarray(t.column("representative_state_id").to_numpy(zero_copy_only=False), object),
                 room=reserve > 0)
     kept = "n_test" in t.column_names and t.column("n_test").null_count == 0
-    n_test = np.asarray(t.column("n_test").to_numpy(), np.int64) if kept else test_states_per_micro(lake, m)
-    out = Persisted(s, t.column("cluster_id").to_numpy().astype(np.int64),
-                    np.asarray(t.column("typicality").fill_null(np.nan).to_numpy(), np.float64),
-                    _objects(t.column("created_run")), n_test,
-                    np.asarray(t.column("n_labeled").fill_null(0).to_numpy(), np.int64))
+    n_test = owned("n_test", np.int64) if kept else test_states_per_micro(lake, m)
+    out = Persisted(s, owned("cluster_id", np.int64), owned("typicality", np.float64, np.nan),
+                    _objects(t.column("created_run")), n_test, owned("n_labeled", np.int64, 0))
     # the read's scratch (decoding) goes back to the system: Arrow's pool keeps freed pages
     # otherwise, about as much again as the summary (2 GB at 2.7M micro-clusters)
     pa.default_memory_pool().release_unused()

@@ -15,7 +15,8 @@ import pytest
 
 from curation.cluster import StreamConfig
 from curation.cluster.snapshot import SNAPSHOT_DIR, load_snapshot, read_micro_clusters, save_snapshot
-from curation.cluster.stage import LABELS_COUNTED, labeled_per_micro, labels_counted, read_summary_table, run_cluster
+from curation.cluster.stage import (LABELS_COUNTED, labeled_per_micro, labels_counted, load_summary, read_summary_table,
+                                    run_cluster)
 from curation.lake import Lake
 from curation.select.counts import counts_pool
 from curation.splits import DEFAULT_TEST_SHARE
@@ -130,6 +131,31 @@ def test_a_snapshot_the_table_moved_past_is_not_used(three_days: Path, tmp_path:
     assert read_micro_clusters(lake, ["novelty"]).column("novelty")[0].as_py() == 123.0
     # nor does the record of counted labels survive another writer
     assert LABELS_COUNTED not in lake.commit_metadata("micro_clusters") and not labels_counted(lake)
+
+
+def _owns_its_memory(a: np.ndarray) -> bool:
+    """Whether ``a`` is numpy's own memory (or a view of it), not a view of an Arrow buffer."""
+    while isinstance(a.base, np.ndarray):
+        a = a.base
+    return a.base is None
+
+
+def test_the_loaded_summary_holds_no_view_of_the_memory_mapped_snapshot(three_days: Path, tmp_path: Path) -> None:
+    """Every array of the loaded summary is a copy: a view of the mapped file would keep all of it
+    (1.2 GB at 2.6M micro-clusters) mapped and resident while the night runs. Both as one record
+    batch (the file ``run_tag`` writes) and as several."""
+    root, lake = _one_night(three_days, tmp_path)
+    snap = load_snapshot(lake)
+    assert snap is not None
+    for table in (snap.table.combine_chunks(), snap.table):
+        p = load_summary(lake, 1.0, table, reserve=10)
+        s = p.summary
+        arrays = {"weight": s.weight, "linear": s.linear, "square": s.square, "rmax": s.rmax,
+                  "first_day": s.first_day, "last_day": s.last_day, "cluster_id": p.cluster_id,
+                  "typicality": p.typicality, "n_test": p.n_test, "n_labeled": p.n_labeled}
+        assert all(a is not None and _owns_its_memory(a) for a in arrays.values()), \
+            [k for k, a in arrays.items() if a is None or not _owns_its_memory(a)]
+        assert np.array_equal(p.cluster_id, lake.read("micro_clusters").sort_by("micro_id").column("cluster_id"))
 
 
 def test_a_vacuum_keeps_the_snapshot_and_the_labels_record(three_days: Path, tmp_path: Path) -> None:
