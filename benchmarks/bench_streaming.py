@@ -60,6 +60,15 @@ def _commits(rows: list[dict]) -> str:
     return "commits " + ", ".join(f"{c} (night{'s' if a != b else ''} {a}{f'–{b}' if a != b else ''})" for c, a, b in spans)
 
 
+def _written(r: dict) -> str:
+    """The summary rows the night wrote: all of them (a full write: first night, rebuild,
+    compaction) or the changed ones appended; '–' for runs from before the rows were appended."""
+    n = r.get("rows_written")
+    if n is None:
+        return "–"
+    return f"all ({int(n):,})" if int(n) == r["micro_clusters"] else f"{int(n):,}"
+
+
 def render(rows: list[dict], nights: int, config: Path) -> list[str]:
     """The markdown result of the nights in ``rows`` (load averages from the rows)."""
     load = [r["load"] for r in rows]
@@ -81,14 +90,15 @@ def render(rows: list[dict], nights: int, config: Path) -> list[str]:
         f"night {last['night']} / night 3 = {last['wall_s'] / n3:.2f}×; {last['states']:,} states in the lake at the end.",
         "",
         "| night | states in the lake | new | nightly wall s | peak RSS GiB | states s | cluster s (absorb / linkage) | select s "
-        "| mode | micro-clusters | linkage points | τ-pairs | clusters | resolution | labels add s | load |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| mode | micro-clusters | summary rows written | linkage points | τ-pairs | clusters | resolution | labels add s | load |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
             f"| {r['night']}{' *' if r.get('note') else ''} | {r['states']:,} | {r['new_states']:,} | {r['wall_s']:.0f} | {r['rss_gib']:.2f} | {r['states_s']:.0f} "
             f"| {r['cluster_s']:.0f} ({r['absorb_s']:.0f} / {r['linkage_s']:.0f}) | {r['select_s']:.0f} | {r['mode']} "
-            f"| {r['micro_clusters']:,} | {r['linkage_points'] or 0:,} | {r['pairs'] or 0:,} | {r['clusters']:,} | {r['resolution']} "
+            f"| {r['micro_clusters']:,} | {_written(r)} | {r['linkage_points'] or 0:,} | {r['pairs'] or 0:,} | {r['clusters']:,} "
+            f"| {r['resolution']} "
             f"| {r['labels_s']:.0f} | {r['load']} |")
     notes = sorted({r["note"] for r in rows if r.get("note")})
     lines += ["", *[f"\\* {n}." for n in notes]] if notes else []
@@ -159,6 +169,8 @@ def main() -> None:
             "states_s": round(st.get("total_s", 0.0), 1), "cluster_s": round(ct.get("total_s", 0.0), 1),
             "absorb_s": round(ct.get("absorb_s", 0.0), 1), "linkage_s": round(ct.get("cluster_s", 0.0), 1),
             "select_s": round(se.get("total_s", 0.0), 1), "load": round(load[-1], 1), "commit": commit(),
+            "rows_written": ct.get("summary_rows_written"), "load_s": round(ct.get("load_s", 0.0), 1),
+            "tags_s": round(ct.get("tags_s", 0.0), 1), "write_s": round(ct.get("write_s", 0.0), 1),
         }
         if resumed:     # the night's date was there: an interrupted night finished by this run
             row["note"] = "finished an interrupted night (its states and clustering ran before)"

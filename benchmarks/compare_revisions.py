@@ -64,7 +64,9 @@ IGNORED_COLUMNS: dict[str, tuple[str, ...]] = {
 RUN_ID_COLUMNS: dict[str, tuple[str, ...]] = {
     "trajectory_states": ("states_run_id",),
     "assignments": ("states_run_id", "run_id"),
-    "micro_clusters": ("created_run", "updated_run"),
+    "micro_clusters": ("created_run", "updated_run"),   # the one-table layout of earlier revisions
+    "micro_cluster_versions": ("created_run", "updated_run"),
+    "micro_novelty": ("run_id",),
     "clusters": ("first_seen_run", "last_seen_run"),
     "quarantine": ("run_id",),
     "runs": ("run_id",),
@@ -81,6 +83,8 @@ SORT_KEYS: dict[str, tuple[str, ...]] = {
     "trajectory_states": ("state_id",),
     "assignments": ("state_id",),
     "micro_clusters": ("micro_id",),
+    "micro_cluster_versions": ("revision", "micro_id"),
+    "micro_novelty": ("micro_id",),
     "clusters": ("cluster_id",),
     "runs": ("run_id", "command"),
     "selections": ("run_id", "rank"),

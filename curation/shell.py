@@ -62,6 +62,14 @@ def connect_lake(lake_dir: str | Path | Lake, *,
         # a table this lake has not written yet reads as empty, so queries and views still bind
         con.register(name, schema.empty_table() if ds is None else ds)
         names.append(name)
+    for name in tables.RETIRED:      # a lake not written since its layout changed: its table as it is
+        try:
+            t = lake.delta(name)
+        except Exception:  # noqa: BLE001 - an unreadable old table: the view of its replacement stands
+            continue
+        if t is not None:
+            con.register(name, in_partition_order(t.to_pyarrow_dataset()))
+            names.append(name)
     views = sqlfiles.sql_dir() / "views"
     pending = sorted(views.glob("*.sql")) if views.is_dir() else []
     while pending:  # views may build on views: create them in dependency order

@@ -62,8 +62,9 @@ ASSIGNMENTS = pa.schema(
     ]
 )
 
-#: the clustering summary (BIRCH / CluStream clustering features): one row per micro-cluster,
-#: rewritten by every cluster run; its size follows the diversity of driving, not the lake
+#: the clustering summary (BIRCH / CluStream clustering features) as its readers see it: one row per
+#: micro-cluster (the ``micro_clusters`` view, :func:`curation.cluster.store.read_micro_clusters`);
+#: its size follows the diversity of driving, not the lake. Stored as the two tables below.
 MICRO_CLUSTERS = pa.schema(
     [
         pa.field("micro_id", pa.int64(), nullable=False),  # stable, dense 0..M-1
@@ -80,7 +81,25 @@ MICRO_CLUSTERS = pa.schema(
         pa.field("first_date", pa.date32()),
         pa.field("last_date", pa.date32()),
         pa.field("created_run", pa.string()),
-        pa.field("updated_run", pa.string()),
+        pa.field("updated_run", pa.string()),  # the run that last changed the row (its novelty aside)
+    ]
+)
+
+#: every version of a micro-cluster's row that a write left: a night appends the rows it changed,
+#: a rebuild or a compaction rewrites one row per micro-cluster; a micro-cluster's row is its row of
+#: the highest ``revision`` (curation.cluster.store)
+MICRO_CLUSTER_VERSIONS = pa.schema(
+    [f for f in MICRO_CLUSTERS if f.name != "novelty"]
+    + [pa.field("revision", pa.int64(), nullable=False)]  # the summary write that left the row
+)
+
+#: each micro-cluster's novelty (SPEC §5), rewritten by every run: it moves with every familiar
+#: cluster's centroid, on most rows every night
+MICRO_NOVELTY = pa.schema(
+    [
+        pa.field("micro_id", pa.int64(), nullable=False),
+        pa.field("novelty", pa.float64()),
+        pa.field("run_id", pa.string()),  # the run that computed it
     ]
 )
 
@@ -167,12 +186,18 @@ SCHEMAS: dict[str, pa.Schema] = {
     "quarantine": QUARANTINE,
     "runs": RUNS,
     "clusters": CLUSTERS,
-    "micro_clusters": MICRO_CLUSTERS,
+    "micro_cluster_versions": MICRO_CLUSTER_VERSIONS,
+    "micro_novelty": MICRO_NOVELTY,
     "assignments": ASSIGNMENTS,
     "labels": LABELS,
     "selections": SELECTIONS,
     "metrics": METRICS,
 }
+
+#: tables of earlier layouts that a lake may still hold, read once to carry their data over:
+#: ``micro_clusters`` (one row per micro-cluster, novelty included, rewritten whole by every run)
+#: became ``micro_cluster_versions`` and ``micro_novelty``
+RETIRED: dict[str, pa.Schema] = {"micro_clusters": MICRO_CLUSTERS}
 
 PARTITION_BY: dict[str, list[str]] = {
     "trajectory_states": ["date"],

@@ -2,9 +2,10 @@
 
 Tags (SPEC §5, §7) are a property of the lake's clustering, not of a state's row, so they are not
 stored in ``trajectory_states``: the clustering stage keeps, per state, its micro-cluster
-(``assignments``), per micro-cluster its cluster, novelty and typicality (``micro_clusters``), and
-per cluster its size and labeled members (``clusters``). A night appends the new states'
-assignments and rewrites the two small tables; history is never rewritten. Readers go through
+(``assignments``), per micro-cluster its cluster, novelty and typicality (``micro_clusters``:
+:mod:`curation.cluster.store`), and per cluster its size and labeled members (``clusters``). A
+night appends the new states' assignments and the micro-clusters it changed, and rewrites novelty
+and clusters; history is never rewritten. Readers go through
 :func:`tagged_states` (Python) or the ``tagged_states`` view (``curation sql``).
 
 Tag columns: ``cluster_id``, ``cluster_size``, ``is_singleton``, ``is_novel`` (its cluster has no
@@ -34,7 +35,11 @@ _TYPES = {"cluster_id": pa.int64(), "cluster_size": pa.int64(), "is_singleton": 
 
 def micro_tags(lake: Lake) -> pa.Table:
     """One row per micro-cluster with the tags its states get (columns of :data:`TAG_COLUMNS`)."""
-    mc = lake.read("micro_clusters", columns=["micro_id", "cluster_id", "novelty", "typicality", "updated_run"])
+    from curation.cluster.store import read_rows
+
+    rows = read_rows(lake)
+    mc = rows.current(["micro_id", "cluster_id", "typicality"])
+    novelty, tag_runs = rows.novelty()
     cl = lake.read("clusters", columns=["cluster_id", "active", "size", "n_labeled", "exact"])
     cl = cl.filter(cl.column("active"))
     cid = mc.column("cluster_id").to_numpy()
@@ -47,8 +52,9 @@ def micro_tags(lake: Lake) -> pa.Table:
     return pa.table({
         "micro_id": mc.column("micro_id"), "cluster_id": mc.column("cluster_id"),
         "cluster_size": pa.array(size, pa.int64()), "is_singleton": pa.array(size == 1),
-        "is_novel": pa.array(n_lab == 0), "novelty": mc.column("novelty"), "typicality": mc.column("typicality"),
-        "cluster_exact": pa.array(exact), "tag_run_id": mc.column("updated_run"),
+        "is_novel": pa.array(n_lab == 0), "novelty": pa.array(novelty, pa.float64(), from_pandas=True),
+        "typicality": mc.column("typicality"), "cluster_exact": pa.array(exact),
+        "tag_run_id": pa.array(tag_runs, pa.string()),
     })
 
 

@@ -42,6 +42,9 @@ class StreamConfig:
                                           "(cost follows the summary)", choices=("incremental", "full"))
     blob_min_states: int = setting(10, "incremental linkage: clusters of at least this many states enter as one blob; "
                                        "the micro-clusters of smaller ones are re-linked one by one", ge=1)
+    compact_share: float = setting(0.5, "a run appends the summary rows it changed, and rewrites them all (a compaction) "
+                                        "once the rows they replaced would reach this share of the micro-clusters "
+                                        "(0: every run rewrites them)", ge=0)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -59,6 +62,7 @@ class StreamConfig:
         return StreamConfig(**self.to_dict())
 
 
-_FIELDS = ("tau", "exact_max_states", "exact_max_pairs", "resolution", "absorb_cap", "max_pairs", "linkage", "blob_min_states")
-#: settings a run may change without rebuilding the summary (they only decide how tonight links it)
-RUN_ONLY = ("max_pairs", "linkage", "blob_min_states")
+_FIELDS = ("tau", "exact_max_states", "exact_max_pairs", "resolution", "absorb_cap", "max_pairs", "linkage",
+           "blob_min_states", "compact_share")
+#: settings a run may change without rebuilding the summary (they only decide how tonight links or stores it)
+RUN_ONLY = ("max_pairs", "linkage", "blob_min_states", "compact_share")

@@ -1,27 +1,28 @@
-"""A memory-mapped copy of ``micro_clusters`` beside the Delta table: the summary a night starts from.
+"""Memory-mapped copies of ``micro_cluster_versions`` beside the Delta table: the rows a night starts from.
 
-Every night reads the whole summary and every command that changes it (``curation cluster``,
-``curation tag`` / ``labels add``) rewrites it. Read from the Delta table, that is a Parquet
-decode of every row (4.4 s at 2.7M micro-clusters on the project's machine, plus 2.8 s to unpack
-it); the same rows in Arrow's own file layout open memory-mapped, without reading anything, and
-unpack in 1.5 s. So whoever writes ``micro_clusters`` writes the same table as an Arrow IPC file
-too (:func:`save_snapshot`), and the next reader takes that file instead of the Delta table
-(:func:`read_micro_clusters`) — but only while the Delta table's last write is still the one it
-was written with (a vacuum's commits since do not count), holding the same data files. Any other writer, a restore, or a rewrite since makes the
-file stale and the reader goes to the Delta table, which is the table of record: analysts, other
-engines and the tests read only it. The file is a cache: failing to write or read it costs one
-Delta read, nothing else.
+Every night reads the whole summary. Read from the Delta table, that is a Parquet decode of every
+row (4.4 s at 2.7M micro-clusters on the project's machine, plus 2.8 s to unpack it); the same
+rows in Arrow's own file layout open memory-mapped, without reading anything, and unpack in 1.5 s.
+So whoever writes the versions table writes the same rows as an Arrow IPC file too
+(:func:`stage_snapshot`, :func:`publish_snapshot`): a write that replaced the table starts a new
+list of files, a write that appended to it adds its file to the list
+(:mod:`curation.cluster.store` reads the list as the table's parts, in revision order). The next
+reader takes the files instead of the Delta table — but only while the Delta table's last write is
+still the one the list was published with (a vacuum's commits since do not count), holding the same
+data files. Any other writer, a restore, or a rewrite since makes the list stale and the reader goes
+to the Delta table, which is the table of record: analysts, other engines and the tests read only
+it. The files are a cache: failing to write or read them costs one Delta read, nothing else.
 
-The file also names the digest of the sums it holds (:func:`~curation.cluster.index.summary_digest`,
+The list also names the digest of the sums it holds (:func:`~curation.cluster.index.summary_digest`,
 computed when it was written), which identifies the saved centroid index of that summary without
 hashing the loaded sums again, so the index can be read while the summary is.
 
 Local lakes only (a memory map needs a local file); on an object store nothing is written and the
-Delta table is always read. Layout: ``<lake>/index/snapshots/micro_clusters.json`` (format, Delta
-version, data files, rows, digest) naming ``micro_clusters-<version>.arrow``. A new file is written
-under a temporary name and moved into place, then the JSON is replaced, then older files are
-removed: a reader sees the old pair or the new one, and a mapped file stays readable after it is
-removed.
+Delta table is always read. Layout: ``<lake>/index/snapshots/micro_cluster_versions.json`` (format,
+Delta version, data files, digest, and the ``parts``: file and rows each) naming
+``micro_cluster_versions-<uuid>.arrow`` files. A new file is written under a temporary name and
+moved into place, then the JSON is replaced, then files it does not name are removed: a reader sees
+the old list or the new one, and a mapped file stays readable after it is removed.
 """
 from __future__ import annotations
 
@@ -36,7 +37,7 @@ from typing import TYPE_CHECKING
 import pyarrow as pa
 import pyarrow.compute as pc
 
-from curation.tables import MICRO_CLUSTERS
+from curation.tables import MICRO_CLUSTER_VERSIONS
 
 if TYPE_CHECKING:
     from curation.lake import Lake
@@ -45,16 +46,18 @@ log = logging.getLogger("curation.cluster.snapshot")
 
 #: where the snapshots lie, under the lake root
 SNAPSHOT_DIR = "index/snapshots"
-_FORMAT = 1
-_TABLE = "micro_clusters"
+_FORMAT = 2
+_TABLE = "micro_cluster_versions"
 
 
 @dataclass
 class Snapshot:
-    """``micro_clusters`` as the file holds it (memory-mapped; the run-id columns dictionary-encoded)
-    and the digest of its sums (or None)."""
+    """The versions table as the files hold it: one table per write since the last full one, in
+    revision order (memory-mapped; the run-id columns dictionary-encoded), each file's (name, rows),
+    and the digest of the sums (or None)."""
 
-    table: pa.Table
+    parts: list[pa.Table]
+    files: list[tuple[str, int]]
     digest: str | None
     version: int
 
@@ -81,7 +84,7 @@ _DICTIONARY = ("created_run", "updated_run")
 
 def _file_schema() -> pa.Schema:
     fields = [pa.field(f.name, pa.dictionary(pa.int32(), pa.string()), f.nullable) if f.name in _DICTIONARY else f
-              for f in MICRO_CLUSTERS]
+              for f in MICRO_CLUSTER_VERSIONS]
     return pa.schema(fields)
 
 
@@ -94,15 +97,15 @@ class Staged:
 
 
 def stage_snapshot(lake: Lake, table: pa.Table) -> Staged | None:
-    """Write ``table`` (``micro_clusters`` in micro_id order, its contract schema) as a snapshot file,
-    not used until :func:`publish_snapshot` names it: it can be written while the Delta commit is.
-    None on an object store or when writing fails (logged)."""
+    """Write ``table`` (the rows one write gives ``micro_cluster_versions``, its schema) as a
+    snapshot file, not used until :func:`publish_snapshot` names it: it can be written while the
+    Delta commit is. None on an object store or when writing fails (logged)."""
     if not lake.local:
         return None
     try:
         folder = _folder(lake)
         folder.mkdir(parents=True, exist_ok=True)
-        table = table.cast(MICRO_CLUSTERS)
+        table = table.select(MICRO_CLUSTER_VERSIONS.names).cast(MICRO_CLUSTER_VERSIONS)
         for name in _DICTIONARY:
             i = table.schema.get_field_index(name)
             table = table.set_column(i, _file_schema().field(name), pc.dictionary_encode(table.column(name)))
@@ -117,25 +120,31 @@ def stage_snapshot(lake: Lake, table: pa.Table) -> Staged | None:
         return None
 
 
-def publish_snapshot(lake: Lake, staged: Staged | None, version: int, digest: str | None) -> bool:
-    """Make ``staged`` the lake's snapshot of ``micro_clusters`` as committed at Delta ``version``
-    (``digest``: of its sums, or None) and remove the older files. Not when the table has moved
-    past ``version`` already (the file is removed). Returns whether it was published."""
+def publish_snapshot(lake: Lake, staged: Staged | None, version: int, digest: str | None,
+                     after: list[tuple[str, int]] | None = None) -> bool:
+    """Make ``staged`` the last file of the lake's snapshot of the versions table as committed at
+    Delta ``version`` (``digest``: of the sums, or None), after the files ``after`` (those of the
+    snapshot the write appended to; None: the write replaced the table), and remove the files
+    it does not name. Not when the table has moved past ``version`` already or a file of ``after``
+    is gone (the new file is removed). Returns whether it was published."""
     if staged is None:
         return False
     folder = _folder(lake)
     try:
         state = _delta_state(lake)
-        if state is None or state[0] != version:
+        parts = [*(after or []), (staged.path.name, staged.rows)]
+        if state is None or state[0] != version or not all((folder / f).is_file() for f, _ in parts):
             staged.path.unlink(missing_ok=True)
             return False
-        meta = {"format": _FORMAT, "version": version, "files": state[1], "rows": staged.rows,
-                "digest": digest, "file": staged.path.name}
+        meta = {"format": _FORMAT, "version": version, "files": state[1], "digest": digest,
+                "parts": [{"file": f, "rows": n} for f, n in parts]}
         tmp = folder / f".{_TABLE}.json.tmp"
         tmp.write_text(json.dumps(meta))
         os.replace(tmp, folder / f"{_TABLE}.json")
+        named = {f for f, _ in parts}
         for p in folder.iterdir():
-            if p.name != staged.path.name and (p.name.startswith(f"{_TABLE}-") or p.name.endswith(".arrow.tmp")):
+            if p.name not in named and (p.name.startswith(("micro_clusters-", f"{_TABLE}-"))
+                                        or p.name.endswith(".arrow.tmp") or p.name == "micro_clusters.json"):
                 p.unlink(missing_ok=True)
         return True
     except Exception as exc:  # noqa: BLE001 — a cache
@@ -143,10 +152,11 @@ def publish_snapshot(lake: Lake, staged: Staged | None, version: int, digest: st
         return False
 
 
-def save_snapshot(lake: Lake, table: pa.Table, version: int, digest: str | None) -> bool:
-    """Write ``table`` — ``micro_clusters`` as committed at Delta ``version``, in micro_id order —
-    as the lake's snapshot (:func:`stage_snapshot` then :func:`publish_snapshot`)."""
-    return publish_snapshot(lake, stage_snapshot(lake, table), version, digest)
+def save_snapshot(lake: Lake, table: pa.Table, version: int, digest: str | None,
+                  after: list[tuple[str, int]] | None = None) -> bool:
+    """Write ``table`` — the rows written to the versions table at Delta ``version`` — as the last
+    file of the lake's snapshot (:func:`stage_snapshot` then :func:`publish_snapshot`)."""
+    return publish_snapshot(lake, stage_snapshot(lake, table), version, digest, after)
 
 
 def load_snapshot(lake: Lake) -> Snapshot | None:
@@ -166,19 +176,16 @@ def load_snapshot(lake: Lake) -> Snapshot | None:
         if state is None or (state[0], state[1]) != (meta.get("version"), meta.get("files")):
             log.info("the snapshot of %s is stale (the table was written since): reading the Delta table", _TABLE)
             return None
-        table = pa.ipc.open_file(pa.memory_map(str(folder / meta["file"]), "r")).read_all()
-        if table.num_rows != meta.get("rows") or not table.schema.remove_metadata().equals(_file_schema()):
-            log.warning("the snapshot of %s does not hold the table's rows or schema: reading the Delta table", _TABLE)
-            return None
-        return Snapshot(table, meta.get("digest"), int(meta["version"]))
+        files = [(str(p["file"]), int(p["rows"])) for p in meta["parts"]]
+        parts = []
+        for name, rows in files:
+            table = pa.ipc.open_file(pa.memory_map(str(folder / name), "r")).read_all()
+            if table.num_rows != rows or not table.schema.remove_metadata().equals(_file_schema()):
+                log.warning("the snapshot of %s does not hold the table's rows or schema: reading the Delta table",
+                            _TABLE)
+                return None
+            parts.append(table)
+        return Snapshot(parts, files, meta.get("digest"), int(meta["version"]))
     except Exception as exc:  # noqa: BLE001 — a cache: an unreadable snapshot means a Delta read, logged
         log.warning("the snapshot of %s could not be read (%s): reading the Delta table", _TABLE, exc)
         return None
-
-
-def read_micro_clusters(lake: Lake, columns: list[str] | None = None) -> pa.Table:
-    """``micro_clusters`` (those ``columns``): from the snapshot when it is current, else the Delta table."""
-    snap = load_snapshot(lake)
-    if snap is None:
-        return lake.read(_TABLE, columns=columns)
-    return snap.table.select(columns) if columns else snap.table

@@ -12,9 +12,11 @@ A run reads only the states it has not placed yet (the night's new partitions):
    micro-clusters with them (:func:`curation.cluster.summary.cluster_summary_incremental`);
 3. **ids and tags**: cluster ids stay stable (:func:`curation.cluster.ids.assign_stable_ids`,
    weighted by states); novelty and typicality are computed per micro-cluster;
-4. **commit**: ``micro_clusters`` and ``clusters`` are rewritten (their size follows the diversity
-   of driving, not the lake), the new states' rows are appended to ``assignments`` (state →
-   micro-cluster), one row goes to ``runs``. ``trajectory_states`` is never rewritten: every
+4. **commit**: the micro-clusters the night changed or created are appended to
+   ``micro_cluster_versions`` (a rebuild, a coarsening or a compaction rewrites it;
+   :mod:`curation.cluster.store`), ``micro_novelty`` and ``clusters`` are rewritten (their size
+   follows the diversity of driving, not the lake), the new states' rows are appended to
+   ``assignments`` (state → micro-cluster), one row goes to ``runs``. ``trajectory_states`` is never rewritten: every
    state's tags are the join ``curation.tagged.tagged_states`` / the ``tagged_states`` view.
 
 A rebuild (first run, ``full=True``, another τ or distance weights, a date rebuilt or removed by
@@ -42,7 +44,9 @@ from curation.cluster.config import RUN_ONLY, StreamConfig
 from curation.cluster.distance import DIM, N_SPREAD, DistanceWeights, state_vectors
 from curation.cluster.ids import assign_stable_ids
 from curation.cluster.novelty import micro_novelty
-from curation.cluster.snapshot import load_snapshot, publish_snapshot, read_micro_clusters, stage_snapshot
+from curation.cluster.snapshot import publish_snapshot, stage_snapshot
+from curation.cluster.store import (StoredRows, read_micro_clusters, read_rows, run_column, summary_metadata,
+                                    summary_table, superseded_after, write_novelty, write_versions)
 from curation.cluster.index import (Background, CentroidIndex, build_in_background, indexes, load_index, save_index,
                                     summary_digest)
 from curation.cluster.unique import unique_ints
@@ -53,7 +57,7 @@ from curation.failpoints import failpoint
 from curation.lake import Lake, new_run_id, record_run
 from curation.progress import ProgressFn
 from curation.splits import DEFAULT_TEST_SHARE, test_split_mask
-from curation.tables import ASSIGNMENTS, CLUSTERS, MICRO_CLUSTERS
+from curation.tables import ASSIGNMENTS, CLUSTERS, MICRO_CLUSTER_VERSIONS
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -166,9 +170,10 @@ class Persisted:
     created_run: np.ndarray  # (M,) object
     n_test: np.ndarray       # (M,) states of the fixed test split (default share)
     n_labeled: np.ndarray | None = None  # (M,) labeled states, as the summary's last writer counted them
+    updated_run: np.ndarray | None = None  # (M,) object: the run that last changed each row
 
 
-#: key of ``micro_clusters``' commit metadata: the version of ``labels`` its ``n_labeled`` counts
+#: key of the summary rows' commit metadata: the version of ``labels`` their ``n_labeled`` counts
 LABELS_COUNTED = "curation.labels_version"
 
 
@@ -182,98 +187,29 @@ def labels_version(lake: Lake) -> str:
 def labels_counted(lake: Lake) -> bool:
     """Whether ``micro_clusters.n_labeled`` counts the labels as they are now: its writer recorded
     the version of ``labels`` it counted, and ``labels`` is still at that version."""
-    return lake.commit_metadata("micro_clusters").get(LABELS_COUNTED) == labels_version(lake)
+    return summary_metadata(lake).get(LABELS_COUNTED) == labels_version(lake)
 
 
-def _in_id_order(t: pa.Table) -> pa.Table:
-    """``micro_clusters`` sorted by micro_id. The table is written in id order but its files (and
-    the batches within them: the Delta writer interleaves its chunks) may be read back in another:
-    the runs of consecutive ids are put back in order as zero-copy slices when they tile 0..M-1
-    (no row is copied), else the rows are sorted."""
-    runs: list[pa.RecordBatch] = []
-    for b in t.to_batches():
-        if not b.num_rows:
-            continue
-        ids = b.column("micro_id").to_numpy()
-        cuts = np.r_[0, np.flatnonzero(np.diff(ids) != 1) + 1, len(ids)]
-        runs += [b.slice(int(a), int(e - a)) for a, e in zip(cuts[:-1], cuts[1:], strict=True)]
-    first = np.array([r.column("micro_id")[0].as_py() for r in runs], np.int64)
-    order = np.argsort(first, kind="stable")
-    sizes = np.array([runs[i].num_rows for i in order], np.int64)
-    if len(runs) and np.array_equal(first[order], np.r_[0, np.cumsum(sizes)[:-1]]):
-        return pa.Table.from_batches([runs[i] for i in order], schema=t.schema)
-    return t.take(pc.sort_indices(t.column("micro_id")))
-
-
-def read_summary_table(lake: Lake) -> pa.Table:
-    """``micro_clusters`` in micro_id order (ids 0..M-1, else a LakeError), from its snapshot when
-    that is current (:mod:`curation.cluster.snapshot`)."""
-    return summary_source(lake)[0]
-
-
-def summary_source(lake: Lake) -> tuple[pa.Table, str | None]:
-    """(``micro_clusters`` in micro_id order, the digest of its sums when its snapshot names it)."""
-    snap = load_snapshot(lake)
-    t = lake.read("micro_clusters") if snap is None else snap.table
-    digest = None if snap is None else snap.digest
-    m = t.num_rows
-    if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
-        t = _in_id_order(t)
-    if m and not np.array_equal(t.column("micro_id").to_numpy(), np.arange(m)):
-        raise LakeError("micro_clusters ids are not 0..M-1", lake=str(lake.root), table="micro_clusters")
-    return t, digest
-
-
-def load_summary(lake: Lake, radius: float, table: pa.Table | None = None, reserve: int = 0) -> Persisted:
-    """The summary and what its micro-clusters carry, from ``micro_clusters`` (or ``table``, that
-    table as :func:`read_summary_table` read it). ``reserve``: rows of room after the sums for the
+def load_summary(lake: Lake, radius: float, rows: StoredRows | None = None, reserve: int = 0) -> Persisted:
+    """The summary and what its micro-clusters carry, from the stored rows (``rows``, else read:
+    :func:`curation.cluster.store.read_rows`). ``reserve``: rows of room after the sums for the
     micro-clusters a night adds (:func:`~curation.cluster.summary.absorb` fills them in place
-    instead of copying the sums into larger arrays)."""
-    t = read_summary_table(lake) if table is None else table
-    m = t.num_rows
-
-    def mat(name: str, width: int) -> np.ndarray:
-        buf = np.empty((m + max(int(reserve), 0), width))
-        at = 0
-        for chunk in t.column(name).chunks:     # copied once, chunk by chunk, into the reserved array
-            values = np.asarray(chunk.flatten(), np.float64)
-            n = len(chunk)
-            if chunk.null_count or len(values) != n * width:
-                raise LakeError(f"micro_clusters.{name} must hold {width} values in every row",
-                                lake=str(lake.root), table="micro_clusters")
-            buf[at:at + n] = values.reshape(n, width)
-            at += n
-        return buf[:m]
-
-    def owned(name: str, dtype: type, fill: Any = None) -> np.ndarray:
-        # a copy, never a view: a view would keep a memory-mapped snapshot (the whole file, 1.2 GB
-        # at 2.6M micro-clusters) mapped and resident for the rest of the run
-        col = t.column(name).combine_chunks()
-        col = col.cast(pa.int32()) if pa.types.is_date(col.type) else col
-        col = col.fill_null(fill) if fill is not None else col
-        return np.array(col.to_numpy(zero_copy_only=False), dtype=dtype, copy=True)
-
-    days = {c: owned(c, np.int32, 0) for c in ("first_date", "last_date")}
-    s = Summary(radius, owned("weight", np.float64), mat("linear", DIM), mat("square", N_SPREAD),
-                owned("radius_max", np.float64, 0.0), days["first_date"], days["last_date"],
-                np.asarray(t.column("representative_state_id").to_numpy(zero_copy_only=False), object),
-                room=reserve > 0)
-    kept = "n_test" in t.column_names and t.column("n_test").null_count == 0
-    n_test = owned("n_test", np.int64) if kept else test_states_per_micro(lake, m)
-    out = Persisted(s, owned("cluster_id", np.int64), owned("typicality", np.float64, np.nan),
-                    _objects(t.column("created_run")), n_test, owned("n_labeled", np.int64, 0))
+    instead of copying the sums into larger arrays). Every column is copied, never a view: a view
+    would keep a memory-mapped snapshot (1.2 GB at 2.6M micro-clusters) mapped and resident."""
+    r = read_rows(lake) if rows is None else rows
+    m = r.m
+    days = {c: r.array(c, np.int32, 0) for c in ("first_date", "last_date")}
+    s = Summary(radius, r.array("weight", np.float64), r.matrix("linear", DIM, reserve),
+                r.matrix("square", N_SPREAD, reserve), r.array("radius_max", np.float64, 0.0), days["first_date"],
+                days["last_date"], r.objects("representative_state_id"), room=reserve > 0)
+    kept = all("n_test" in p.column_names and p.column("n_test").null_count == 0 for p in r.parts)
+    n_test = r.array("n_test", np.int64) if kept else test_states_per_micro(lake, m)
+    out = Persisted(s, r.array("cluster_id", np.int64), r.array("typicality", np.float64, np.nan),
+                    r.objects("created_run"), n_test, r.array("n_labeled", np.int64, 0), r.objects("updated_run"))
     # the read's scratch (decoding) goes back to the system: Arrow's pool keeps freed pages
     # otherwise, about as much again as the summary (2 GB at 2.7M micro-clusters)
     pa.default_memory_pool().release_unused()
     return out
-
-
-def _objects(col: pa.ChunkedArray) -> np.ndarray:
-    """(n,) object array of a string column (None for NULL), through its dictionary: a column of few
-    distinct values (run ids) takes no Python string per row."""
-    d = pc.dictionary_encode(col.combine_chunks())
-    values = np.asarray([*d.dictionary.to_pylist(), None], object)
-    return values[np.asarray(d.indices.fill_null(len(d.dictionary)).to_numpy(), np.int64)]
 
 
 def test_states_per_micro(lake: Lake, m: int) -> np.ndarray:
@@ -409,7 +345,7 @@ def run_cluster(
     timings["tags_s"] = time.perf_counter() - t0
     # 4. commit: summary, clusters, then the states' assignments
     t0 = time.perf_counter()
-    _commit(lake, ab, tags, mode, macro.exact, run_id, weights, saving, timings)
+    _commit(lake, ab, tags, mode, macro.exact, run_id, cfg, weights, saving, timings)
     pa.default_memory_pool().release_unused()
     timings["write_s"] = time.perf_counter() - t0
 
@@ -447,6 +383,17 @@ class _Absorbed:
     old_prev_ids: pa.Table | None    # a rebuild: state_id -> the cluster id before it
     index: Background[CentroidIndex] | None = None  # the index over ``summary``, being built
     labels_counted: str | None = None  # the version of ``labels`` the loaded summary's n_labeled counts
+    stored: _Stored | None = None    # how the loaded summary was stored (None: a rebuild)
+
+
+@dataclass
+class _Stored:
+    """How the summary a run loaded was stored (:class:`curation.cluster.store.StoredRows`, less its rows)."""
+
+    retired: bool                    # in a retired ``micro_clusters``
+    rows: int                        # rows of the versions table, superseded ones included
+    revision: int                    # the highest revision (-1: none)
+    snapshot_files: list[tuple[str, int]] | None   # the snapshot's files, when the rows came from it
 
 
 def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, Any] | None, cfg: StreamConfig,
@@ -457,9 +404,10 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     t0 = time.perf_counter()
     old_prev_ids: pa.Table | None
     counted: str | None = None
+    stored: _Stored | None = None
     if mode == "rebuild":
         prev = Persisted(Summary.empty(0.0), np.zeros(0, np.int64), np.zeros(0), np.zeros(0, object),
-                         np.zeros(0, np.int64))
+                         np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, object))
         old_prev_ids = _previous_ids_by_state(lake)
         # no state was ever placed (e.g. the first run died before its assignments): nothing to keep
         old_clusters = lake.read("clusters") if lake.has_table("clusters") and old_prev_ids.num_rows \
@@ -470,13 +418,15 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
         # an approximate summary gains at most one micro-cluster per new state: room for them
         reserve = sum(n for d, (_, n) in inventory(lake, "trajectory_states").items() if d in set(dates)) \
             if radius > 0 and mode == "incremental" else 0
-        counted = lake.commit_metadata("micro_clusters").get(LABELS_COUNTED)
-        table, digest = summary_source(lake)
+        counted = summary_metadata(lake).get(LABELS_COUNTED)
+        rows = read_rows(lake)
+        stored = _Stored(rows.retired, rows.stored, rows.revision, rows.snapshot_files)
         # the snapshot names its sums' digest: their saved index is read while the summary loads
+        digest = rows.digest
         saved = Background(lambda: load_index(lake, digest), "load-index") \
             if digest is not None and mode == "incremental" and backend == "local" else None
-        prev = load_summary(lake, radius, table, reserve=reserve)
-        del table
+        prev = load_summary(lake, radius, rows, reserve=reserve)
+        del rows
         old_clusters = lake.read("clusters")
         old_prev_ids = None
     timings["load_s"] = time.perf_counter() - t0
@@ -484,7 +434,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     index = _saved_index(lake, s, timings, saved) if mode == "incremental" and backend == "local" else None
     # the run holds the summary in ``s`` alone: the loaded copy is freed as soon as it is absorbed into
     prev = Persisted(Summary.empty(s.radius), prev.cluster_id, prev.typicality, prev.created_run, prev.n_test,
-                     prev.n_labeled)
+                     prev.n_labeled, prev.updated_run)
     m_before = s.m
     placed: list[pa.Table] = []      # per date: state_id, date, states_run_id
     micro: list[np.ndarray] = []     # per date: micro-cluster of each state
@@ -524,7 +474,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     # the linkage runs
     building = build_in_background(s.linear, s.weight) if s.m else None
     return _Absorbed(s, prev, m_before, pending, absorbed, history_remap, old_clusters, old_prev_ids, building,
-                     counted)
+                     counted, stored)
 
 
 def _saved_index(lake: Lake, s: Summary, timings: dict[str, float],
@@ -623,39 +573,69 @@ def _labeled(lake: Lake, ab: _Absorbed, mode: str) -> tuple[np.ndarray, str]:
     return labeled_per_micro(lake, m, ab.pending, ab.history_remap), version
 
 
-def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_id: str,
+def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_id: str, cfg: StreamConfig,
             weights: DistanceWeights, saving: Background[tuple[str, float]], timings: dict[str, float]) -> None:
-    """Step 4: rewrite ``micro_clusters`` and ``clusters``, then append (or, after a rebuild or a
-    coarsening, rewrite) ``assignments``. The summary's snapshot is written meanwhile and published
-    last, under the digest ``saving`` gives (:mod:`curation.cluster.snapshot`)."""
-    s, prev = ab.summary, ab.prev
+    """Step 4: write the summary's rows — the night's changed and new ones appended to
+    ``micro_cluster_versions``, or every row (a rebuild, a coarsening, a compaction:
+    :mod:`curation.cluster.store`) — then ``micro_novelty`` and ``clusters``, then append (or,
+    after a rebuild or a coarsening, rewrite) ``assignments``. The rows' snapshot file is
+    written meanwhile and published last, under the digest ``saving`` gives
+    (:mod:`curation.cluster.snapshot`)."""
+    s, prev, st = ab.summary, ab.prev, ab.stored
     now = dt.datetime.now(dt.UTC)
-    created = np.full(s.m, run_id, object)
-    created[: len(prev.created_run)] = prev.created_run
-    micro = _micro_table(s, tags.cluster_of, tags.n_labeled, _test_states(ab), tags.novelty, tags.typicality,
-                         created, run_id)
-    staging = Background(partial(_timed, stage_snapshot, lake, micro), "stage-snapshot")
+    changed = _changed_rows(ab, tags)
+    # a local lake whose snapshot was lost or went stale gets it back whole
+    full = mode == "rebuild" or ab.history_remap is not None or st is None or st.retired \
+        or (lake.local and st.snapshot_files is None) \
+        or superseded_after(st.rows, s.m, int(changed.sum())) > cfg.compact_share * s.m
+    micro = summary_rows(s, prev, run_id, rows=None if full else np.flatnonzero(changed), changed=changed,
+                         cluster_of=tags.cluster_of, n_labeled=tags.n_labeled, n_test=_test_states(ab),
+                         typicality=tags.typicality)
+    revision = 0 if st is None else st.revision + 1
+    snap_rows = micro.append_column("revision", pa.array(np.full(micro.num_rows, revision, np.int64)))
+    staging = Background(partial(_timed, stage_snapshot, lake, snap_rows), "stage-snapshot")
     # the clusters table is computed while the summary's commit is written (the commits keep their order)
     clustering = Background(partial(cluster_table, s, tags.cluster_of, tags.n_labeled, exact, ab.old_clusters, run_id,
                                     now, weights), "clusters-table")
-    version = lake.write("micro_clusters", micro, mode="overwrite", description=f"clustering summary ({run_id})",
-                         metadata={LABELS_COUNTED: tags.labels_counted})
-    del micro        # held by the staging thread until it is written
+    version = write_versions(lake, micro, full=full, revision=revision, description=f"clustering summary ({run_id})",
+                             metadata={LABELS_COUNTED: tags.labels_counted})
+    del micro, snap_rows        # held by the staging thread until it is written
+    timings["summary_rows_written"] = float(s.m if full else changed.sum())
+    write_novelty(lake, tags.novelty, run_id, f"novelty ({run_id})")
     lake.write("clusters", clustering.result(), mode="overwrite", description=f"clusters ({run_id})")
     failpoint("cluster.summary_committed")
-    rows = ab.pending.append_column("run_id", pa.array([run_id] * ab.pending.num_rows, pa.string())).select(
+    rows_a = ab.pending.append_column("run_id", run_column(run_id, ab.pending.num_rows)).select(
         ASSIGNMENTS.names).cast(ASSIGNMENTS)
     if mode == "rebuild" or ab.history_remap is not None:
         if ab.history_remap is not None:   # the summary was coarsened: earlier states move to their new micro-clusters
-            rows = pa.concat_tables([_history_remapped(lake, ab.history_remap).select(ASSIGNMENTS.names)
-                                     .cast(ASSIGNMENTS), rows])
-        lake.write("assignments", rows, mode="overwrite", description=f"assignments ({run_id})")
-    elif rows.num_rows:
-        lake.write("assignments", rows, mode="append", description=f"assignments ({run_id})")
+            rows_a = pa.concat_tables([_history_remapped(lake, ab.history_remap).select(ASSIGNMENTS.names)
+                                       .cast(ASSIGNMENTS), rows_a])
+        lake.write("assignments", rows_a, mode="overwrite", description=f"assignments ({run_id})")
+    elif rows_a.num_rows:
+        lake.write("assignments", rows_a, mode="append", description=f"assignments ({run_id})")
     staged, timings["snapshot_save_s"] = staging.result()
     digest, timings["index_save_s"] = saving.result()
-    publish_snapshot(lake, staged, version, digest)
+    publish_snapshot(lake, staged, version, digest, None if full or st is None else st.snapshot_files)
     ab.index = None
+
+
+def _changed_rows(ab: _Absorbed, tags: _Tags) -> np.ndarray:
+    """(M,) bool: the micro-clusters whose stored row this run changes: those that absorbed
+    a state (sums, weight, radius, dates, test states), changed cluster or labeled count, and
+    the new ones."""
+    m0 = len(ab.prev.cluster_id)
+    touched = np.zeros(ab.summary.m, bool)
+    touched[m0:] = True
+    mid = ab.pending.column("micro_id").to_numpy() if ab.pending.num_rows else np.zeros(0, np.int64)
+    touched[mid] = True
+    touched[:m0] |= tags.cluster_of[:m0] != ab.prev.cluster_id
+    if ab.prev.n_labeled is not None and len(ab.prev.n_labeled) == m0:
+        touched[:m0] |= tags.n_labeled[:m0] != ab.prev.n_labeled
+    else:
+        touched[:m0] = True
+    old_typ = ab.prev.typicality
+    touched[:m0] |= ~((tags.typicality[:m0] == old_typ) | (np.isnan(tags.typicality[:m0]) & np.isnan(old_typ)))
+    return touched
 
 
 def _timed(fn: Callable[..., T], *args: Any) -> tuple[T, float]:
@@ -711,15 +691,15 @@ def _remap_persisted(prev: Persisted, old: Summary, remap: np.ndarray, m: int) -
         has = first < k
         created[has] = prev.created_run[first[has]]
     n_test = np.bincount(remap[:k], weights=prev.n_test, minlength=m).astype(np.int64) if k else np.zeros(m, np.int64)
-    return Persisted(prev.summary, cid, np.full(m, np.nan), created, n_test)
+    return Persisted(prev.summary, cid, np.full(m, np.nan), created, n_test, None, np.full(m, None, object))
 
 
 def _previous_ids_by_state(lake: Lake) -> pa.Table:
     """state_id -> cluster id of the lake's current clustering (before a rebuild replaces it)."""
-    if not (lake.has_table("assignments") and lake.has_table("micro_clusters")):
+    if not (lake.has_table("assignments") and summary_table(lake) is not None):
         return pa.table({"state_id": pa.array([], pa.string()), "prev_id": pa.array([], pa.int64())})
     a = lake.read("assignments", columns=["state_id", "micro_id"])
-    mc = lake.read("micro_clusters", columns=["micro_id", "cluster_id"])
+    mc = read_micro_clusters(lake, ["micro_id", "cluster_id"])
     lut = np.full(int(pc.max(mc.column("micro_id")).as_py() or 0) + 1 if mc.num_rows else 1, -1, np.int64)
     lut[mc.column("micro_id").to_numpy()] = mc.column("cluster_id").to_numpy()
     mid = a.column("micro_id").to_numpy()
@@ -753,26 +733,40 @@ def _history_remapped(lake: Lake, remap: np.ndarray) -> pa.Table:
     return a.set_column(a.schema.get_field_index("micro_id"), "micro_id", pa.array(remap[mid], pa.int64()))
 
 
-def _micro_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, n_test: np.ndarray, novelty: np.ndarray,
-                 typicality: np.ndarray, created: np.ndarray, run_id: str) -> pa.Table:
-    m = s.m
+def summary_rows(s: Summary, prev: Persisted, run_id: str, *, rows: np.ndarray | None, changed: np.ndarray,
+                 cluster_of: np.ndarray, n_labeled: np.ndarray, n_test: np.ndarray, typicality: np.ndarray) -> pa.Table:
+    """The stored rows (``micro_cluster_versions``' columns but ``revision``) of micro-clusters
+    ``rows`` (None: all) of summary ``s`` with the (M,) columns given; ``prev`` is what they
+    carried before the run. ``changed``: (M,) bool, the rows the run changed. A new row was
+    created by ``run_id``, a changed one is updated by it, an unchanged one (a full write) keeps
+    the run that last changed it."""
+    ids = np.arange(s.m) if rows is None else rows
+    sel: slice | np.ndarray = slice(None) if rows is None else rows
+    k = len(prev.created_run)
+    old = ids[ids < k]                       # ids are in order: the earlier micro-clusters first
+    created = np.full(len(ids), run_id, object)
+    created[: len(old)] = prev.created_run[old]
+    updated = np.full(len(ids), run_id, object)
+    if prev.updated_run is not None and len(prev.updated_run) == k:
+        kept = np.flatnonzero(~changed[old])   # the first len(old) entries of ids are ``old``
+        updated[kept] = prev.updated_run[old[kept]]
+        updated[kept[prev.updated_run[old[kept]] == None]] = run_id  # noqa: E711 — elementwise over objects
     return pa.table({
-        "micro_id": pa.array(np.arange(m, dtype=np.int64)),
-        "cluster_id": pa.array(cluster_of, pa.int64()),
-        "weight": pa.array(np.rint(s.weight).astype(np.int64)),
-        "linear": _list_column(s.linear),
-        "square": _list_column(s.square),
-        "radius_max": pa.array(s.rmax, pa.float64()),
-        "n_labeled": pa.array(n_labeled, pa.int64()),
-        "n_test": pa.array(n_test, pa.int64()),
-        "novelty": pa.array(novelty, pa.float64(), from_pandas=True),
-        "typicality": pa.array(typicality, pa.float64(), from_pandas=True),
-        "representative_state_id": pa.array(s.representative, pa.string()),
-        "first_date": _dates(s.first_day),
-        "last_date": _dates(s.last_day),
+        "micro_id": pa.array(ids.astype(np.int64)),
+        "cluster_id": pa.array(cluster_of[sel], pa.int64()),
+        "weight": pa.array(np.rint(s.weight[sel]).astype(np.int64)),
+        "linear": _list_column(s.linear[sel]),
+        "square": _list_column(s.square[sel]),
+        "radius_max": pa.array(s.rmax[sel], pa.float64()),
+        "n_labeled": pa.array(n_labeled[sel], pa.int64()),
+        "n_test": pa.array(n_test[sel], pa.int64()),
+        "typicality": pa.array(typicality[sel], pa.float64(), from_pandas=True),
+        "representative_state_id": pa.array(s.representative[sel], pa.string()),
+        "first_date": _dates(s.first_day[sel]),
+        "last_date": _dates(s.last_day[sel]),
         "created_run": pa.array(created, pa.string()),
-        "updated_run": pa.array([run_id] * m, pa.string()),
-    }).cast(MICRO_CLUSTERS)
+        "updated_run": pa.array(updated, pa.string()),
+    }).cast(pa.schema([f for f in MICRO_CLUSTER_VERSIONS if f.name != "revision"]))
 
 
 def cluster_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, exact: bool, previous: pa.Table,

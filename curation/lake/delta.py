@@ -45,12 +45,12 @@ def read_table(table: DeltaTable | None, schema: pa.Schema, columns: Sequence[st
 #: prefix of the keys of a commit's metadata that ``curation`` writes (``Lake.write(metadata=...)``)
 METADATA_PREFIX = "curation."
 
-#: Parquet settings per table where the defaults do not suit it: ``micro_clusters`` is rewritten
-#: whole every night and read whole the next, and its bulk (the sums: 42 floats a row) neither
-#: compresses nor dictionary-encodes, so it is written plain (a quarter faster to write, 15 % larger)
+#: Parquet settings per table where the defaults do not suit it: the bulk of the clustering
+#: summary's rows (the sums: 42 floats a row) and its novelty neither compress nor
+#: dictionary-encode, so they are written plain (a quarter faster to write, 15 % larger)
 WRITER_PROPERTIES: dict[str, dict[str, Any]] = {
-    "micro_clusters": {"compression": "UNCOMPRESSED",
-                       "plain": ["linear", "square", "radius_max", "novelty", "typicality"]},
+    "micro_cluster_versions": {"compression": "UNCOMPRESSED", "plain": ["linear", "square", "radius_max", "typicality"]},
+    "micro_novelty": {"compression": "UNCOMPRESSED", "plain": ["novelty"]},
 }
 
 

@@ -117,7 +117,7 @@ class Lake(Files):
         return self.path("manifests")
 
     def table_path(self, name: str) -> Location:
-        if name not in tables.SCHEMAS:
+        if name not in tables.SCHEMAS and name not in tables.RETIRED:
             raise LakeError(f"unknown table {name!r}; known: {sorted(tables.SCHEMAS)}", table=name)
         return join(self.tables_dir, name)
 
@@ -220,7 +220,17 @@ class Lake(Files):
         """
         t = self.delta(name)
         with self._store_errors(name, "cannot read"):
-            return read_table(t, tables.SCHEMAS[name], columns, filters)
+            return read_table(t, tables.SCHEMAS.get(name) or tables.RETIRED[name], columns, filters)
+
+    def drop(self, name: str) -> None:
+        """Delete a retired table (:data:`curation.tables.RETIRED`) once its data lives on in the
+        tables that replaced it."""
+        if name not in tables.RETIRED:
+            raise LakeError(f"only a retired table can be dropped, not {name!r}", table=name)
+        path = self.table_path(name)
+        if self.exists(path):
+            with self._store_errors(name, "cannot delete"):
+                self.remove(path, recursive=True)
 
     def vacuum(self, name: str, keep_hours: int) -> int:
         """Delete the files of table ``name`` that commits replaced more than ``keep_hours`` ago

@@ -194,8 +194,9 @@ def run_nightly(
     return summary
 
 
-#: the tables a night rewrites whole: each night leaves a full copy of them behind
-REWRITTEN = ("micro_clusters", "clusters")
+#: the tables a night rewrites (whole, or now and then: the summary's rows at a compaction): each
+#: rewrite leaves a full copy of them behind
+REWRITTEN = ("micro_cluster_versions", "micro_novelty", "clusters")
 
 
 def _settle(vacuuming: Future[tuple[dict[str, int], float]] | None) -> None:

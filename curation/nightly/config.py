@@ -40,7 +40,7 @@ class RunSection:
     backend: str = setting("local", "local (threads) or ray (states and clustering as Ray tasks; RAY_ADDRESS "
                                     "selects the cluster)", choices=("local", "ray"))
     stale_lock_hours: float = setting(12.0, "a lock older than this, or whose process is gone, is taken over", gt=0)
-    keep_hours: int = setting(168, "files that the night's rewrites of micro_clusters and clusters replaced are "
+    keep_hours: int = setting(168, "files that the night's rewrites of the summary, novelty and clusters replaced are "
                                    "deleted once older than this (Delta vacuum; time travel reaches back this far); "
                                    "0 deletes them at once", ge=0)
 

@@ -5,7 +5,8 @@ Algorithm 1's random draws depend only on the clusters' sizes and labeled member
 clusters drawn from (:func:`~curation.select.algorithm.resolve`). So when the summary's counts are
 current, a selection reads
 
-- ``micro_clusters``: each micro-cluster's cluster, states and states of the fixed test split;
+- ``micro_clusters`` (:mod:`curation.cluster.store`): each micro-cluster's cluster, states and
+  states of the fixed test split;
 - the labeled states per micro-cluster: ``micro_clusters.n_labeled`` when it counts the labels as
   they are now (its writer recorded the version of ``labels`` it counted,
   :func:`curation.cluster.stage.labels_counted`), less the labeled states of the test split; else
@@ -59,12 +60,13 @@ class CountsPool:
 
 def counts_pool(lake: Lake, test_share: float) -> CountsPool | None:
     """The per-cluster counts of the selectable states, or None when they cannot be trusted (module doc)."""
-    from curation.cluster.snapshot import read_micro_clusters
     from curation.cluster.stage import inventory, labels_counted
+    from curation.cluster.store import read_micro_clusters, summary_table
 
-    if test_share not in (0.0, DEFAULT_TEST_SHARE) or not lake.has_table("micro_clusters"):
+    name = summary_table(lake)
+    if test_share not in (0.0, DEFAULT_TEST_SHARE) or name is None:
         return None
-    mc_table = lake.delta("micro_clusters")
+    mc_table = lake.delta(name)
     if mc_table is None or "n_test" not in mc_table.schema().to_arrow().names:
         return None
     states = inventory(lake, "trajectory_states")

@@ -53,10 +53,16 @@ def write_tagged_states(root: str | os.PathLike[str], rows: Sequence[dict[str, A
         "micro_id": pa.array(range(len(placed)), pa.int64()),
         "cluster_id": pa.array([r["cluster_id"] for r in placed], pa.int64()),
         "weight": pa.array([1] * len(placed), pa.int64()),
-        "novelty": pa.array([r["novelty"] for r in placed], pa.float64()),
         "updated_run": ["test"] * len(placed),
+        "revision": pa.array([0] * len(placed), pa.int64()),
     })
-    for name, t in (("trajectory_states", table), ("assignments", assignments), ("micro_clusters", micro)):
+    novelty = pa.table({
+        "micro_id": pa.array(range(len(placed)), pa.int64()),
+        "novelty": pa.array([r["novelty"] for r in placed], pa.float64()),
+        "run_id": ["test"] * len(placed),
+    })
+    for name, t in (("trajectory_states", table), ("assignments", assignments), ("micro_cluster_versions", micro),
+                    ("micro_novelty", novelty)):
         lake.write(name, t, mode="overwrite" if lake.has_table(name) else "append")
     write_clusters_for(lake, rows)
     return lake

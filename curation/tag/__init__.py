@@ -1,11 +1,12 @@
 """Stage 3: novelty tags relative to the labeled pool (SPEC §5), after labels change.
 
-Tags live with the clustering summary: each micro-cluster of ``micro_clusters`` carries its
-labeled states (``n_labeled``), its members' ``novelty`` and ``typicality``; ``clusters`` carries
-``n_labeled`` per cluster; every state's tags are the join ``curation.tagged.tagged_states`` (the
-``tagged_states`` view). ``curation cluster`` computes them with the clusters; :func:`run_tag`
-recomputes the label-dependent ones (``n_labeled``, ``is_novel``, ``novelty``) when only the
-labels changed, rewriting the two small tables and nothing else.
+Tags live with the clustering summary: each micro-cluster (``micro_clusters``,
+:mod:`curation.cluster.store`) carries its labeled states (``n_labeled``), its members'
+``novelty`` and ``typicality``; ``clusters`` carries ``n_labeled`` per cluster; every state's tags
+are the join ``curation.tagged.tagged_states`` (the ``tagged_states`` view). ``curation cluster``
+computes them with the clusters; :func:`run_tag` recomputes the label-dependent ones
+(``n_labeled``, ``is_novel``, ``novelty``) when only the labels changed: it rewrites
+``micro_novelty`` and ``clusters`` and appends the micro-clusters whose labeled count changed.
 
 The rules themselves (familiar and novel clusters, novelty as the d to the nearest familiar
 centroid) are in :mod:`curation.cluster.novelty`, re-exported here; :func:`typicality` is the
@@ -31,8 +32,6 @@ from curation.cluster.unique import unique_ints
 from curation.cluster.novelty import Tags, cluster_centroids, compute_tags, micro_novelty, nearest_familiar_distance
 from curation.errors import LakeError
 from curation.lake import Lake, new_run_id, record_run
-from curation.lake.delta import conform
-from curation.tables import MICRO_CLUSTERS
 
 __all__ = ["TYPICALITY_K", "Tags", "TagSummary", "cluster_centroids", "compute_tags", "micro_novelty",
            "nearest_familiar_distance", "run_tag", "typicality"]
@@ -90,54 +89,61 @@ class TagSummary:
 
 def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: bool = False) -> TagSummary:
     """Recompute the label-dependent tags of every micro-cluster and cluster from ``labels`` and
-    ``assignments``; rewrite ``micro_clusters`` and ``clusters`` (one commit each) when they changed.
-    ``with_typicality`` also re-estimates typicality for every micro-cluster."""
+    ``assignments``; when they changed, rewrite ``micro_novelty``, append the micro-clusters whose
+    labeled count changed to ``micro_cluster_versions`` (or rewrite it: a compaction,
+    :mod:`curation.cluster.store`) and rewrite ``clusters``, one commit each. ``with_typicality``
+    also re-estimates typicality for every micro-cluster (every row is rewritten)."""
+    from curation.cluster.config import StreamConfig
     from curation.cluster.index import Background, summary_digest
     from curation.cluster.snapshot import publish_snapshot, stage_snapshot
-    from curation.cluster.stage import LABELS_COUNTED, labeled_per_micro, labels_version, load_summary, summary_source
+    from curation.cluster.stage import LABELS_COUNTED, labeled_per_micro, labels_version, load_summary, summary_rows
+    from curation.cluster.store import (read_rows, summary_metadata, summary_table, superseded_after, write_novelty,
+                                        write_versions)
     from curation.cluster.summary import summary_typicality
 
     lake = lake if isinstance(lake, Lake) else Lake(lake)
     run_id = run_id or new_run_id()
     started = dt.datetime.now(dt.UTC)
     t_all = time.perf_counter()
-    if not lake.has_table("micro_clusters") or not lake.has_table("assignments"):
+    if summary_table(lake) is None or not lake.has_table("assignments"):
         raise LakeError("the lake has no clusters yet: run `curation states` and `curation cluster` first",
-                        lake=str(lake.root), table="micro_clusters")
+                        lake=str(lake.root), table="micro_cluster_versions")
     t0 = time.perf_counter()
-    stale = lake.commit_metadata("micro_clusters").get(LABELS_COUNTED) != (version := labels_version(lake))
-    micro, digest = summary_source(lake)  # read once: the summary, and the table rewritten below
-    p = load_summary(lake, 0.0, micro)
+    stale = summary_metadata(lake).get(LABELS_COUNTED) != (version := labels_version(lake))
+    rows = read_rows(lake)  # read once: the summary, and what the writes below extend
+    p = load_summary(lake, 0.0, rows)
     s = p.summary
     n_labeled = labeled_per_micro(lake, s.m)
     novelty, counts = micro_novelty(s.centroids(), s.weight, p.cluster_id, n_labeled)
-    old_lab = micro.column("n_labeled").to_numpy()
-    old_nov = np.asarray(micro.column("novelty").fill_null(np.nan).to_numpy(), np.float64)
-    changed = not (np.array_equal(old_lab, n_labeled)
-                   and np.array_equal(old_nov, novelty, equal_nan=True)) or "n_test" not in micro.column_names \
-        or stale          # written for the summary's record of which labels it counts
-    typ = None
+    moved = n_labeled != p.n_labeled
+    # a retired table, or one written before it kept n_test: every row is written, in the new layout
+    full = rows.retired or not all("n_test" in t.column_names and t.column("n_test").null_count == 0
+                                   for t in rows.parts)
+    typ = p.typicality
     if with_typicality:
         typ = summary_typicality(s)
-        changed = True
+        full = True
+    full = full or (lake.local and rows.snapshot_files is None) \
+        or superseded_after(rows.stored, s.m, int(moved.sum())) > StreamConfig().compact_share * s.m
+    changed = full or stale or bool(moved.any()) or not np.array_equal(rows.novelty()[0], novelty, equal_nan=True)
     timings = {"tags_s": time.perf_counter() - t0}
     counts = {"states": s.states, "micro_clusters": s.m, **counts, "rewritten": bool(changed)}
     if changed:
         t0 = time.perf_counter()
-        cols = {"n_labeled": pa.array(n_labeled, pa.int64()), "novelty": pa.array(novelty, pa.float64(), from_pandas=True),
-                "updated_run": pa.array([run_id] * s.m, pa.string())}
-        if "n_test" not in micro.column_names:    # a summary written before it kept n_test: kept from now on
-            micro = micro.append_column("n_test", pa.array(p.n_test, pa.int64()))
-        if typ is not None:
-            cols["typicality"] = pa.array(typ, pa.float64(), from_pandas=True)
-        for name, arr in cols.items():
-            micro = micro.set_column(micro.schema.get_field_index(name), name, arr)
-        # the snapshot is written while the commit is; the sums did not change, so it keeps their
-        # digest (and the saved index stays the summary's)
-        staging = Background(partial(stage_snapshot, lake, conform(micro, MICRO_CLUSTERS)), "stage-snapshot")
-        written = lake.write("micro_clusters", micro, mode="overwrite", description=f"novelty tags ({run_id})",
-                             metadata={LABELS_COUNTED: version})
-        publish_snapshot(lake, staging.result(), written, digest or summary_digest(s.linear, s.weight))
+        # novelty first: a run that dies before the rows are written leaves them counting the old
+        # labels, and their commit says so (readers then count the labels themselves)
+        write_novelty(lake, novelty, run_id, f"novelty tags ({run_id})")
+        micro = summary_rows(s, p, run_id, rows=None if full else np.flatnonzero(moved), changed=moved | with_typicality,
+                             cluster_of=p.cluster_id, n_labeled=n_labeled, n_test=p.n_test, typicality=typ)
+        revision = rows.revision + 1
+        staging = Background(partial(stage_snapshot, lake, micro.append_column(
+            "revision", pa.array(np.full(micro.num_rows, revision, np.int64)))), "stage-snapshot")
+        written = write_versions(lake, micro, full=full, revision=revision, description=f"novelty tags ({run_id})",
+                                 metadata={LABELS_COUNTED: version})
+        # the sums did not change, so the snapshot keeps their digest (and the saved index stays the summary's)
+        publish_snapshot(lake, staging.result(), written, rows.digest or summary_digest(s.linear, s.weight),
+                         None if full else rows.snapshot_files)
+        del rows
         clusters = lake.read("clusters")
         cid = clusters.column("cluster_id").to_numpy()
         uniq, inv = unique_ints(p.cluster_id, return_inverse=True)

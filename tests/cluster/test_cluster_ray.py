@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from curation.cluster.store import read_micro_clusters
 from curation.cluster.engine import ClusterConfig, cluster
 from curation.cluster.testing import generate_states
 from curation.cluster import StreamConfig
@@ -66,7 +67,8 @@ def test_cluster_stage_ray_equals_local(config: StreamConfig, sim_lake: Path, tm
     assert ta.equals(tb)
     drop = ["first_seen_run", "first_seen_at", "last_seen_run", "last_seen_at", "created_run", "updated_run"]
     for name, key in (("clusters", "cluster_id"), ("micro_clusters", "micro_id")):
-        ca, cb = (lk.read(name).sort_by(key) for lk in lakes.values())
+        ca, cb = ((read_micro_clusters(lk) if name == "micro_clusters" else lk.read(name)).sort_by(key)
+                  for lk in lakes.values())
         assert ca.drop_columns([c for c in drop if c in ca.column_names]).equals(
             cb.drop_columns([c for c in drop if c in cb.column_names]))
 

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import scipy
 
+from curation.cluster.store import read_micro_clusters
 from curation.cluster import StreamConfig
 from curation.cluster.index import (INDEX_DIR, Centroids, build_in_background, centroid_index, load_index,
                                     save_index, summary_digest)
@@ -158,7 +159,8 @@ def test_a_night_on_the_saved_index_equals_a_night_that_builds_it(three_days: Pa
         lakes[kind] = Lake(lake)
     for name, drop in (("micro_clusters", ["created_run", "updated_run"]), ("assignments", ["run_id", "states_run_id"]),
                        ("clusters", ["first_seen_run", "first_seen_at", "last_seen_run", "last_seen_at"])):
-        a, b = (lakes[k].read(name).drop_columns(drop) for k in ("saved", "built"))
+        a, b = ((read_micro_clusters(lakes[k]) if name == "micro_clusters" else lakes[k].read(name)).drop_columns(drop)
+                for k in ("saved", "built"))
         key = a.column_names[0] if name != "assignments" else "state_id"
         assert a.sort_by(key).equals(b.sort_by(key)), name
 

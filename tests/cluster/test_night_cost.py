@@ -1,13 +1,16 @@
 """The constant-factor paths of a night: each gives what the plain computation gives."""
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pytest
 from scipy.spatial import cKDTree
 
-from curation.cluster.stage import _in_id_order
+from curation.cluster.store import StoredRows
+from curation.errors import LakeError
 from curation.cluster.summary import Centroids, _d_rows, centroid_index, nearest_within
 from curation.tagged import micro_ids
 
@@ -38,19 +41,26 @@ def test_micro_ids_take_the_first_row_of_a_state_assigned_twice() -> None:
     assert micro_ids(pa.array(["a", "c", "b"]), a).tolist() == [7, -1, 8]
 
 
-def test_in_id_order_reorders_sorted_batches_and_sorts_the_rest() -> None:
-    def table(parts: list[list[int]]) -> pa.Table:
-        return pa.Table.from_batches([pa.record_batch({"micro_id": pa.array(p, pa.int64()),
-                                                       "w": pa.array([float(x) for x in p])}) for p in parts])
+def test_stored_rows_read_back_in_id_order_with_the_latest_version_of_each() -> None:
+    """The summary's stored rows, in batches out of id order (as a Delta read gives them) and in
+    versions (a later write replaces an earlier row; its new ids extend the summary), read back
+    as one row per micro-cluster in id order; a write holding an id twice, or a missing id, is an error."""
+    def part(batches: list[list[int]], tag: float) -> pa.Table:
+        return pa.Table.from_batches([pa.record_batch({"micro_id": pa.array(b, pa.int64()),
+                                                       "w": pa.array([tag + x for x in b])}) for b in batches])
 
-    out = _in_id_order(table([[4, 5, 6], [0, 1, 2, 3], [7]]))
-    assert out.column("micro_id").to_pylist() == list(range(8))
-    assert out.column("w").to_pylist() == [float(x) for x in range(8)]
-    interleaved = _in_id_order(table([[4, 5, 6, 0, 1], [2, 3, 7]]))   # runs within batches, as the writer leaves them
-    assert interleaved.column("micro_id").to_pylist() == list(range(8))
-    assert interleaved.column("w").to_pylist() == [float(x) for x in range(8)]
-    mixed = _in_id_order(table([[3, 1], [0, 2]]))
-    assert mixed.column("micro_id").to_pylist() == [0, 1, 2, 3]
+    lake = SimpleNamespace(root="lake")
+    base = part([[4, 5, 6], [0, 1, 2, 3], [7]], 0.0)
+    rows = StoredRows(lake, [base, part([[8, 2], [5]], 100.0)])   # type: ignore[arg-type]
+    assert rows.m == 9 and rows.stored == 11
+    assert rows.current(["micro_id", "w"]).column("micro_id").to_pylist() == list(range(9))
+    want = [0.0, 1.0, 102.0, 3.0, 4.0, 105.0, 6.0, 7.0, 108.0]
+    assert rows.current(["w"]).column("w").to_pylist() == want
+    assert rows.array("w", np.float64).tolist() == want
+    with pytest.raises(LakeError, match="twice"):
+        StoredRows(lake, [part([[0, 1], [1]], 0.0)])   # type: ignore[arg-type]
+    with pytest.raises(LakeError, match="not 0..M-1"):
+        StoredRows(lake, [part([[0, 2]], 0.0)])   # type: ignore[arg-type]
 
 
 def test_nearest_within_and_d_rows_equal_the_stacked_computation() -> None:

@@ -1,6 +1,7 @@
-"""The summary's snapshot beside ``micro_clusters`` and the record of which labels its counts
-count: a night that starts from them gives exactly what a night that reads the Delta table and
-recounts the labels gives, and neither is used once the table or the labels moved on."""
+"""The summary's snapshot beside ``micro_cluster_versions`` and the record of which labels its
+counts count: a night that starts from them gives exactly what a night that reads the Delta table
+and recounts the labels gives, and neither is used once the table or the labels moved on. And the
+summary stored as appended versions of its rows reads back as the summary rewritten every night."""
 from __future__ import annotations
 
 import datetime as dt
@@ -14,9 +15,9 @@ import pyarrow as pa
 import pytest
 
 from curation.cluster import StreamConfig
-from curation.cluster.snapshot import SNAPSHOT_DIR, load_snapshot, read_micro_clusters, save_snapshot
-from curation.cluster.stage import (LABELS_COUNTED, labeled_per_micro, labels_counted, load_summary, read_summary_table,
-                                    run_cluster)
+from curation.cluster.snapshot import SNAPSHOT_DIR, load_snapshot, save_snapshot
+from curation.cluster.stage import LABELS_COUNTED, labeled_per_micro, labels_counted, load_summary, run_cluster
+from curation.cluster.store import VERSIONS, StoredRows, _by_revision, read_micro_clusters, summary_metadata
 from curation.lake import Lake
 from curation.select.counts import counts_pool
 from curation.splits import DEFAULT_TEST_SHARE
@@ -62,9 +63,14 @@ def _tables(lake: Lake) -> dict[str, pa.Table]:
              "clusters": ["first_seen_run", "first_seen_at", "last_seen_run", "last_seen_at"]}
     out = {}
     for name, drop in drops.items():
-        t = lake.read(name).drop_columns(drop)
+        t = (read_micro_clusters(lake) if name == "micro_clusters" else lake.read(name)).drop_columns(drop)
         out[name] = t.sort_by("state_id" if name == "assignments" else t.column_names[0])
     return out
+
+
+def _from_delta(lake: Lake) -> StoredRows:
+    """The summary's rows as the Delta table holds them (the snapshot passed over)."""
+    return StoredRows(lake, _by_revision(lake.read(VERSIONS)))
 
 
 @pytest.mark.parametrize("behind_the_back", [False, True])
@@ -93,9 +99,8 @@ def test_nights_from_the_snapshot_equal_nights_from_the_delta_table(three_days: 
             assert "stale" not in caplog.text     # labels written elsewhere leave micro_clusters as it was
             snap = load_snapshot(lake)
             assert snap is not None and labels_counted(lake)
-            delta = lake.read("micro_clusters")
-            assert snap.table.cast(delta.schema).equals(delta)
-            n_lab = lake.read("micro_clusters", columns=["n_labeled"]).column("n_labeled").to_numpy()
+            assert StoredRows(lake, snap.parts).current().equals(_from_delta(lake).current())
+            n_lab = _from_delta(lake).current(["n_labeled"]).column("n_labeled").to_numpy()
             assert np.array_equal(n_lab, labeled_per_micro(lake, len(n_lab)))
             if i < 2:
                 _label_some(lake, 40, seed=i, behind_the_back=behind_the_back)
@@ -117,20 +122,18 @@ def test_a_snapshot_the_table_moved_past_is_not_used(three_days: Path, tmp_path:
     root, lake = _one_night(three_days, tmp_path)
     snap = load_snapshot(lake)
     assert snap is not None and snap.digest is not None
-    assert snap.table.num_rows == lake.read("micro_clusters").num_rows
-    # another writer rewrites the table (one micro-cluster's novelty changed): the snapshot is stale
-    t = lake.read("micro_clusters")
-    nov = t.column("novelty").to_numpy(zero_copy_only=False).copy()
-    nov[0] = 123.0
-    lake.write("micro_clusters", t.set_column(t.schema.get_field_index("novelty"), "novelty", pa.array(nov)),
-               mode="overwrite")
+    assert sum(p.num_rows for p in snap.parts) == lake.read(VERSIONS).num_rows
+    # another writer appends a version of micro-cluster 0 (its typicality changed): the snapshot is stale
+    t = lake.read(VERSIONS).sort_by("micro_id").slice(0, 1)
+    t = t.set_column(t.schema.get_field_index("typicality"), "typicality", pa.array([123.0]))
+    t = t.set_column(t.schema.get_field_index("revision"), "revision", pa.array([t.column("revision")[0].as_py() + 1]))
+    lake.write(VERSIONS, t, mode="append")
     with caplog.at_level(logging.INFO, logger="curation.cluster.snapshot"):
         assert load_snapshot(lake) is None
     assert "stale" in caplog.text
-    assert read_summary_table(lake).column("novelty")[0].as_py() == 123.0
-    assert read_micro_clusters(lake, ["novelty"]).column("novelty")[0].as_py() == 123.0
+    assert read_micro_clusters(lake, ["typicality"]).column("typicality")[0].as_py() == 123.0
     # nor does the record of counted labels survive another writer
-    assert LABELS_COUNTED not in lake.commit_metadata("micro_clusters") and not labels_counted(lake)
+    assert LABELS_COUNTED not in summary_metadata(lake) and not labels_counted(lake)
 
 
 def _owns_its_memory(a: np.ndarray) -> bool:
@@ -147,45 +150,46 @@ def test_the_loaded_summary_holds_no_view_of_the_memory_mapped_snapshot(three_da
     root, lake = _one_night(three_days, tmp_path)
     snap = load_snapshot(lake)
     assert snap is not None
-    for table in (snap.table.combine_chunks(), snap.table):
-        p = load_summary(lake, 1.0, table, reserve=10)
+    for parts in ([t.combine_chunks() for t in snap.parts], snap.parts):
+        p = load_summary(lake, 1.0, StoredRows(lake, parts), reserve=10)
         s = p.summary
         arrays = {"weight": s.weight, "linear": s.linear, "square": s.square, "rmax": s.rmax,
                   "first_day": s.first_day, "last_day": s.last_day, "cluster_id": p.cluster_id,
                   "typicality": p.typicality, "n_test": p.n_test, "n_labeled": p.n_labeled}
         assert all(a is not None and _owns_its_memory(a) for a in arrays.values()), \
             [k for k, a in arrays.items() if a is None or not _owns_its_memory(a)]
-        assert np.array_equal(p.cluster_id, lake.read("micro_clusters").sort_by("micro_id").column("cluster_id"))
+        assert np.array_equal(p.cluster_id, lake.read(VERSIONS).sort_by("micro_id").column("cluster_id"))
 
 
 def test_a_vacuum_keeps_the_snapshot_and_the_labels_record(three_days: Path, tmp_path: Path) -> None:
-    """The nightly vacuum commits VACUUM START / END to ``micro_clusters`` (and may to ``labels``):
+    """The nightly vacuum commits VACUUM START / END to the summary's tables (and may to ``labels``):
     no data changes, so the next night still starts from the snapshot and the summary's counts."""
     from curation.nightly import vacuum_rewritten
 
     root, lake = _one_night(three_days, tmp_path)
     _label_some(lake, 30, seed=2, behind_the_back=False)
-    version = lake.version("micro_clusters")
+    run_tag(lake, with_typicality=True)      # every row rewritten: the files it replaced are the vacuum's
+    version = lake.version(VERSIONS)
     assert load_snapshot(lake) is not None and labels_counted(lake)
     vacuum_rewritten(lake, 0)
     lake.vacuum("labels", 0)
-    assert lake.version("micro_clusters") == version + 2
+    assert lake.version(VERSIONS) == version + 2
     assert load_snapshot(lake) is not None and labels_counted(lake)
 
 
 def test_a_torn_or_foreign_snapshot_falls_back_to_the_table(three_days: Path, tmp_path: Path,
                                                             caplog: pytest.LogCaptureFixture) -> None:
     root, lake = _one_night(three_days, tmp_path)
-    meta = json.loads((root / SNAPSHOT_DIR / "micro_clusters.json").read_text())
-    arrow = root / SNAPSHOT_DIR / meta["file"]
+    meta = json.loads((root / SNAPSHOT_DIR / f"{VERSIONS}.json").read_text())
+    arrow = root / SNAPSHOT_DIR / meta["parts"][-1]["file"]
     arrow.write_bytes(arrow.read_bytes()[: arrow.stat().st_size // 2])
     with caplog.at_level(logging.WARNING, logger="curation.cluster.snapshot"):
         assert load_snapshot(lake) is None
     assert "could not be read" in caplog.text
     # a snapshot of another table version is never published
-    t = lake.read("micro_clusters")
-    assert not save_snapshot(lake, t, lake.version("micro_clusters") - 1, None)
-    assert save_snapshot(lake, t, lake.version("micro_clusters"), None)
+    t = lake.read(VERSIONS)
+    assert not save_snapshot(lake, t, lake.version(VERSIONS) - 1, None)
+    assert save_snapshot(lake, t, lake.version(VERSIONS), None)
     assert load_snapshot(lake) is not None
     assert [p.name.endswith(".arrow") for p in (root / SNAPSHOT_DIR).iterdir()].count(True) == 1
 
@@ -210,3 +214,80 @@ def test_selection_counts_from_the_summary_equal_the_join(three_days: Path, tmp_
     assert fast is not None and slow is not None
     assert fast.per_cluster().equals(slow.per_cluster())
     assert int(np.sum(fast.n_labeled)) > 0
+
+
+def test_rows_appended_night_by_night_read_back_as_rewritten_ones(three_days: Path, tmp_path: Path) -> None:
+    """Three nights with labels added between them: a summary whose every night appends only the
+    rows it changed (never compacted), read back from its snapshot or its Delta table, equals the
+    summary rewritten whole every night (``compact_share = 0``), row for row; and the appending
+    nights wrote fewer rows than the summary holds."""
+    lakes: dict[str, Lake] = {}
+    compact_share = 100.0
+    for share in (0.0, compact_share):
+        root = tmp_path / f"share{share}"
+        lake = Lake(root)
+        for i, d in enumerate(DAYS):
+            _add_day(three_days, root, d)
+            run_states(root)
+            s = run_cluster(root, config=StreamConfig(**{**COARSE.to_dict(), "compact_share": share}))
+            written = s.timings["summary_rows_written"]
+            assert written == s.counts["micro_clusters"] if (share == 0 or i == 0) else written < s.counts["micro_clusters"]
+            if i < 2:
+                _label_some(lake, 40, seed=i, behind_the_back=False)
+        lakes[str(share)] = lake
+    a, b = lakes["0.0"], lakes[str(compact_share)]
+    versions = b.read(VERSIONS)
+    assert versions.num_rows > len(set(versions.column("micro_id").to_pylist()))   # versions appended
+    snap = load_snapshot(b)
+    assert snap is not None and len(snap.parts) == 5       # 3 nights, 2 runs of run_tag
+    assert StoredRows(b, snap.parts).current().equals(_from_delta(b).current())
+    ta, tb = _tables(a), _tables(b)
+    for name in ta:
+        assert ta[name].equals(tb[name]), name
+    # a row's updated_run is the run that last changed it: the same runs on both lakes, by position
+    runs = {k: [r["run_id"] for r in sorted(v.read("runs").to_pylist(), key=lambda r: r["started_at"])]
+            for k, v in (("a", a), ("b", b))}
+    ua = [runs["a"].index(r) for r in read_micro_clusters(a, ["updated_run"]).column("updated_run").to_pylist()]
+    ub = [runs["b"].index(r) for r in read_micro_clusters(b, ["updated_run"]).column("updated_run").to_pylist()]
+    assert ua == ub
+
+
+def test_a_lake_in_the_one_table_layout_carries_on_incrementally(three_days: Path, tmp_path: Path) -> None:
+    """A lake whose summary is still the retired one-table ``micro_clusters`` (novelty in its rows):
+    SQL and the readers see it as it is, the next night absorbs into it (no rebuild) and writes the
+    summary's tables of now, and the result equals a lake that never had the old layout."""
+    import shutil as sh
+
+    from curation.cluster.store import NOVELTY, RETIRED, summary_table
+    from curation.shell import connect_lake
+
+    def sql(root: Path, query: str) -> pa.Table:
+        con, _ = connect_lake(root)
+        return con.sql(query).to_arrow_table()
+
+    roots = {k: tmp_path / k for k in ("new", "old")}
+    for root in roots.values():
+        for d in DAYS[:2]:
+            _add_day(three_days, root, d)
+            run_states(root)
+            run_cluster(root, config=COARSE)
+    old = Lake(roots["old"])
+    from deltalake import write_deltalake
+    write_deltalake(str(old.table_path(RETIRED)), read_micro_clusters(old), mode="overwrite")
+    for name in (VERSIONS, NOVELTY):
+        sh.rmtree(old.table_path(name))
+    sh.rmtree(roots["old"] / SNAPSHOT_DIR)
+    assert summary_table(old) == RETIRED
+    assert sql(roots["old"], "SELECT count(*) AS n FROM micro_clusters").column("n")[0].as_py() == \
+        read_micro_clusters(Lake(roots["new"])).num_rows
+    for root in roots.values():
+        _add_day(three_days, root, DAYS[2])
+        run_states(root)
+        assert run_cluster(root, config=COARSE).mode == "incremental"
+    assert summary_table(old) == VERSIONS and not old.has_table(RETIRED)
+    ta, tb = _tables(Lake(roots["new"])), _tables(old)
+    for name in ta:
+        assert ta[name].equals(tb[name]), name
+    got = sql(roots["old"], "SELECT * FROM micro_clusters ORDER BY micro_id")
+    assert got.equals(read_micro_clusters(old).cast(got.schema))
+    assert sql(roots["old"], "SELECT count(*) AS n FROM micro_cluster_versions").column("n")[0].as_py() == got.num_rows

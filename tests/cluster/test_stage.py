@@ -18,6 +18,7 @@ from sklearn.metrics import adjusted_rand_score
 
 from curation.cluster import DistanceWeights, StreamConfig, compute_tags, exact_labels, state_vectors
 from curation.cluster.stage import fut_array, run_cluster
+from curation.cluster.store import read_micro_clusters
 from curation.cluster.summary import _d_rows
 from curation.lake import Lake
 from curation.states import run_states
@@ -84,7 +85,7 @@ def test_first_run_is_exact_upgma_and_fills_tags(small_logs: Path, tmp_path: Pat
     member = dict(zip(t.column("state_id").to_pylist(), ids.tolist(), strict=True))
     assert all(member[r] == cid for cid, r in rep.items())
     # the exact summary: one micro-cluster per distinct state vector, weights sum to the states
-    mc = Lake(lake).read("micro_clusters")
+    mc = read_micro_clusters(Lake(lake))
     assert pc.sum(mc.column("weight")).as_py() == n and mc.num_rows == s.counts["micro_clusters"] <= n
     runs = Lake(lake).read("runs").sort_by("started_at").to_pylist()
     assert runs[-1]["command"] == "cluster" and json.loads(runs[-1]["counts"])["clusters"] == len(cnt)
@@ -167,7 +168,7 @@ def test_coarse_summary_bounds_and_agreement(small_logs: Path, tmp_path: Path) -
     t = tags(lake)
     n = t.num_rows
     assert t.column("cluster_id").null_count == 0 and not t.column("cluster_exact").to_numpy().any()
-    mc = Lake(lake).read("micro_clusters").sort_by("micro_id")
+    mc = read_micro_clusters(Lake(lake)).sort_by("micro_id")
     w = mc.column("weight").to_numpy()
     assert w.sum() == n and mc.num_rows < n / 2
     lin = np.asarray(mc.column("linear").combine_chunks().flatten()).reshape(-1, 27)

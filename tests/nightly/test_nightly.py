@@ -14,6 +14,7 @@ from pathlib import Path
 import pyarrow as pa
 import pytest
 
+from curation.cluster.store import read_micro_clusters
 from curation.errors import EXIT_NOTHING_NEW, EXIT_OK, ConfigError
 from curation.lake import Lake
 from curation.nightly import EXIT_LOCKED, LockedError, load_config, run_nightly
@@ -257,9 +258,9 @@ def test_run_ids_sort_in_creation_order(monkeypatch: pytest.MonkeyPatch) -> None
 
 
 def test_a_night_deletes_the_rewritten_tables_old_files(logs: Path, tmp_path: Path) -> None:
-    """micro_clusters and clusters are rewritten whole every night: the files their rewrites replaced
-    are deleted once older than run.keep_hours (0: at once), so the disk does not keep a copy of the
-    summary per night; the default keeps a week of versions."""
+    """The summary's rows (at a compaction), its novelty and clusters are rewritten: the files their
+    rewrites replaced are deleted once older than run.keep_hours (0: at once), so the disk does not
+    keep a copy of the summary per night; the default keeps a week of versions."""
     from dataclasses import replace
 
     from deltalake import DeltaTable
@@ -270,14 +271,14 @@ def test_a_night_deletes_the_rewritten_tables_old_files(logs: Path, tmp_path: Pa
         return len(list((lake / "tables" / name).glob("*.parquet")))
 
     lake = copy_lake(logs, tmp_path / "lake")
-    keep = replace(CFG, run=RunSection(keep_hours=0))
+    keep = replace(CFG, run=RunSection(keep_hours=0), cluster=replace(CFG.cluster, compact_share=0.0))
     days = sorted(p.name.split("=")[1] for p in (logs / "drive_logs").iterdir())
     first = run_nightly(lake, date=dt.date.fromisoformat(days[0]), config=CFG)
-    assert first.steps["vacuum"] == {"micro_clusters": 0, "clusters": 0}
+    assert first.steps["vacuum"] == {"micro_cluster_versions": 0, "micro_novelty": 0, "clusters": 0}
     second = run_nightly(lake, date=dt.date.fromisoformat(days[1]), config=keep)
-    assert second.exit_code == EXIT_OK and second.steps["vacuum"]["micro_clusters"] > 0
-    for name in ("micro_clusters", "clusters"):
+    assert second.exit_code == EXIT_OK and second.steps["vacuum"]["micro_cluster_versions"] > 0
+    for name in ("micro_cluster_versions", "micro_novelty", "clusters"):
         current = len(DeltaTable(str(lake / "tables" / name)).file_uris())
         assert files_on_disk(lake, name) == current       # only the current version's files are left
-    assert Lake(lake).read("micro_clusters").num_rows > 0
+    assert read_micro_clusters(Lake(lake)).num_rows > 0
     assert run_nightly(lake, config=keep).exit_code == EXIT_NOTHING_NEW   # nothing new: nothing vacuumed

@@ -157,37 +157,48 @@ def test_test_shares(tagged_lake: Path, monkeypatch: pytest.MonkeyPatch, share: 
 
 
 def test_summary_without_test_counts_is_scanned_then_counted(tagged_lake: Path):
-    """A summary written before micro_clusters kept n_test: the selection scans; the next cluster
-    run counts the test split's states once and keeps them."""
+    """A summary written before it kept n_test (in the one-table layout, ``micro_clusters``): the
+    selection scans; the next run counts the test split's states once and keeps them, in the
+    summary's tables of now (the old table is dropped)."""
+    import shutil
+
+    from curation.cluster.snapshot import SNAPSHOT_DIR
     from curation.cluster.stage import _last_cluster_run, load_summary, run_cluster, test_states_per_micro
+    from curation.cluster.store import NOVELTY, RETIRED, VERSIONS, read_micro_clusters, summary_table
 
     lake = Lake(tagged_lake)
-    mc = lake.read("micro_clusters")
-    want = mc.sort_by("micro_id").column("n_test").to_numpy()
+    mc = read_micro_clusters(lake)
+    want = mc.column("n_test").to_numpy()
     old = mc.drop_columns(["n_test"])
     from deltalake import write_deltalake
-    write_deltalake(str(lake.table_path("micro_clusters")), old, mode="overwrite", schema_mode="overwrite")
-    assert "n_test" not in lake.read("micro_clusters").column_names
+    write_deltalake(str(lake.table_path(RETIRED)), old, mode="overwrite")
+    for name in (VERSIONS, NOVELTY):
+        shutil.rmtree(lake.table_path(name))
+    shutil.rmtree(tagged_lake / SNAPSHOT_DIR, ignore_errors=True)
+    assert summary_table(lake) == RETIRED and "n_test" not in read_micro_clusters(lake).column_names
     assert run_select(tagged_lake, 100, 0.5, 0.4, run_id="before").counts["path"] == "scan"
     assert test_states_per_micro(lake, len(want)).tolist() == want.tolist()
     radius = float(_last_cluster_run(lake)["params"]["summary_radius"])  # type: ignore[index]
     assert load_summary(lake, radius).n_test.tolist() == want.tolist()   # what a night starts from
     from curation.tag import run_tag
     run_tag(tagged_lake)          # what `labels add` runs: it keeps the count from then on
-    assert lake.read("micro_clusters").sort_by("micro_id").column("n_test").to_pylist() == want.tolist()
+    assert summary_table(lake) == VERSIONS and not lake.has_table(RETIRED)
+    assert read_micro_clusters(lake).column("n_test").to_pylist() == want.tolist()
     run_cluster(tagged_lake, full=True)
-    got = lake.read("micro_clusters").sort_by("micro_id").column("n_test").to_numpy()
+    got = read_micro_clusters(lake).column("n_test").to_numpy()
     assert got.tolist() == want.tolist()
     assert run_select(tagged_lake, 100, 0.5, 0.4, run_id="after").counts["path"] == "counts"
 
 
 def test_members_disagreeing_with_the_counts_fall_back_to_the_scan(tagged_lake: Path, caplog):
     """Counts that do not match the members (a hand-edited summary) are not trusted."""
+    from curation.cluster.store import VERSIONS
+
     lake = Lake(tagged_lake)
-    mc = lake.read("micro_clusters")
+    mc = lake.read(VERSIONS)
     n_test = mc.column("n_test").to_numpy().copy()
     n_test[:] = 0                                    # claims no state is in the test split
-    lake.write("micro_clusters", mc.set_column(mc.schema.get_field_index("n_test"), "n_test", pa.array(n_test)),
+    lake.write(VERSIONS, mc.set_column(mc.schema.get_field_index("n_test"), "n_test", pa.array(n_test)),
                mode="overwrite")
     s = run_select(tagged_lake, 300, 0.5, 0.4, run_id="x")
     assert s.counts["path"] == "scan"
