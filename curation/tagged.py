@@ -39,7 +39,7 @@ def micro_tags(lake: Lake) -> pa.Table:
 
     rows = read_rows(lake)
     mc = rows.current(["micro_id", "cluster_id", "typicality"])
-    novelty, tag_runs = rows.novelty()
+    novelty, tag_runs = rows.novelty(runs=True)
     cl = lake.read("clusters", columns=["cluster_id", "active", "size", "n_labeled", "exact"])
     cl = cl.filter(cl.column("active"))
     cid = mc.column("cluster_id").to_numpy()

@@ -205,7 +205,8 @@ def load_summary(lake: Lake, radius: float, rows: StoredRows | None = None, rese
     kept = all("n_test" in p.column_names and p.column("n_test").null_count == 0 for p in r.parts)
     n_test = r.array("n_test", np.int64) if kept else test_states_per_micro(lake, m)
     out = Persisted(s, r.array("cluster_id", np.int64), r.array("typicality", np.float64, np.nan),
-                    r.objects("created_run"), n_test, r.array("n_labeled", np.int64, 0), r.objects("updated_run"))
+                    r.objects("created_run", few=True), n_test, r.array("n_labeled", np.int64, 0),
+                    r.objects("updated_run", few=True))
     # the read's scratch (decoding) goes back to the system: Arrow's pool keeps freed pages
     # otherwise, about as much again as the summary (2 GB at 2.7M micro-clusters)
     pa.default_memory_pool().release_unused()

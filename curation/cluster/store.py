@@ -129,14 +129,18 @@ class StoredRows:
             _put(out, ids, np.asarray(col.to_numpy(zero_copy_only=False), dtype))
         return out
 
-    def objects(self, name: str) -> np.ndarray:
-        """(M,) object array of string column ``name`` (None for NULL), through its dictionary: a
-        column of few distinct values (run ids) takes no Python string per row."""
+    def objects(self, name: str, few: bool = False) -> np.ndarray:
+        """(M,) object array of string column ``name`` (None for NULL). A column of ``few`` distinct
+        values (run ids) goes through its dictionary: no Python string per row."""
         out = np.empty(self.m, object)
         for ids, chunk in self._chunks(name):
-            d = chunk if pa.types.is_dictionary(chunk.type) else pc.dictionary_encode(chunk)
-            values = np.asarray([*d.dictionary.to_pylist(), None], object)
-            _put(out, ids, values[np.asarray(d.indices.fill_null(len(d.dictionary)).to_numpy(), np.int64)])
+            if few and not pa.types.is_dictionary(chunk.type):
+                chunk = pc.dictionary_encode(chunk)
+            if pa.types.is_dictionary(chunk.type):
+                values = np.asarray([*chunk.dictionary.to_pylist(), None], object)
+                _put(out, ids, values[np.asarray(chunk.indices.fill_null(len(chunk.dictionary)).to_numpy(), np.int64)])
+            else:
+                _put(out, ids, np.asarray(chunk.to_numpy(zero_copy_only=False), object))
         return out
 
     def matrix(self, name: str, width: int, reserve: int = 0) -> np.ndarray:
@@ -151,20 +155,22 @@ class StoredRows:
             _put(buf, ids, values.reshape(len(chunk), width))
         return buf[: self.m]
 
-    def novelty(self) -> tuple[np.ndarray, np.ndarray]:
-        """((M,) novelty, NaN where none; (M,) object: the run that computed it)."""
+    def novelty(self, runs: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """((M,) novelty, NaN where none; with ``runs``, (M,) object: the run that computed it)."""
         if self.retired:
-            return self.array("novelty", np.float64, np.nan), self.objects("updated_run")
+            return self.array("novelty", np.float64, np.nan), self.objects("updated_run", few=True) if runs else None
         nov = np.full(self.m, np.nan)
-        runs = np.full(self.m, None, object)
-        t = self.lake.read(NOVELTY)
+        t = self.lake.read(NOVELTY, columns=["micro_id", "novelty", "run_id"] if runs else ["micro_id", "novelty"])
         ids = t.column("micro_id").to_numpy()
         keep = ids < self.m          # rows of a write that did not complete are not the summary's
         nov[ids[keep]] = np.asarray(t.column("novelty").fill_null(np.nan).to_numpy(), np.float64)[keep]
+        if not runs:
+            return nov, None
+        who = np.full(self.m, None, object)
         d = pc.dictionary_encode(t.column("run_id").combine_chunks())
         names = np.asarray([*d.dictionary.to_pylist(), None], object)
-        runs[ids[keep]] = names[np.asarray(d.indices.fill_null(len(d.dictionary)).to_numpy(), np.int64)][keep]
-        return nov, runs
+        who[ids[keep]] = names[np.asarray(d.indices.fill_null(len(d.dictionary)).to_numpy(), np.int64)][keep]
+        return nov, who
 
     def current(self, columns: list[str] | None = None) -> pa.Table:
         """The current rows in micro_id order: ``micro_clusters``' columns (or those ``columns``)."""
