@@ -194,28 +194,49 @@ def group_nearest_and_days_nb(lab: IntArray, d: FloatArray, first_day: IntArray,
 
 @nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
 def nearest_by_group_nb(z: FloatArray, order: IntArray, starts: IntArray, gcen: FloatArray, fcen: FloatArray,
-                        out: FloatArray) -> None:
+                        bcen: FloatArray, brad: FloatArray, bstart: IntArray, out: FloatArray) -> None:
     """out[i] = min over f of d(z[i], fcen[f]) for every state i, exactly, by the triangle inequality
     over groups of nearby states: order[starts[g]:starts[g + 1]] are the states of group g, gcen[g]
     a point near them (their centroid). With a = d(z_i, gcen_g) ≤ r (the group's radius) and
     D = min_f d(gcen_g, f): the answer is at most a + D, and d(z_i, f) ≥ d(gcen_g, f) − a, so only
     the f with d(gcen_g, f) ≤ D + 2r can be nearest; they are scanned by increasing d(gcen_g, f)
-    until that bound exceeds the best d found."""
+    until that bound exceeds the best d found.
+
+    The f lie in buckets: fcen[bstart[b]:bstart[b + 1]] are within brad[b] of bcen[b], so every f
+    of bucket b is at least d(gcen_g, bcen_b) − brad[b] from gcen_g; D and the f within D + 2r are
+    found from the buckets that bound allows, not from every f (the same candidates, so the same
+    answers as scanning them all)."""
     nf = fcen.shape[0]
+    nbk = bcen.shape[0]
     for g in nb.prange(starts.shape[0] - 1):
         lo, hi = starts[g], starts[g + 1]
-        dgf = np.empty(nf)
-        dmin = np.inf
-        for q in range(nf):
-            dgf[q] = dist(gcen, g, fcen, q)
-            dmin = min(dmin, dgf[q])
         a = np.empty(hi - lo)
         r = 0.0
         for t in range(lo, hi):
             a[t - lo] = dist(z, order[t], gcen, g)
             r = max(r, a[t - lo])
+        lb = np.empty(nbk)
+        for b in range(nbk):
+            lb[b] = dist(gcen, g, bcen, b) - brad[b]
+        by = np.argsort(lb)
+        dgf = np.full(nf, np.inf)
+        dmin = np.inf
+        for q in range(nbk):                  # D: buckets by their bound until it passes the best
+            b = by[q]
+            if lb[b] > dmin + 1e-9 * (1.0 + dmin):
+                break
+            for f in range(bstart[b], bstart[b + 1]):
+                dgf[f] = dist(gcen, g, fcen, f)
+                dmin = min(dmin, dgf[f])
         limit = dmin + 2.0 * r
         limit += 1e-9 * (1.0 + limit)  # slack for rounding
+        for q in range(nbk):                  # every f within the limit
+            b = by[q]
+            if lb[b] > limit:
+                break
+            for f in range(bstart[b], bstart[b + 1]):
+                if dgf[f] == np.inf:
+                    dgf[f] = dist(gcen, g, fcen, f)
         cand = np.flatnonzero(dgf <= limit)
         cand = cand[np.argsort(dgf[cand])]
         for t in range(lo, hi):
@@ -230,6 +251,21 @@ def nearest_by_group_nb(z: FloatArray, order: IntArray, starts: IntArray, gcen: 
                 if d < best:
                     best = d
             out[i] = best
+
+
+@nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
+def nearest_of_nb(x: FloatArray, c: FloatArray, which: IntArray, d: FloatArray) -> None:
+    """which[i], d[i] = the row of c nearest x[i] in d, and that d (the first on ties)."""
+    for i in nb.prange(x.shape[0]):
+        best = np.inf
+        arg = 0
+        for j in range(c.shape[0]):
+            e = dist(x, i, c, j)
+            if e < best:
+                best = e
+                arg = j
+        which[i] = arg
+        d[i] = best
 
 
 @nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)

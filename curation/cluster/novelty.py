@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import group_sum_nb, nearest_by_group_nb
+from .kernels import group_sum_nb, nearest_by_group_nb, nearest_of_nb
 from .unique import unique_ints
 
 
@@ -52,10 +52,27 @@ def nearest_familiar_distance(z: np.ndarray, inv: np.ndarray, centroids: np.ndar
     order = rows[np.argsort(inv[rows], kind="stable")]
     groups, starts = unique_ints(inv[order], return_index=True)
     starts = np.append(starts, order.size).astype(np.int64)
+    fcen, bcen, brad, bstart = _buckets(np.ascontiguousarray(centroids[familiar], dtype=np.float64))
     nearest_by_group_nb(np.ascontiguousarray(z, dtype=np.float64), order.astype(np.int64), starts,
-                        np.ascontiguousarray(centroids[groups], dtype=np.float64),
-                        np.ascontiguousarray(centroids[familiar], dtype=np.float64), out)
+                        np.ascontiguousarray(centroids[groups], dtype=np.float64), fcen, bcen, brad, bstart, out)
     return np.asarray(out[rows], np.float64)
+
+
+def _buckets(f: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The points f (n, 27) in about √n buckets, each the points nearest one of √n of them taken
+    evenly by index: (f sorted by bucket, the buckets' centres, their radii — a bound of d from a
+    centre to its points, rounding allowed for — and where each bucket starts in the sorted f)."""
+    n = len(f)
+    k = max(1, int(np.sqrt(n)))
+    centres = np.ascontiguousarray(f[np.linspace(0, n - 1, k).astype(np.int64)])
+    which = np.empty(n, np.int64)
+    d = np.empty(n)
+    nearest_of_nb(f, centres, which, d)
+    by = np.argsort(which, kind="stable")
+    radius = np.zeros(k)
+    np.maximum.at(radius, which, d)
+    starts = np.searchsorted(which[by], np.arange(k + 1)).astype(np.int64)
+    return np.ascontiguousarray(f[by]), centres, radius * (1 + 1e-9) + 1e-9, starts
 
 
 def compute_tags(z: np.ndarray, cluster_ids: np.ndarray, labeled: np.ndarray) -> Tags:

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from curation.cluster.distance import norm_of_diff, pairwise
-from curation.tag import compute_tags, typicality
+from curation.tag import cluster_centroids, compute_tags, typicality
 
 
 def point(x: float, v: float = 0.0) -> np.ndarray:
@@ -91,3 +91,33 @@ def test_nearest_familiar_distance_is_exact(seed: int) -> None:
     brute = pairwise(z[rows], cen[familiar]).min(axis=1)
     assert np.allclose(got, brute, rtol=0, atol=1e-9)
     assert np.isnan(nearest_familiar_distance(z, inv, cen, np.zeros(len(uniq), bool), rows)).all()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_nearest_familiar_distance_by_buckets_equals_the_full_scan(seed: int) -> None:
+    """The familiar centroids searched by buckets (a bound from each bucket's centre and radius)
+    give the same distances, bit for bit, as scanning every familiar centroid for every group
+    (one bucket holding them all)."""
+    from curation.cluster.kernels import nearest_by_group_nb
+    from curation.cluster.novelty import _buckets
+
+    rng = np.random.default_rng(seed)
+    scale = np.r_[np.ones(24), 0.1, 0.1, 0.1]
+    centres = rng.normal(0, 8, size=(2500, 27)) * scale
+    member = rng.integers(0, 2500, 20_000)
+    z = centres[member] + rng.normal(0, 1, size=(20_000, 27)) * rng.uniform(0.05, 2.0, 2500)[member][:, None] * scale
+    uniq, cen, inv = cluster_centroids(z, member)
+    familiar = rng.random(len(uniq)) < 0.6
+    rows = np.flatnonzero(~familiar[inv])
+    order = rows[np.argsort(inv[rows], kind="stable")]
+    groups, starts = np.unique(inv[order], return_index=True)
+    starts = np.append(starts, order.size).astype(np.int64)
+    f = np.ascontiguousarray(cen[familiar])
+    fb, bcen, brad, bstart = _buckets(f)
+    assert len(bcen) > 30 and bstart[-1] == len(f) and np.all(np.diff(bstart) >= 0)
+    got, full = np.full(len(z), np.nan), np.full(len(z), np.nan)
+    args = (z, order.astype(np.int64), starts, np.ascontiguousarray(cen[groups]))
+    nearest_by_group_nb(*args, fb, bcen, brad, bstart, got)
+    nearest_by_group_nb(*args, f, f[:1].copy(), np.array([np.inf]), np.array([0, len(f)], np.int64), full)
+    assert np.array_equal(got[rows], full[rows])
+    assert np.allclose(got[rows], pairwise(z[rows], f).min(axis=1), rtol=0, atol=1e-9)
