@@ -216,27 +216,27 @@ def nearest_by_group_nb(z: FloatArray, order: IntArray, starts: IntArray, gcen: 
             a[t - lo] = dist(z, order[t], gcen, g)
             r = max(r, a[t - lo])
         lb = np.empty(nbk)
-        for b in range(nbk):
-            lb[b] = dist(gcen, g, bcen, b) - brad[b]
+        for q in range(nbk):
+            lb[q] = dist(gcen, g, bcen, q) - brad[q]
         by = np.argsort(lb)
         dgf = np.full(nf, np.inf)
         dmin = np.inf
         for q in range(nbk):                  # D: buckets by their bound until it passes the best
-            b = by[q]
-            if lb[b] > dmin + 1e-9 * (1.0 + dmin):
+            bk = by[q]
+            if lb[bk] > dmin + 1e-9 * (1.0 + dmin):
                 break
-            for f in range(bstart[b], bstart[b + 1]):
-                dgf[f] = dist(gcen, g, fcen, f)
-                dmin = min(dmin, dgf[f])
+            for j in range(bstart[bk], bstart[bk + 1]):
+                dgf[j] = dist(gcen, g, fcen, j)
+                dmin = min(dmin, dgf[j])
         limit = dmin + 2.0 * r
         limit += 1e-9 * (1.0 + limit)  # slack for rounding
         for q in range(nbk):                  # every f within the limit
-            b = by[q]
-            if lb[b] > limit:
+            bk = by[q]
+            if lb[bk] > limit:
                 break
-            for f in range(bstart[b], bstart[b + 1]):
-                if dgf[f] == np.inf:
-                    dgf[f] = dist(gcen, g, fcen, f)
+            for j in range(bstart[bk], bstart[bk + 1]):
+                if dgf[j] == np.inf:
+                    dgf[j] = dist(gcen, g, fcen, j)
         cand = np.flatnonzero(dgf <= limit)
         cand = cand[np.argsort(dgf[cand])]
         for t in range(lo, hi):
