@@ -61,12 +61,15 @@ def _commits(rows: list[dict]) -> str:
 
 
 def _written(r: dict) -> str:
-    """The summary rows the night wrote: all of them (a full write: first night, rebuild,
-    compaction) or the changed ones appended; '–' for runs from before the rows were appended."""
-    n = r.get("rows_written")
+    """The summary rows the night wrote: all of them (a full write: first night, rebuild, or a
+    whole-table compaction of the code before segments), or the changed ones appended and the
+    segments compacted; '–' for runs from before the rows were appended."""
+    n, k = r.get("rows_written"), r.get("segments_compacted")
     if n is None:
         return "–"
-    return f"all ({int(n):,})" if int(n) == r["micro_clusters"] else f"{int(n):,}"
+    if k is None:
+        return f"all ({int(n):,})" if int(n) == r["micro_clusters"] else f"{int(n):,}"
+    return f"{int(n):,}" + (f" ({int(k)} segment{'s' if k != 1 else ''} compacted)" if k else "")
 
 
 def render(rows: list[dict], nights: int, config: Path) -> list[str]:
@@ -171,6 +174,7 @@ def main() -> None:
             "select_s": round(se.get("total_s", 0.0), 1), "load": round(load[-1], 1), "commit": commit(),
             "rows_written": ct.get("summary_rows_written"), "load_s": round(ct.get("load_s", 0.0), 1),
             "tags_s": round(ct.get("tags_s", 0.0), 1), "write_s": round(ct.get("write_s", 0.0), 1),
+            "segments_compacted": ct.get("segments_compacted"), "compact_s": round(ct.get("compact_s", 0.0), 1),
         }
         if resumed:     # the night's date was there: an interrupted night finished by this run
             row["note"] = "finished an interrupted night (its states and clustering ran before)"

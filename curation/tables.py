@@ -86,11 +86,12 @@ MICRO_CLUSTERS = pa.schema(
 )
 
 #: every version of a micro-cluster's row that a write left: a night appends the rows it changed,
-#: a rebuild or a compaction rewrites one row per micro-cluster; a micro-cluster's row is its row of
-#: the highest ``revision`` (curation.cluster.store)
+#: a rebuild rewrites one row per micro-cluster, a compaction one row per micro-cluster of a
+#: ``segment``; a micro-cluster's row is its row of the highest ``revision`` (curation.cluster.store)
 MICRO_CLUSTER_VERSIONS = pa.schema(
     [f for f in MICRO_CLUSTERS if f.name != "novelty"]
-    + [pa.field("revision", pa.int64(), nullable=False)]  # the summary write that left the row
+    + [pa.field("revision", pa.int64(), nullable=False),  # the summary write that left the row
+       pa.field("segment", pa.int32(), nullable=False)]  # micro_id // cluster.compact_segment: the partition
 )
 
 #: each micro-cluster's novelty (SPEC §5), rewritten by every run: it moves with every familiar
@@ -202,4 +203,5 @@ RETIRED: dict[str, pa.Schema] = {"micro_clusters": MICRO_CLUSTERS}
 PARTITION_BY: dict[str, list[str]] = {
     "trajectory_states": ["date"],
     "assignments": ["date"],
+    "micro_cluster_versions": ["segment"],
 }

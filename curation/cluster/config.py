@@ -42,9 +42,12 @@ class StreamConfig:
                                           "(cost follows the summary)", choices=("incremental", "full"))
     blob_min_states: int = setting(10, "incremental linkage: clusters of at least this many states enter as one blob; "
                                        "the micro-clusters of smaller ones are re-linked one by one", ge=1)
-    compact_share: float = setting(0.5, "a run appends the summary rows it changed, and rewrites them all (a compaction) "
-                                        "once the rows they replaced would reach this share of the micro-clusters "
-                                        "(0: every run rewrites them)", ge=0)
+    compact_share: float = setting(0.5, "a run appends the summary rows it changed, then rewrites (compacts) the segment "
+                                        "whose superseded rows are most, once they reach half this share of its rows, "
+                                        "and more segments while the superseded rows exceed this share of all rows "
+                                        "(0: every run compacts every segment it changed)", ge=0)
+    compact_segment: int = setting(262_144, "micro-clusters per segment of the stored summary (its Delta partition): "
+                                            "the unit a compaction rewrites", ge=1)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -63,6 +66,6 @@ class StreamConfig:
 
 
 _FIELDS = ("tau", "exact_max_states", "exact_max_pairs", "resolution", "absorb_cap", "max_pairs", "linkage",
-           "blob_min_states", "compact_share")
+           "blob_min_states", "compact_share", "compact_segment")
 #: settings a run may change without rebuilding the summary (they only decide how tonight links or stores it)
-RUN_ONLY = ("max_pairs", "linkage", "blob_min_states", "compact_share")
+RUN_ONLY = ("max_pairs", "linkage", "blob_min_states", "compact_share", "compact_segment")

@@ -5,8 +5,11 @@ row (4.4 s at 2.7M micro-clusters on the project's machine, plus 2.8 s to unpack
 rows in Arrow's own file layout open memory-mapped, without reading anything, and unpack in 1.5 s.
 So whoever writes the versions table writes the same rows as an Arrow IPC file too
 (:func:`stage_snapshot`, :func:`publish_snapshot`): a write that replaced the table starts a new
-list of files, a write that appended to it adds its file to the list
-(:mod:`curation.cluster.store` reads the list as the table's parts, in revision order). The next
+list of files, a write that appended to it adds its file to the list, and a compaction (which
+rewrote some segments of the table) adds its file and takes those segments off the earlier files'
+— a file none of whose segments is current any more leaves the list. :mod:`curation.cluster.store`
+reads the list as the table's parts, in order: a later part's row replaces an earlier one's, so the
+rows an earlier file still holds of a compacted segment are never read as current. The next
 reader takes the files instead of the Delta table — but only while the Delta table's last write is
 still the one the list was published with (a vacuum's commits since do not count), holding the same
 data files. Any other writer, a restore, or a rewrite since makes the list stale and the reader goes
@@ -19,7 +22,7 @@ hashing the loaded sums again, so the index can be read while the summary is.
 
 Local lakes only (a memory map needs a local file); on an object store nothing is written and the
 Delta table is always read. Layout: ``<lake>/index/snapshots/micro_cluster_versions.json`` (format,
-Delta version, data files, digest, and the ``parts``: file and rows each) naming
+Delta version, data files, digest, and the ``parts``: file, rows and current segments each) naming
 ``micro_cluster_versions-<uuid>.arrow`` files. A new file is written under a temporary name and
 moved into place, then the JSON is replaced, then files it does not name are removed: a reader sees
 the old list or the new one, and a mapped file stays readable after it is removed.
@@ -30,9 +33,12 @@ import json
 import logging
 import os
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
+
+import numpy as np
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -46,18 +52,28 @@ log = logging.getLogger("curation.cluster.snapshot")
 
 #: where the snapshots lie, under the lake root
 SNAPSHOT_DIR = "index/snapshots"
-_FORMAT = 2
+_FORMAT = 3
 _TABLE = "micro_cluster_versions"
+
+
+@dataclass(frozen=True)
+class Part:
+    """One file of the snapshot: its name, its rows, and the segments whose rows in it may still be
+    current (no later compaction rewrote them)."""
+
+    file: str
+    rows: int
+    segments: tuple[int, ...]
 
 
 @dataclass
 class Snapshot:
     """The versions table as the files hold it: one table per write since the last full one, in
-    revision order (memory-mapped; the run-id columns dictionary-encoded), each file's (name, rows),
+    write order (memory-mapped; the run-id columns dictionary-encoded), each file's :class:`Part`,
     and the digest of the sums (or None)."""
 
     parts: list[pa.Table]
-    files: list[tuple[str, int]]
+    files: list[Part]
     digest: str | None
     version: int
 
@@ -90,19 +106,24 @@ def _file_schema() -> pa.Schema:
 
 @dataclass
 class Staged:
-    """A snapshot file written but not yet named by the JSON (:func:`publish_snapshot`)."""
+    """A snapshot file written but not yet named by the JSON (:func:`publish_snapshot`): its rows,
+    the segments they fall in, and whether it holds every row of those segments (a compaction)."""
 
     path: Path
     rows: int
+    segments: tuple[int, ...]
+    replaces: bool = False
 
 
-def stage_snapshot(lake: Lake, table: pa.Table) -> Staged | None:
+def stage_snapshot(lake: Lake, table: pa.Table, replaces: bool = False) -> Staged | None:
     """Write ``table`` (the rows one write gives ``micro_cluster_versions``, its schema) as a
     snapshot file, not used until :func:`publish_snapshot` names it: it can be written while the
-    Delta commit is. None on an object store or when writing fails (logged)."""
+    Delta commit is. ``replaces``: the rows are every row of their segments (a compaction). None
+    on an object store or when writing fails (logged)."""
     if not lake.local:
         return None
     try:
+        segments = tuple(int(j) for j in np.unique(table.column("segment").to_numpy()))
         folder = _folder(lake)
         folder.mkdir(parents=True, exist_ok=True)
         table = table.select(MICRO_CLUSTER_VERSIONS.names).cast(MICRO_CLUSTER_VERSIONS)
@@ -114,34 +135,42 @@ def stage_snapshot(lake: Lake, table: pa.Table) -> Staged | None:
         with pa.OSFile(str(tmp), "wb") as sink, pa.ipc.new_file(sink, table.schema) as writer:
             writer.write_table(table)
         os.replace(tmp, path)
-        return Staged(path, table.num_rows)
+        return Staged(path, table.num_rows, segments, replaces)
     except Exception as exc:  # noqa: BLE001 — a cache: the next reader goes to the Delta table
         log.warning("the snapshot of %s could not be written (%s): the next run reads the Delta table", _TABLE, exc)
         return None
 
 
-def publish_snapshot(lake: Lake, staged: Staged | None, version: int, digest: str | None,
-                     after: list[tuple[str, int]] | None = None) -> bool:
-    """Make ``staged`` the last file of the lake's snapshot of the versions table as committed at
-    Delta ``version`` (``digest``: of the sums, or None), after the files ``after`` (those of the
-    snapshot the write appended to; None: the write replaced the table), and remove the files
-    it does not name. Not when the table has moved past ``version`` already or a file of ``after``
-    is gone (the new file is removed). Returns whether it was published."""
-    if staged is None:
+def publish_snapshot(lake: Lake, staged: Staged | Sequence[Staged | None] | None, version: int, digest: str | None,
+                     after: list[Part] | None = None) -> bool:
+    """Make ``staged`` (one file, or several in write order) the last files of the lake's snapshot
+    of the versions table as committed at Delta ``version`` (``digest``: of the sums, or None),
+    after the files ``after`` (those of the snapshot the writes appended to; None: the first write
+    replaced the table), and remove the files it does not name. A staged compaction takes its
+    segments off the files before it. Not when the table has moved past ``version`` already, a
+    file is missing or a write staged none (the new files are removed). Returns whether it was
+    published."""
+    new = list(staged) if isinstance(staged, Sequence) else [staged]
+    if not new or any(s is None for s in new):
+        for s in new:
+            if s is not None:
+                s.path.unlink(missing_ok=True)
         return False
     folder = _folder(lake)
     try:
         state = _delta_state(lake)
-        parts = [*(after or []), (staged.path.name, staged.rows)]
-        if state is None or state[0] != version or not all((folder / f).is_file() for f, _ in parts):
-            staged.path.unlink(missing_ok=True)
+        parts = _parts_after(after or [], [s for s in new if s is not None])
+        if state is None or state[0] != version or not all((folder / p.file).is_file() for p in parts):
+            for s in new:
+                if s is not None:
+                    s.path.unlink(missing_ok=True)
             return False
         meta = {"format": _FORMAT, "version": version, "files": state[1], "digest": digest,
-                "parts": [{"file": f, "rows": n} for f, n in parts]}
+                "parts": [{"file": p.file, "rows": p.rows, "segments": list(p.segments)} for p in parts]}
         tmp = folder / f".{_TABLE}.json.tmp"
         tmp.write_text(json.dumps(meta))
         os.replace(tmp, folder / f"{_TABLE}.json")
-        named = {f for f, _ in parts}
+        named = {p.file for p in parts}
         for p in folder.iterdir():
             if p.name not in named and (p.name.startswith(("micro_clusters-", f"{_TABLE}-"))
                                         or p.name.endswith(".arrow.tmp") or p.name == "micro_clusters.json"):
@@ -152,8 +181,20 @@ def publish_snapshot(lake: Lake, staged: Staged | None, version: int, digest: st
         return False
 
 
+def _parts_after(after: list[Part], new: list[Staged]) -> list[Part]:
+    """The snapshot's parts once the files ``new`` follow ``after``: a compaction takes its
+    segments off every earlier part, and a part left with none is dropped."""
+    parts = list(after)
+    for s in new:
+        if s.replaces:
+            gone = set(s.segments)
+            parts = [Part(p.file, p.rows, tuple(j for j in p.segments if j not in gone)) for p in parts]
+        parts.append(Part(s.path.name, s.rows, s.segments))
+    return [p for p in parts if p.segments]
+
+
 def save_snapshot(lake: Lake, table: pa.Table, version: int, digest: str | None,
-                  after: list[tuple[str, int]] | None = None) -> bool:
+                  after: list[Part] | None = None) -> bool:
     """Write ``table`` — the rows written to the versions table at Delta ``version`` — as the last
     file of the lake's snapshot (:func:`stage_snapshot` then :func:`publish_snapshot`)."""
     return publish_snapshot(lake, stage_snapshot(lake, table), version, digest, after)
@@ -176,11 +217,11 @@ def load_snapshot(lake: Lake) -> Snapshot | None:
         if state is None or (state[0], state[1]) != (meta.get("version"), meta.get("files")):
             log.info("the snapshot of %s is stale (the table was written since): reading the Delta table", _TABLE)
             return None
-        files = [(str(p["file"]), int(p["rows"])) for p in meta["parts"]]
+        files = [Part(str(p["file"]), int(p["rows"]), tuple(int(j) for j in p["segments"])) for p in meta["parts"]]
         parts = []
-        for name, rows in files:
-            table = pa.ipc.open_file(pa.memory_map(str(folder / name), "r")).read_all()
-            if table.num_rows != rows or not table.schema.remove_metadata().equals(_file_schema()):
+        for part in files:
+            table = pa.ipc.open_file(pa.memory_map(str(folder / part.file), "r")).read_all()
+            if table.num_rows != part.rows or not table.schema.remove_metadata().equals(_file_schema()):
                 log.warning("the snapshot of %s does not hold the table's rows or schema: reading the Delta table",
                             _TABLE)
                 return None

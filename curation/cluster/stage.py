@@ -44,9 +44,10 @@ from curation.cluster.config import RUN_ONLY, StreamConfig
 from curation.cluster.distance import DIM, N_SPREAD, DistanceWeights, state_vectors
 from curation.cluster.ids import assign_stable_ids
 from curation.cluster.novelty import micro_novelty
-from curation.cluster.snapshot import publish_snapshot, stage_snapshot
+from curation.cluster.snapshot import Part, publish_snapshot, stage_snapshot
 from curation.cluster.store import (StoredRows, read_micro_clusters, read_rows, run_column, summary_metadata,
-                                    summary_table, superseded_after, write_novelty, write_versions)
+                                    segment_ids, segments_to_compact, stored_after, stored_per_segment, summary_table,
+                                    with_revision, write_novelty, write_versions)
 from curation.cluster.index import (Background, CentroidIndex, build_in_background, indexes, load_index, save_index,
                                     summary_digest)
 from curation.cluster.unique import unique_ints
@@ -392,9 +393,8 @@ class _Stored:
     """How the summary a run loaded was stored (:class:`curation.cluster.store.StoredRows`, less its rows)."""
 
     retired: bool                    # in a retired ``micro_clusters``
-    rows: int                        # rows of the versions table, superseded ones included
     revision: int                    # the highest revision (-1: none)
-    snapshot_files: list[tuple[str, int]] | None   # the snapshot's files, when the rows came from it
+    snapshot_files: list[Part] | None   # the snapshot's files, when the rows came from it
 
 
 def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, Any] | None, cfg: StreamConfig,
@@ -421,7 +421,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
             if radius > 0 and mode == "incremental" else 0
         counted = summary_metadata(lake).get(LABELS_COUNTED)
         rows = read_rows(lake)
-        stored = _Stored(rows.retired, rows.stored, rows.revision, rows.snapshot_files)
+        stored = _Stored(rows.retired, rows.revision, rows.snapshot_files)
         # the snapshot names its sums' digest: their saved index is read while the summary loads
         digest = rows.digest
         saved = Background(lambda: load_index(lake, digest), "load-index") \
@@ -577,34 +577,61 @@ def _labeled(lake: Lake, ab: _Absorbed, mode: str) -> tuple[np.ndarray, str]:
 def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_id: str, cfg: StreamConfig,
             weights: DistanceWeights, saving: Background[tuple[str, float]], timings: dict[str, float]) -> None:
     """Step 4: write the summary's rows — the night's changed and new ones appended to
-    ``micro_cluster_versions``, or every row (a rebuild, a coarsening, a compaction:
+    ``micro_cluster_versions``, or every row (a rebuild, a coarsening:
     :mod:`curation.cluster.store`) — then ``micro_novelty`` and ``clusters``, then append (or,
-    after a rebuild or a coarsening, rewrite) ``assignments``. The rows' snapshot file is
-    written meanwhile and published last, under the digest ``saving`` gives
-    (:mod:`curation.cluster.snapshot`)."""
+    after a rebuild or a coarsening, rewrite) ``assignments``; last, compact the segments of the
+    versions table that :func:`~curation.cluster.store.segments_to_compact` names (the same rows,
+    so a run stopped before it leaves a complete summary). The rows' snapshot files are written
+    meanwhile and published last, under the digest ``saving`` gives (:mod:`curation.cluster.snapshot`)."""
     s, prev, st = ab.summary, ab.prev, ab.stored
     now = dt.datetime.now(dt.UTC)
     changed = _changed_rows(ab, tags)
+    per_segment = None if mode == "rebuild" or st is None else stored_per_segment(lake, cfg.compact_segment)
     # a local lake whose snapshot was lost or went stale gets it back whole
-    full = mode == "rebuild" or ab.history_remap is not None or st is None or st.retired \
-        or (lake.local and st.snapshot_files is None) \
-        or superseded_after(st.rows, s.m, int(changed.sum())) > cfg.compact_share * s.m
-    micro = summary_rows(s, prev, run_id, rows=None if full else np.flatnonzero(changed), changed=changed,
-                         cluster_of=tags.cluster_of, n_labeled=tags.n_labeled, n_test=_test_states(ab),
-                         typicality=tags.typicality)
+    full = mode == "rebuild" or ab.history_remap is not None or st is None or st.retired or per_segment is None \
+        or (lake.local and st.snapshot_files is None)
+    rows = partial(summary_rows, s, prev, run_id, changed=changed, cluster_of=tags.cluster_of, n_labeled=tags.n_labeled,
+                   n_test=_test_states(ab), typicality=tags.typicality)
+    micro = rows(rows=None if full else np.flatnonzero(changed))
     revision = 0 if st is None else st.revision + 1
-    snap_rows = micro.append_column("revision", pa.array(np.full(micro.num_rows, revision, np.int64)))
-    staging = Background(partial(_timed, stage_snapshot, lake, snap_rows), "stage-snapshot")
+    write = partial(write_versions, lake, revision=revision, segment_rows=cfg.compact_segment,
+                    description=f"clustering summary ({run_id})", metadata={LABELS_COUNTED: tags.labels_counted})
+    staging = Background(partial(_timed, stage_snapshot, lake, with_revision(micro, revision, cfg.compact_segment)),
+                         "stage-snapshot")
     # the clusters table is computed while the summary's commit is written (the commits keep their order)
     clustering = Background(partial(cluster_table, s, tags.cluster_of, tags.n_labeled, exact, ab.old_clusters, run_id,
                                     now, weights), "clusters-table")
-    version = write_versions(lake, micro, full=full, revision=revision, description=f"clustering summary ({run_id})",
-                             metadata={LABELS_COUNTED: tags.labels_counted})
-    del micro, snap_rows        # held by the staging thread until it is written
-    timings["summary_rows_written"] = float(s.m if full else changed.sum())
+    version = write(micro, full=full)
+    del micro               # held by the staging thread until it is written
+    written = s.m if full else int(changed.sum())
     write_novelty(lake, tags.novelty, run_id, f"novelty ({run_id})")
     lake.write("clusters", clustering.result(), mode="overwrite", description=f"clusters ({run_id})")
     failpoint("cluster.summary_committed")
+    _write_assignments(lake, ab, mode, run_id)
+    staged, timings["snapshot_save_s"] = staging.result()
+    files = [staged]
+    if not full:
+        assert per_segment is not None
+        after = stored_after(per_segment, np.flatnonzero(changed), s.m, cfg.compact_segment)
+        compact = segments_to_compact(after, s.m, cfg.compact_segment, cfg.compact_share)
+        if compact:
+            t0 = time.perf_counter()
+            micro = rows(rows=segment_ids(s.m, cfg.compact_segment, compact))
+            written += micro.num_rows
+            compacting = Background(partial(stage_snapshot, lake, with_revision(micro, revision, cfg.compact_segment),
+                                            True), "stage-snapshot")
+            version = write(micro, full=False, compact=compact)
+            files.append(compacting.result())
+            timings["compact_s"] = time.perf_counter() - t0
+        timings["segments_compacted"] = float(len(compact))
+    timings["summary_rows_written"] = float(written)
+    digest, timings["index_save_s"] = saving.result()
+    publish_snapshot(lake, files, version, digest, None if full or st is None else st.snapshot_files)
+    ab.index = None
+
+
+def _write_assignments(lake: Lake, ab: _Absorbed, mode: str, run_id: str) -> None:
+    """Append the run's states to ``assignments`` (a rebuild or a coarsening rewrites it)."""
     rows_a = ab.pending.append_column("run_id", run_column(run_id, ab.pending.num_rows)).select(
         ASSIGNMENTS.names).cast(ASSIGNMENTS)
     if mode == "rebuild" or ab.history_remap is not None:
@@ -614,10 +641,6 @@ def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_
         lake.write("assignments", rows_a, mode="overwrite", description=f"assignments ({run_id})")
     elif rows_a.num_rows:
         lake.write("assignments", rows_a, mode="append", description=f"assignments ({run_id})")
-    staged, timings["snapshot_save_s"] = staging.result()
-    digest, timings["index_save_s"] = saving.result()
-    publish_snapshot(lake, staged, version, digest, None if full or st is None else st.snapshot_files)
-    ab.index = None
 
 
 def _changed_rows(ab: _Absorbed, tags: _Tags) -> np.ndarray:
@@ -767,7 +790,7 @@ def summary_rows(s: Summary, prev: Persisted, run_id: str, *, rows: np.ndarray |
         "last_date": _dates(s.last_day[sel]),
         "created_run": pa.array(created, pa.string()),
         "updated_run": pa.array(updated, pa.string()),
-    }).cast(pa.schema([f for f in MICRO_CLUSTER_VERSIONS if f.name != "revision"]))
+    }).cast(pa.schema([f for f in MICRO_CLUSTER_VERSIONS if f.name not in ("revision", "segment")]))
 
 
 def cluster_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, exact: bool, previous: pa.Table,

@@ -23,8 +23,8 @@ novelty included); it is read as it is, and the next summary write replaces it w
 tables (:data:`curation.tables.RETIRED`).
 
 The night reads the rows from the memory-mapped snapshot files that mirror the versions table
-write by write (:mod:`curation.cluster.snapshot`): the rows of the last compaction, then each
-night's appended rows.
+write by write (:mod:`curation.cluster.snapshot`): the rows of the last full write, each night's
+appended rows and each compaction's, in order.
 """
 from __future__ import annotations
 
@@ -39,7 +39,7 @@ import pyarrow.compute as pc
 from curation.errors import LakeError
 from curation.tables import MICRO_CLUSTER_VERSIONS, MICRO_CLUSTERS
 
-from .snapshot import load_snapshot
+from .snapshot import Part, load_snapshot
 
 if TYPE_CHECKING:
     from curation.lake import Lake
@@ -75,7 +75,7 @@ class StoredRows:
     parts: list[pa.Table]
     retired: bool = False                  # from a retired ``micro_clusters`` (novelty in its rows)
     digest: str | None = None              # of the sums, when the snapshot names it
-    snapshot_files: list[tuple[str, int]] | None = None   # the snapshot's (file, rows) per part
+    snapshot_files: list[Part] | None = None   # the snapshot's files, one per part
     pos: np.ndarray = field(init=False)    # (M,) row of each micro-cluster in the parts, end to end
     _ids: list[np.ndarray] = field(init=False)
 
@@ -243,20 +243,86 @@ def run_column(value: str, n: int) -> pa.Array:
         .cast(pa.string())
 
 
-def superseded_after(stored: int, m: int, written: int) -> int:
-    """Rows of the versions table that no micro-cluster reads once ``written`` rows are appended
-    to its ``stored`` rows, for a summary of ``m`` micro-clusters."""
-    return stored + written - m
+#: the commit metadata key that names the segment size the versions table was written with
+SEGMENT_ROWS = "curation.segment_rows"
 
 
-def write_versions(lake: Lake, rows: pa.Table, *, full: bool, revision: int, description: str,
-                   metadata: dict[str, str] | None = None) -> int:
-    """Write ``rows`` (``micro_cluster_versions``' columns but ``revision``) as revision
-    ``revision``: appended, or (``full``) replacing every row; returns the Delta version. After
-    a full write a retired ``micro_clusters`` is dropped: its rows live on here."""
-    rows = rows.append_column("revision", pa.array(np.full(rows.num_rows, revision, np.int64)))
-    version = lake.write(VERSIONS, rows.select(MICRO_CLUSTER_VERSIONS.names), mode="overwrite" if full else "append",
-                         description=description, metadata=metadata)
+def with_revision(rows: pa.Table, revision: int, segment_rows: int) -> pa.Table:
+    """``rows`` (``micro_cluster_versions``' columns but ``revision`` and ``segment``) as the rows
+    of revision ``revision``, in segments of ``segment_rows`` micro ids."""
+    ids = rows.column("micro_id").to_numpy()
+    return rows.append_column("revision", pa.array(np.full(rows.num_rows, revision, np.int64))) \
+        .append_column("segment", pa.array((ids // segment_rows).astype(np.int32))) \
+        .select(MICRO_CLUSTER_VERSIONS.names)
+
+
+def stored_per_segment(lake: Lake, segment_rows: int) -> np.ndarray | None:
+    """(K,) rows the versions table holds per segment, superseded ones included, from its Delta log;
+    None when it is not stored in segments of ``segment_rows`` (a rebuild or an earlier layout:
+    the next write is a full one)."""
+    t = lake.delta(VERSIONS)
+    if t is None or t.metadata().partition_columns != ["segment"] \
+            or summary_metadata(lake).get(SEGMENT_ROWS) != str(segment_rows):
+        return None
+    try:
+        actions = pa.table(t.get_add_actions(flatten=True))
+        seg = actions.column("partition.segment").to_numpy(zero_copy_only=False)
+        n = actions.column("num_records").to_numpy(zero_copy_only=False)
+        if len(n) and (pc.is_null(actions.column("num_records")).to_numpy(zero_copy_only=False).any()):
+            raise ValueError("a file without its row count")
+    except Exception:  # noqa: BLE001 — a file without statistics: count the partition column itself
+        seg = lake.read(VERSIONS, columns=["segment"]).column("segment").to_numpy()
+        n = np.ones(len(seg), np.int64)
+    seg = np.asarray(seg, np.int64)
+    return np.bincount(seg, weights=np.asarray(n, np.float64), minlength=int(seg.max()) + 1 if len(seg) else 0
+                       ).astype(np.int64)
+
+
+def stored_after(stored: np.ndarray, appended: np.ndarray, m: int, segment_rows: int) -> np.ndarray:
+    """(K,) rows per segment once the rows of micro ids ``appended`` are appended to the ``stored``
+    ones, for a summary of ``m`` micro-clusters."""
+    out = np.zeros(max(len(stored), -(-m // segment_rows)), np.int64)
+    out[: len(stored)] = stored
+    return out + np.bincount(np.asarray(appended, np.int64) // segment_rows, minlength=len(out))
+
+
+def segments_to_compact(stored: np.ndarray, m: int, segment_rows: int, share: float) -> list[int]:
+    """The segments to rewrite after a write left ``stored[j]`` rows in segment j of a summary of
+    ``m`` micro-clusters: the one with the most superseded rows, when they reach ``share / 2`` of
+    its micro-clusters, then the next ones while the superseded rows exceed ``share`` of ``m``."""
+    k = max(len(stored), -(-m // segment_rows))
+    live = np.clip(m - np.arange(k) * segment_rows, 0, segment_rows)
+    sup = np.zeros(k, np.int64)
+    sup[: len(stored)] = stored
+    sup -= live
+    total = int(sup.sum())
+    out: list[int] = []
+    for j in np.argsort(-sup, kind="stable"):
+        if sup[j] <= 0 or (total <= share * m and (out or sup[j] < share / 2 * max(int(live[j]), 1))):
+            break
+        out.append(int(j))
+        total -= int(sup[j])
+    return sorted(out)
+
+
+def segment_ids(m: int, segment_rows: int, segments: list[int]) -> np.ndarray:
+    """The micro ids of ``segments`` in a summary of ``m`` micro-clusters, in order."""
+    return np.concatenate([np.arange(j * segment_rows, min((j + 1) * segment_rows, m)) for j in segments]
+                          or [np.zeros(0, np.int64)]).astype(np.int64)
+
+
+def write_versions(lake: Lake, rows: pa.Table, *, full: bool, revision: int, segment_rows: int, description: str,
+                   metadata: dict[str, str] | None = None, compact: list[int] | None = None) -> int:
+    """Write ``rows`` (``micro_cluster_versions``' columns but ``revision`` and ``segment``) as
+    revision ``revision``: appended, or (``full``) replacing every row, or (``compact``) replacing
+    the rows of those segments (``rows`` then holds every micro-cluster of them); returns the
+    Delta version. After a full write a retired ``micro_clusters`` is dropped: its rows live on here."""
+    meta = {**(metadata or {}), SEGMENT_ROWS: str(segment_rows)}
+    mode, predicate = ("overwrite", None) if full else ("append", None)
+    if compact:
+        mode, predicate = "overwrite", f"segment IN ({', '.join(str(int(j)) for j in compact)})"
+    version = lake.write(VERSIONS, with_revision(rows, revision, segment_rows), mode=mode, predicate=predicate,
+                         description=description, metadata=meta)
     if full and lake.has_table(RETIRED):
         log.info("the summary now lives in %s and %s: dropping the retired %s", VERSIONS, NOVELTY, RETIRED)
         lake.drop(RETIRED)

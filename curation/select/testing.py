@@ -55,6 +55,7 @@ def write_tagged_states(root: str | os.PathLike[str], rows: Sequence[dict[str, A
         "weight": pa.array([1] * len(placed), pa.int64()),
         "updated_run": ["test"] * len(placed),
         "revision": pa.array([0] * len(placed), pa.int64()),
+        "segment": pa.array([0] * len(placed), pa.int32()),
     })
     novelty = pa.table({
         "micro_id": pa.array(range(len(placed)), pa.int64()),

@@ -19,7 +19,7 @@ from __future__ import annotations
 import datetime as dt
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from typing import Any
 
@@ -97,8 +97,9 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
     from curation.cluster.index import Background, summary_digest
     from curation.cluster.snapshot import publish_snapshot, stage_snapshot
     from curation.cluster.stage import LABELS_COUNTED, labeled_per_micro, labels_version, load_summary, summary_rows
-    from curation.cluster.store import (read_rows, summary_metadata, summary_table, superseded_after, write_novelty,
-                                        write_versions)
+    from curation.cluster.store import (SEGMENT_ROWS, read_rows, segment_ids, segments_to_compact, stored_after,
+                                        stored_per_segment, summary_metadata, summary_table, with_revision,
+                                        write_novelty, write_versions)
     from curation.cluster.summary import summary_typicality
 
     lake = lake if isinstance(lake, Lake) else Lake(lake)
@@ -123,8 +124,11 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
     if with_typicality:
         typ = summary_typicality(s)
         full = True
-    full = full or (lake.local and rows.snapshot_files is None) \
-        or superseded_after(rows.stored, s.m, int(moved.sum())) > StreamConfig().compact_share * s.m
+    # the segments the table is stored in, whatever the nightly's settings (they are the nightly's to change)
+    cfg = StreamConfig()
+    cfg = replace(cfg, compact_segment=int(summary_metadata(lake).get(SEGMENT_ROWS, cfg.compact_segment)))
+    per_segment = None if full else stored_per_segment(lake, cfg.compact_segment)
+    full = full or per_segment is None or (lake.local and rows.snapshot_files is None)
     changed = full or stale or bool(moved.any()) or not np.array_equal(rows.novelty()[0], novelty, equal_nan=True)
     timings = {"tags_s": time.perf_counter() - t0}
     counts = {"states": s.states, "micro_clusters": s.m, **counts, "rewritten": bool(changed)}
@@ -136,12 +140,23 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
         micro = summary_rows(s, p, run_id, rows=None if full else np.flatnonzero(moved), changed=moved | with_typicality,
                              cluster_of=p.cluster_id, n_labeled=n_labeled, n_test=p.n_test, typicality=typ)
         revision = rows.revision + 1
-        staging = Background(partial(stage_snapshot, lake, micro.append_column(
-            "revision", pa.array(np.full(micro.num_rows, revision, np.int64)))), "stage-snapshot")
-        written = write_versions(lake, micro, full=full, revision=revision, description=f"novelty tags ({run_id})",
-                                 metadata={LABELS_COUNTED: version})
+        write = partial(write_versions, lake, revision=revision, segment_rows=cfg.compact_segment,
+                        description=f"novelty tags ({run_id})", metadata={LABELS_COUNTED: version})
+        staging = Background(partial(stage_snapshot, lake, with_revision(micro, revision, cfg.compact_segment)),
+                             "stage-snapshot")
+        written = write(micro, full=full)
+        files = [staging.result()]
+        if not full:   # then compact as a night does (cluster.compact_share)
+            assert per_segment is not None
+            after = stored_after(per_segment, np.flatnonzero(moved), s.m, cfg.compact_segment)
+            compact = segments_to_compact(after, s.m, cfg.compact_segment, cfg.compact_share)
+            if compact:
+                micro = summary_rows(s, p, run_id, rows=segment_ids(s.m, cfg.compact_segment, compact), changed=moved,
+                                     cluster_of=p.cluster_id, n_labeled=n_labeled, n_test=p.n_test, typicality=typ)
+                files.append(stage_snapshot(lake, with_revision(micro, revision, cfg.compact_segment), True))
+                written = write(micro, full=False, compact=compact)
         # the sums did not change, so the snapshot keeps their digest (and the saved index stays the summary's)
-        publish_snapshot(lake, staging.result(), written, rows.digest or summary_digest(s.linear, s.weight),
+        publish_snapshot(lake, files, written, rows.digest or summary_digest(s.linear, s.weight),
                          None if full else rows.snapshot_files)
         del rows
         clusters = lake.read("clusters")

@@ -194,3 +194,43 @@ def test_absorb_into_reserved_rows_equals_absorb_into_new_arrays() -> None:
     base = np.zeros((10, 3))
     out = _grown(base[:4], np.ones((2, 3)), room=False)
     assert not base[4:].any() and out.shape == (6, 3)         # without room: a new array, the base untouched
+
+
+def test_segments_to_compact_picks_the_most_superseded_and_bounds_the_total() -> None:
+    from curation.cluster.store import segments_to_compact
+    live = 10 * 100 + 40                         # 11 segments of 100, the last one 40
+    stored = np.array([100] * 10 + [40])
+    assert segments_to_compact(stored, live, 100, 0.5) == []                # nothing superseded
+    stored[3] += 30
+    stored[7] += 20
+    assert segments_to_compact(stored, live, 100, 0.5) == [3]               # 30 >= 0.25 * 100
+    stored[3] -= 10
+    assert segments_to_compact(stored, live, 100, 0.5) == []                # 20 < 25: not worth a rewrite yet
+    assert segments_to_compact(stored, live, 100, 0.0) == [3, 7]            # 0: every superseded segment
+    over = np.array([100 + 60] * 10 + [40])                                 # 600 superseded > 0.5 * 1040
+    got = segments_to_compact(over, live, 100, 0.5)
+    assert len(got) == 2 and 600 - 60 * len(got) <= 0.5 * live < 600 - 60 * (len(got) - 1)
+
+
+def test_a_compacting_summary_rewrites_about_a_segment_a_night_whatever_its_size() -> None:
+    """Simulated nights of the 25-night benchmark's shape (a summary growing 2.6M -> 5M micro-clusters,
+    each night changing 200k existing rows and adding 25k): per night, the compaction rewrites at
+    most two segments' rows, and the superseded rows stay within ``compact_share``."""
+    from curation.cluster.store import segments_to_compact
+    rng = np.random.default_rng(3)
+    seg, share, m = 262_144, 0.5, 2_600_000
+    stored = np.bincount(np.arange(m) // seg).astype(np.int64)
+    rewritten = []
+    for _ in range(100):
+        touched = rng.choice(m, 200_000, replace=False)      # a new version of each of these rows
+        new = np.arange(m, m + 25_000)                         # and the new micro-clusters' rows
+        m += len(new)
+        k = -(-m // seg)
+        stored = np.r_[stored, np.zeros(k - len(stored), np.int64)]
+        stored += np.bincount(touched // seg, minlength=k) + np.bincount(new // seg, minlength=k)
+        picked = segments_to_compact(stored, m, seg, share)
+        live = np.clip(m - np.arange(k) * seg, 0, seg)
+        stored[picked] = live[picked]
+        rewritten.append(int(live[picked].sum()))
+        assert stored.sum() - m <= share * m
+    assert max(rewritten) <= 2 * seg and np.median(rewritten) <= seg

@@ -216,40 +216,58 @@ def test_selection_counts_from_the_summary_equal_the_join(three_days: Path, tmp_
     assert int(np.sum(fast.n_labeled)) > 0
 
 
+#: how the summary's rows are stored: rewritten whole every run, appended and never compacted,
+#: appended and compacted by segments of 64 micro-clusters
+POLICIES = {"rewrite": {"compact_share": 0.0}, "append": {"compact_share": 100.0},
+            "segments": {"compact_share": 0.5, "compact_segment": 64}}
+
+
 def test_rows_appended_night_by_night_read_back_as_rewritten_ones(three_days: Path, tmp_path: Path) -> None:
     """Three nights with labels added between them: a summary whose every night appends only the
-    rows it changed (never compacted), read back from its snapshot or its Delta table, equals the
-    summary rewritten whole every night (``compact_share = 0``), row for row; and the appending
-    nights wrote fewer rows than the summary holds."""
+    rows it changed (never compacted), or appends them and compacts some segments, read back from
+    its snapshot or its Delta table, equals the summary rewritten whole every night
+    (``compact_share = 0``), row for row; the appending nights wrote fewer rows than the summary
+    holds, and the compacting ones kept the superseded rows within ``compact_share``."""
     lakes: dict[str, Lake] = {}
-    compact_share = 100.0
-    for share in (0.0, compact_share):
-        root = tmp_path / f"share{share}"
+    compacted = 0.0
+    for name, policy in POLICIES.items():
+        root = tmp_path / name
         lake = Lake(root)
         for i, d in enumerate(DAYS):
             _add_day(three_days, root, d)
             run_states(root)
-            s = run_cluster(root, config=StreamConfig(**{**COARSE.to_dict(), "compact_share": share}))
-            written = s.timings["summary_rows_written"]
-            assert written == s.counts["micro_clusters"] if (share == 0 or i == 0) else written < s.counts["micro_clusters"]
+            s = run_cluster(root, config=StreamConfig(**{**COARSE.to_dict(), **policy}))
+            m, written, stored = s.counts["micro_clusters"], s.timings["summary_rows_written"], lake.read(VERSIONS).num_rows
+            if name == "rewrite" or i == 0:
+                assert stored == m and (written == m if i == 0 else written >= m)
+            elif name == "append":
+                assert written < m < stored
+            else:
+                compacted += s.timings["segments_compacted"]
+                assert m <= stored <= 1.5 * m
             if i < 2:
                 _label_some(lake, 40, seed=i, behind_the_back=False)
-        lakes[str(share)] = lake
-    a, b = lakes["0.0"], lakes[str(compact_share)]
+        lakes[name] = lake
+        snap = load_snapshot(lake)
+        assert snap is not None and StoredRows(lake, snap.parts).current().equals(_from_delta(lake).current())
+    assert compacted > 0
+    a, b = lakes["rewrite"], lakes["append"]
     versions = b.read(VERSIONS)
     assert versions.num_rows > len(set(versions.column("micro_id").to_pylist()))   # versions appended
     snap = load_snapshot(b)
     assert snap is not None and len(snap.parts) == 5       # 3 nights, 2 runs of run_tag
-    assert StoredRows(b, snap.parts).current().equals(_from_delta(b).current())
-    ta, tb = _tables(a), _tables(b)
-    for name in ta:
-        assert ta[name].equals(tb[name]), name
-    # a row's updated_run is the run that last changed it: the same runs on both lakes, by position
+    ta = _tables(a)
     runs = {k: [r["run_id"] for r in sorted(v.read("runs").to_pylist(), key=lambda r: r["started_at"])]
-            for k, v in (("a", a), ("b", b))}
-    ua = [runs["a"].index(r) for r in read_micro_clusters(a, ["updated_run"]).column("updated_run").to_pylist()]
-    ub = [runs["b"].index(r) for r in read_micro_clusters(b, ["updated_run"]).column("updated_run").to_pylist()]
-    assert ua == ub
+            for k, v in lakes.items()}
+    for other in ("append", "segments"):
+        tb = _tables(lakes[other])
+        for name in ta:
+            assert ta[name].equals(tb[name]), (other, name)
+        # a row's updated_run is the run that last changed it: the same runs on both lakes, by position
+        ua = [runs["rewrite"].index(r) for r in read_micro_clusters(a, ["updated_run"]).column("updated_run").to_pylist()]
+        ub = [runs[other].index(r) for r in read_micro_clusters(lakes[other], ["updated_run"]).column("updated_run")
+              .to_pylist()]
+        assert ua == ub, other
 
 
 def test_a_lake_in_the_one_table_layout_carries_on_incrementally(three_days: Path, tmp_path: Path) -> None:
@@ -291,3 +309,34 @@ def test_a_lake_in_the_one_table_layout_carries_on_incrementally(three_days: Pat
     got = sql(roots["old"], "SELECT * FROM micro_clusters ORDER BY micro_id")
     assert got.equals(read_micro_clusters(old).cast(got.schema))
     assert sql(roots["old"], "SELECT count(*) AS n FROM micro_cluster_versions").column("n")[0].as_py() == got.num_rows
+
+
+def test_a_versions_table_not_in_segments_is_written_whole_once_then_compacts_by_segment(
+        three_days: Path, tmp_path: Path) -> None:
+    """A versions table written before it was partitioned by segment (no ``segment`` column): the
+    next night reads it, absorbs into it incrementally and writes it whole in segments; the
+    tables then equal those of a lake that was always in segments."""
+    from deltalake import DeltaTable, write_deltalake
+
+    roots = {k: tmp_path / k for k in ("segments", "flat")}
+    for root in roots.values():
+        for d in DAYS[:2]:
+            _add_day(three_days, root, d)
+            run_states(root)
+            run_cluster(root, config=COARSE)
+    flat = Lake(roots["flat"])
+    rows = flat.read(VERSIONS).drop_columns(["segment"])
+    shutil.rmtree(flat.table_path(VERSIONS))
+    write_deltalake(str(flat.table_path(VERSIONS)), rows)
+    assert DeltaTable(str(flat.table_path(VERSIONS))).metadata().partition_columns == []
+    for root in roots.values():
+        _add_day(three_days, root, DAYS[2])
+        run_states(root)
+        s = run_cluster(root, config=COARSE)
+        assert s.mode == "incremental"
+        if root == roots["flat"]:
+            assert s.timings["summary_rows_written"] == s.counts["micro_clusters"]    # written whole
+    assert DeltaTable(str(flat.table_path(VERSIONS))).metadata().partition_columns == ["segment"]
+    ta, tb = _tables(Lake(roots["segments"])), _tables(flat)
+    for name in ta:
+        assert ta[name].equals(tb[name]), name

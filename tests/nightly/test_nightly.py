@@ -268,7 +268,7 @@ def test_a_night_deletes_the_rewritten_tables_old_files(logs: Path, tmp_path: Pa
     from curation.nightly.config import RunSection
 
     def files_on_disk(lake: Path, name: str) -> int:
-        return len(list((lake / "tables" / name).glob("*.parquet")))
+        return len(list((lake / "tables" / name).rglob("*.parquet")))
 
     lake = copy_lake(logs, tmp_path / "lake")
     keep = replace(CFG, run=RunSection(keep_hours=0), cluster=replace(CFG.cluster, compact_share=0.0))
