@@ -15,9 +15,10 @@ $(STAMP): pyproject.toml constraints.txt
 demo: $(STAMP)
 	$(BIN)/curation demo --lake demo-lake
 
-# the fast suite; --durations names the slowest tests (budget: tests/conftest.py, README "Development")
+# the fast suite, on two worker processes (the Ray tests share one: tests/conftest.py); --durations
+# names the slowest tests (budget: tests/conftest.py, README "Development")
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow" --durations=10
+	$(BIN)/python -m pytest -q -m "not slow" -n 2 --dist loadgroup --durations=10
 
 # quality gates: lint (pyflakes, bugbear, complexity <= 25), types on the core packages, the entry points
 check: lint typecheck

@@ -163,6 +163,9 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.integration)
         else:
             item.add_marker(pytest.mark.unit)
+        if "ray_runtime" in getattr(item, "fixturenames", ()):
+            # one worker process runs every test of the local Ray runtime (pytest -n N --dist loadgroup)
+            item.add_marker(pytest.mark.xdist_group("ray"))
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:

@@ -267,32 +267,34 @@ def _last_cluster_run(lake: Lake) -> dict[str, Any] | None:
 
 
 def _plan(lake: Lake, cfg: StreamConfig, weights: DistanceWeights, full: bool
-          ) -> tuple[str, str, list[dt.date], dict[str, Any] | None]:
-    """(mode, reason, dates to absorb, previous run) — mode 'incremental', 'rebuild' or 'nothing_new'."""
+          ) -> tuple[str, str, list[dt.date], dict[str, Any] | None, StoredRows | None]:
+    """(mode, reason, dates to absorb, previous run, the stored summary rows an incremental run
+    starts from) — mode 'incremental', 'rebuild' or 'nothing_new'."""
     states = inventory(lake, "trajectory_states")
     placed = inventory(lake, "assignments")
     last = _last_cluster_run(lake)
     all_dates = sorted(states)
     if full:
-        return "rebuild", "requested (--full)", all_dates, last
+        return "rebuild", "requested (--full)", all_dates, last, None
     if last is None or not placed or "summary_radius" not in last["params"]:
-        return "rebuild", "no previous clustering summary", all_dates, last
+        return "rebuild", "no previous clustering summary", all_dates, last, None
     p = last["params"]
     if p.get("tau") != cfg.tau or p.get("weights") != asdict(weights):
-        return "rebuild", "tau or distance weights changed since the last run", all_dates, last
+        return "rebuild", "tau or distance weights changed since the last run", all_dates, last, None
     if any(p.get("config", {}).get(k) != v for k, v in cfg.to_dict().items() if k not in RUN_ONLY):
-        return "rebuild", "summary settings changed since the last run", all_dates, last
+        return "rebuild", "summary settings changed since the last run", all_dates, last, None
     changed = [d for d in placed if d not in states or states[d] != placed[d]]
     if changed:
-        return "rebuild", f"{len(changed)} date(s) were rebuilt or removed since the last run", all_dates, last
+        return "rebuild", f"{len(changed)} date(s) were rebuilt or removed since the last run", all_dates, last, None
     n_placed = sum(n for _, n in placed.values())
-    in_summary = pc.sum(read_micro_clusters(lake, ["weight"]).column("weight")).as_py() or 0
+    rows = read_rows(lake)      # read once: checked here, loaded by the run
+    in_summary = int(rows.array("weight", np.int64, 0).sum())
     if not n_placed == in_summary == int(last["counts"].get("states", -1)):
-        return "rebuild", "the summary does not match the assignments (an interrupted run)", all_dates, last
+        return "rebuild", "the summary does not match the assignments (an interrupted run)", all_dates, last, None
     new = [d for d in all_dates if d not in placed]
     if not new:
-        return "nothing_new", "every state is already in the summary", [], last
-    return "incremental", f"{len(new)} new date(s) absorbed into the summary", new, last
+        return "nothing_new", "every state is already in the summary", [], last, None
+    return "incremental", f"{len(new)} new date(s) absorbed into the summary", new, last, rows
 
 
 def run_cluster(
@@ -321,7 +323,7 @@ def run_cluster(
         raise LakeError(f"no trajectory_states table in {lake.root}: run `curation states` first",
                         lake=str(lake.root), table="trajectory_states")
     t0 = time.perf_counter()
-    mode, reason, dates, last = _plan(lake, cfg, weights, full)
+    mode, reason, dates, last, rows = _plan(lake, cfg, weights, full)
     timings["plan_s"] = time.perf_counter() - t0
     params: dict[str, Any] = {"tau": cfg.tau, "weights": asdict(weights), "config": cfg.to_dict(), "backend": backend}
     if mode == "nothing_new":
@@ -333,7 +335,8 @@ def run_cluster(
         return summary
 
     # 1. absorb the new dates (a rebuild: every date, one at a time, from an empty summary)
-    ab = _absorb_dates(lake, mode, dates, last, cfg, weights, backend, progress, timings)
+    ab = _absorb_dates(lake, mode, dates, last, cfg, weights, backend, progress, timings, rows)
+    del rows
     s = ab.summary
     # 2. average linkage cut at tau
     t0 = time.perf_counter()
@@ -399,7 +402,7 @@ class _Stored:
 
 def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, Any] | None, cfg: StreamConfig,
                   weights: DistanceWeights, backend: str, progress: ProgressFn | None,
-                  timings: dict[str, float]) -> _Absorbed:
+                  timings: dict[str, float], stored_rows: StoredRows | None = None) -> _Absorbed:
     """Step 1: read the dates' states and absorb them into the summary (a rebuild: from an empty
     summary, one date at a time, so memory stays one date plus the summary)."""
     t0 = time.perf_counter()
@@ -420,7 +423,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
         reserve = sum(n for d, (_, n) in inventory(lake, "trajectory_states").items() if d in set(dates)) \
             if radius > 0 and mode == "incremental" else 0
         counted = summary_metadata(lake).get(LABELS_COUNTED)
-        rows = read_rows(lake)
+        rows = stored_rows if stored_rows is not None else read_rows(lake)
         stored = _Stored(rows.retired, rows.revision, rows.snapshot_files)
         # the snapshot names its sums' digest: their saved index is read while the summary loads
         digest = rows.digest

@@ -78,6 +78,7 @@ class StoredRows:
     snapshot_files: list[Part] | None = None   # the snapshot's files, one per part
     pos: np.ndarray = field(init=False)    # (M,) row of each micro-cluster in the parts, end to end
     _ids: list[np.ndarray] = field(init=False)
+    _current: list[np.ndarray] = field(init=False)   # per part, (rows,) bool: the row is its micro-cluster's current one
 
     def __post_init__(self) -> None:
         self._ids = [np.asarray(p.column("micro_id").to_numpy(), np.int64) for p in self.parts]
@@ -93,6 +94,10 @@ class StoredRows:
         if (pos < 0).any():
             raise LakeError("micro_clusters ids are not 0..M-1", lake=str(self.lake.root), table=VERSIONS)
         self.pos = pos
+        self._current, at = [], 0
+        for ids in self._ids:
+            self._current.append(pos[ids] == at + np.arange(len(ids)))
+            at += len(ids)
 
     @property
     def m(self) -> int:
@@ -110,30 +115,37 @@ class StoredRows:
             return -1
         return max(int(pc.max(p.column("revision")).as_py()) for p in self.parts if p.num_rows)
 
-    def _chunks(self, name: str) -> list[tuple[np.ndarray, pa.Array]]:
-        """(micro ids, values) of column ``name``, chunk by chunk, in revision order."""
+    def _chunks(self, name: str) -> list[tuple[np.ndarray, pa.Array, np.ndarray | None]]:
+        """(micro ids, values, rows to take) of column ``name``, chunk by chunk, in revision order.
+        The rows to take are None (all of them) for a chunk of consecutive ids (copied as one
+        slice; a later chunk overwrites its superseded rows), else the chunk's current rows."""
         out = []
-        for ids, part in zip(self._ids, self.parts, strict=True):
+        for ids, current, part in zip(self._ids, self._current, self.parts, strict=True):
             at = 0
             for chunk in part.column(name).chunks:
-                out.append((ids[at:at + len(chunk)], chunk))
-                at += len(chunk)
+                n = len(chunk)
+                cid, cur = ids[at:at + n], current[at:at + n]
+                out.append((cid, chunk, None if _consecutive(cid) or bool(cur.all()) else cur))
+                at += n
         return out
 
     def array(self, name: str, dtype: Any, fill: Any = None) -> np.ndarray:
         """(M,) column ``name`` of the current rows, copied (never a view of a memory-mapped file)."""
         out = np.empty(self.m, dtype)
-        for ids, chunk in self._chunks(name):
+        for ids, chunk, take in self._chunks(name):
             col = chunk.cast(pa.int32()) if pa.types.is_date(chunk.type) else chunk
             col = col.fill_null(fill) if fill is not None else col
-            _put(out, ids, np.asarray(col.to_numpy(zero_copy_only=False), dtype))
+            values = np.asarray(col.to_numpy(zero_copy_only=False), dtype)
+            _put(out, ids, values) if take is None else _put(out, ids[take], values[take])
         return out
 
     def objects(self, name: str, few: bool = False) -> np.ndarray:
         """(M,) object array of string column ``name`` (None for NULL). A column of ``few`` distinct
         values (run ids) goes through its dictionary: no Python string per row."""
         out = np.empty(self.m, object)
-        for ids, chunk in self._chunks(name):
+        for ids, chunk, take in self._chunks(name):
+            if take is not None:
+                ids, chunk = ids[take], chunk.filter(pa.array(take))
             if few and not pa.types.is_dictionary(chunk.type):
                 chunk = pc.dictionary_encode(chunk)
             if pa.types.is_dictionary(chunk.type):
@@ -147,12 +159,13 @@ class StoredRows:
         """(M, width) list column ``name``, copied chunk by chunk into an array with ``reserve``
         rows of room after it (the view of its first M rows is returned)."""
         buf = np.empty((self.m + max(int(reserve), 0), width))
-        for ids, chunk in self._chunks(name):
+        for ids, chunk, take in self._chunks(name):
             values = np.asarray(chunk.flatten(), np.float64)
             if chunk.null_count or len(values) != len(chunk) * width:
                 raise LakeError(f"micro_clusters.{name} must hold {width} values in every row",
                                 lake=str(self.lake.root), table=VERSIONS)
-            _put(buf, ids, values.reshape(len(chunk), width))
+            values = values.reshape(len(chunk), width)
+            _put(buf, ids, values) if take is None else _put(buf, ids[take], values[take])
         return buf[: self.m]
 
     def novelty(self, runs: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
@@ -196,12 +209,17 @@ def _plain(t: pa.Table) -> pa.Table:
     return t
 
 
-def _put(out: np.ndarray, ids: np.ndarray, values: np.ndarray) -> None:
-    """out[ids] = values; a run of consecutive ids (the rows of a compaction) as one slice copy."""
+def _consecutive(ids: np.ndarray) -> bool:
+    """Whether ``ids`` are consecutive ascending integers (the rows of a full write or a compaction)."""
     n = len(ids)
-    if n and int(ids[-1]) - int(ids[0]) == n - 1 and (n < 3 or bool(np.all(np.diff(ids) == 1))):
-        out[int(ids[0]): int(ids[0]) + n] = values
-    elif n:
+    return bool(n) and int(ids[-1]) - int(ids[0]) == n - 1 and (n < 3 or bool(np.all(np.diff(ids) == 1)))
+
+
+def _put(out: np.ndarray, ids: np.ndarray, values: np.ndarray) -> None:
+    """out[ids] = values; a run of consecutive ids as one slice copy."""
+    if _consecutive(ids):
+        out[int(ids[0]): int(ids[0]) + len(ids)] = values
+    elif len(ids):
         out[ids] = values
 
 

@@ -30,15 +30,23 @@ def open_table(uri: str, storage_options: dict[str, str] | None) -> DeltaTable |
 
 
 def read_table(table: DeltaTable | None, schema: pa.Schema, columns: Sequence[str] | None = None,
-               filters: Any = None) -> pa.Table:
-    """Read a table (optionally some columns / a pyarrow filter expression) in partition order.
+               filters: Any = None, dictionary: Sequence[str] = ()) -> pa.Table:
+    """Read a table (optionally some columns / a pyarrow filter expression) in partition order;
+    the string columns ``dictionary`` come dictionary-encoded, as the files hold them (no string
+    per row: a column of few distinct values reads several times faster).
 
     A table that was never written (None) reads as an empty table of its contract ``schema``.
     """
     if table is None:
         empty = schema.empty_table()
         return empty.select(list(columns)) if columns else empty
-    ds = in_partition_order(table.to_pyarrow_dataset())
+    if dictionary:
+        import pyarrow.dataset as pads
+
+        options = pads.ParquetReadOptions(dictionary_columns=set(dictionary))
+        ds = in_partition_order(table.to_pyarrow_dataset(parquet_read_options=options))
+    else:
+        ds = in_partition_order(table.to_pyarrow_dataset())
     return ds.to_table(columns=list(columns) if columns else None, filter=filters)
 
 

@@ -213,14 +213,16 @@ class Lake(Files):
         last = self.last_write(name)
         return {} if last is None else last[1]
 
-    def read(self, name: str, columns: Sequence[str] | None = None, filters: Any = None) -> pa.Table:
-        """Read a whole table (optionally some columns / a pyarrow filter expression).
+    def read(self, name: str, columns: Sequence[str] | None = None, filters: Any = None,
+             dictionary: Sequence[str] = ()) -> pa.Table:
+        """Read a whole table (optionally some columns / a pyarrow filter expression; the string
+        columns ``dictionary`` dictionary-encoded, :func:`~curation.lake.delta.read_table`).
 
         A table that was never written reads as an empty table with the contract schema.
         """
         t = self.delta(name)
         with self._store_errors(name, "cannot read"):
-            return read_table(t, tables.SCHEMAS.get(name) or tables.RETIRED[name], columns, filters)
+            return read_table(t, tables.SCHEMAS.get(name) or tables.RETIRED[name], columns, filters, dictionary)
 
     def drop(self, name: str) -> None:
         """Delete a retired table (:data:`curation.tables.RETIRED`) once its data lives on in the
@@ -268,9 +270,29 @@ class Lake(Files):
                         partition_by=tables.PARTITION_BY.get(name), description=description,
                         storage_options=self.storage_options, schema_mode="overwrite" if migrate else None,
                         metadata=metadata)
-        v = self.version(name)
-        assert v is not None
+        t = self.delta(name)
+        assert t is not None
+        v = t.version()
+        if v % CHECKPOINT_EVERY == 0 and v:
+            _checkpoint(t, name)
         return v
+
+
+#: a Delta checkpoint (the table's state as one Parquet file) every this many commits: opening a
+#: table replays the JSON commits since its last checkpoint, 0.2 ms each (deltalake's own interval,
+#: 100, let a table that every night rewrites cost 25-30 ms an open by night 25)
+CHECKPOINT_EVERY = 10
+
+
+def _checkpoint(table: DeltaTable, name: str) -> None:
+    """Write a checkpoint of ``table`` at its current version; a failure is logged (it only
+    makes opening the table slower)."""
+    try:
+        with quiet_panics():
+            table.create_checkpoint()
+    except Exception as exc:  # noqa: BLE001 — an optimisation of reads
+        log.warning("no checkpoint of %s at version %s (%s): opening it replays its commits", name,
+                    table.version(), exc)
 
 
 #: Delta operations whose commits change no data a reader sees

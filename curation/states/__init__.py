@@ -16,6 +16,7 @@ from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 
@@ -376,10 +377,26 @@ def _states_around(lake: Lake, todo: list[dt.date], files: dict[dt.date, list[Dr
         return around, lake.read("trajectory_states", columns=["state_id", "date"], filters=outside)
     if len(logs) == 0:
         return around, around.slice(0, 0).select(["state_id", "date"])
-    seen = lake.read("trajectory_states", columns=["log_id", "date"], filters=outside)  # no state ids decoded
-    hit = pc.unique(seen.column("date").filter(pc.is_in(seen.column("log_id"), value_set=logs)))
+    # the dates that hold the files' logs, from the log ids as the files hold them (one string per
+    # distinct log and file, not per state; no state ids decoded)
+    seen = lake.read("trajectory_states", columns=["log_id", "date"], filters=outside, dictionary=["log_id"])
+    hit = _dates_of_logs(seen, logs)
     where = pc.field("date").isin(hit) & pc.field("log_id").isin(logs)
     return around, lake.read("trajectory_states", columns=["state_id", "date"], filters=where)
+
+
+def _dates_of_logs(seen: pa.Table, logs: pa.Array) -> pa.Array:
+    """The distinct dates of the rows of ``seen`` (log_id dictionary-encoded, date) whose log is one of ``logs``."""
+    dates = []
+    for ids, days in zip(seen.column("log_id").chunks, seen.column("date").chunks, strict=True):
+        if not pa.types.is_dictionary(ids.type):
+            dates.append(days.filter(pc.is_in(ids, value_set=logs)))
+            continue
+        known = np.asarray(pc.is_in(ids.dictionary, value_set=logs).to_numpy(zero_copy_only=False), bool)
+        if known.any():
+            rows = known[np.asarray(ids.indices.fill_null(0).to_numpy(zero_copy_only=False), np.int64)]
+            dates.append(days.filter(pa.array(rows & np.asarray(ids.is_valid().to_numpy(zero_copy_only=False), bool))))
+    return pc.unique(pa.chunked_array(dates, pa.date32())) if dates else pa.array([], pa.date32())
 
 
 def _orphaned_labels(lake: Lake, removed: list[str]) -> dict[str, Any]:

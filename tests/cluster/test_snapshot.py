@@ -270,6 +270,17 @@ def test_rows_appended_night_by_night_read_back_as_rewritten_ones(three_days: Pa
         assert ua == ub, other
 
 
+def _two_nights(src: Path, tmp_path: Path, names: tuple[str, ...]) -> dict[str, Path]:
+    """Lakes named ``names``, each with the first two days clustered night by night."""
+    roots = {k: tmp_path / k for k in names}
+    for root in roots.values():
+        for d in DAYS[:2]:
+            _add_day(src, root, d)
+            run_states(root)
+            run_cluster(root, config=COARSE)
+    return roots
+
+
 def test_a_lake_in_the_one_table_layout_carries_on_incrementally(three_days: Path, tmp_path: Path) -> None:
     """A lake whose summary is still the retired one-table ``micro_clusters`` (novelty in its rows):
     SQL and the readers see it as it is, the next night absorbs into it (no rebuild) and writes the
@@ -283,12 +294,7 @@ def test_a_lake_in_the_one_table_layout_carries_on_incrementally(three_days: Pat
         con, _ = connect_lake(root)
         return con.sql(query).to_arrow_table()
 
-    roots = {k: tmp_path / k for k in ("new", "old")}
-    for root in roots.values():
-        for d in DAYS[:2]:
-            _add_day(three_days, root, d)
-            run_states(root)
-            run_cluster(root, config=COARSE)
+    roots = _two_nights(three_days, tmp_path, ("new", "old"))
     old = Lake(roots["old"])
     from deltalake import write_deltalake
     write_deltalake(str(old.table_path(RETIRED)), read_micro_clusters(old), mode="overwrite")
@@ -318,12 +324,7 @@ def test_a_versions_table_not_in_segments_is_written_whole_once_then_compacts_by
     tables then equal those of a lake that was always in segments."""
     from deltalake import DeltaTable, write_deltalake
 
-    roots = {k: tmp_path / k for k in ("segments", "flat")}
-    for root in roots.values():
-        for d in DAYS[:2]:
-            _add_day(three_days, root, d)
-            run_states(root)
-            run_cluster(root, config=COARSE)
+    roots = _two_nights(three_days, tmp_path, ("segments", "flat"))
     flat = Lake(roots["flat"])
     rows = flat.read(VERSIONS).drop_columns(["segment"])
     shutil.rmtree(flat.table_path(VERSIONS))
