@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels import first_index_nb
+from .kernels import first_index_nb, pair_weights_nb
 from .unique import unique_ints
 
 
@@ -32,11 +32,11 @@ def assign_stable_ids(prev_ids: np.ndarray, new_labels: np.ndarray, next_id: int
     out_c = np.full(k, -1, np.int64)
     has = prev >= 0
     if has.any():
-        base = int(prev[has].max()) + 1
-        up, inv = np.unique(lab[has] * base + prev[has], return_inverse=True)
-        cnt = np.bincount(inv.ravel(), weights=w[has], minlength=len(up))
-        cl = up // base
-        pid = up % base
+        # (new cluster, previous id) pairs and the weight of each; the order below decides, not theirs
+        pids, pdense = unique_ints(prev[has], return_inverse=True)
+        cl, pd, cnt = pair_weights_nb(np.ascontiguousarray(lab[has]), k, np.asarray(pdense.ravel(), np.int64),
+                                      len(pids), np.ascontiguousarray(w[has]))
+        pid = pids[pd]
         order = np.lexsort((first[cl], pid, -cnt))
         used_prev: set[int] = set()
         for t in order:

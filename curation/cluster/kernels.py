@@ -607,3 +607,71 @@ def centroids_spreads_nb(weight: FloatArray, linear: FloatArray, square: FloatAr
                 c = C[t, 2 * N_POINTS + k - N_POINTS]
                 v = square[i, k] / w - c * c
             V[t, k] = 0.0 if weight[i] <= 1 or not v > 0.0 else v
+
+
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def group_centroid_sum_nb(idx: IntArray, k: int, linear: FloatArray, weight: FloatArray) -> FloatArray:
+    """(k, c) the sums, grouped by ``idx``, of each row's centroid ``linear[i] / max(weight[i], 1e-300)``
+    times ``weight[i]``: bit for bit ``group_sum_nb(idx, k, centroids, weight)`` without the (n, c)
+    centroids."""
+    c = linear.shape[1]
+    out = np.zeros((k, c))
+    for i in range(len(idx)):
+        g = idx[i]
+        if g < 0:
+            continue
+        wi = weight[i]
+        w = max(wi, 1e-300)
+        for j in range(c):
+            out[g, j] += (linear[i, j] / w) * wi
+    return out
+
+
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def stable_order_nb(keys: IntArray, k: int) -> IntArray:
+    """``np.argsort(keys, kind="stable")`` for keys in 0..k-1, by counting: O(n + k)."""
+    start = np.zeros(k + 1, np.int64)
+    for i in range(len(keys)):
+        start[keys[i] + 1] += 1
+    for g in range(k):
+        start[g + 1] += start[g]
+    out = np.empty(len(keys), np.int64)
+    for i in range(len(keys)):
+        g = keys[i]
+        out[start[g]] = i
+        start[g] += 1
+    return out
+
+
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def pair_weights_nb(a: IntArray, ka: int, b: IntArray, kb: int, w: FloatArray
+                    ) -> tuple[IntArray, IntArray, FloatArray]:
+    """The distinct pairs (a[i], b[i]) with a in 0..ka-1, b in 0..kb-1, and the sum of w over each:
+    (a of the pairs, b of the pairs, sums), pairs ordered by a then by first appearance; each sum
+    adds its w in the order of i, as ``np.bincount`` does. O(n + ka + kb), no sort."""
+    n = len(a)
+    order = stable_order_nb(a, ka)
+    slot = np.full(kb, -1, np.int64)
+    pa = np.empty(n, np.int64)
+    pb = np.empty(n, np.int64)
+    ps = np.zeros(n)
+    m = 0
+    lo = 0
+    while lo < n:
+        g = a[order[lo]]
+        hi = lo
+        while hi < n and a[order[hi]] == g:
+            i = order[hi]
+            s = slot[b[i]]
+            if s < 0:
+                s = m
+                slot[b[i]] = s
+                pa[s] = g
+                pb[s] = b[i]
+                m += 1
+            ps[s] += w[i]
+            hi += 1
+        for t in range(lo, hi):
+            slot[b[order[t]]] = -1
+        lo = hi
+    return pa[:m], pb[:m], ps[:m]

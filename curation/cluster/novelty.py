@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import group_sum_nb, nearest_by_group_nb, nearest_of_nb
+from .kernels import group_centroid_sum_nb, group_sum_nb, nearest_by_group_nb, nearest_of_nb, stable_order_nb
 from .unique import unique_ints
 
 
@@ -49,7 +49,8 @@ def nearest_familiar_distance(z: np.ndarray, inv: np.ndarray, centroids: np.ndar
     out = np.full(len(z), np.nan)
     if rows.size == 0 or not familiar.any():
         return np.asarray(out[rows], np.float64)
-    order = rows[np.argsort(inv[rows], kind="stable")]
+    keys = np.asarray(inv[rows], np.int64)
+    order = rows[stable_order_nb(keys, int(keys.max()) + 1)]
     groups, starts = unique_ints(inv[order], return_index=True)
     starts = np.append(starts, order.size).astype(np.int64)
     fcen, bcen, brad, bstart = _buckets(np.ascontiguousarray(centroids[familiar], dtype=np.float64))
@@ -93,23 +94,28 @@ def compute_tags(z: np.ndarray, cluster_ids: np.ndarray, labeled: np.ndarray) ->
                 int(((size == 1) & ~familiar).sum()))
 
 
-def micro_novelty(centroids: np.ndarray, weight: np.ndarray, cluster_of: np.ndarray, n_labeled: np.ndarray
+def micro_novelty(linear: np.ndarray, weight: np.ndarray, cluster_of: np.ndarray, n_labeled: np.ndarray
                   ) -> tuple[np.ndarray, dict[str, int]]:
     """(M,) novelty of each micro-cluster's members and the lake's novelty counts.
 
-    centroids (M, 27), weight (M,) states, cluster_of (M,) cluster id, n_labeled (M,) labeled states.
-    A micro-cluster's centroid stands for its members: exact for the exact summary (one
-    micro-cluster per distinct state vector), within the micro-cluster's ``radius_max`` of each
-    member's own value otherwise (d is a norm)."""
-    _, cen, inv = cluster_centroids(centroids, cluster_of, weight)
-    k = len(cen)
-    W = np.bincount(inv, weights=weight, minlength=k)
+    linear (M, 27) the micro-clusters' linear sums, weight (M,) states, cluster_of (M,) cluster id,
+    n_labeled (M,) labeled states. A micro-cluster's centroid (``linear / weight``) stands for its
+    members: exact for the exact summary (one micro-cluster per distinct state vector), within the
+    micro-cluster's ``radius_max`` of each member's own value otherwise (d is a norm). The
+    centroids are formed only for the micro-clusters of clusters with no labeled member."""
+    uniq, inv = unique_ints(cluster_of, return_inverse=True)
+    inv = np.asarray(inv.ravel(), np.int64)
+    k = len(uniq)
+    w = np.asarray(weight, np.float64)
+    W = np.bincount(inv, weights=w, minlength=k)
+    cen = group_centroid_sum_nb(inv, k, np.ascontiguousarray(linear, np.float64), w) / W[:, None]
     lab = np.bincount(inv, weights=np.asarray(n_labeled, np.float64), minlength=k)
     familiar = lab > 0
-    out = np.zeros(len(centroids))
+    out = np.zeros(len(w))
     todo = np.flatnonzero(~familiar[inv])
     if familiar.any():
-        out[todo] = nearest_familiar_distance(centroids, inv, cen, familiar, todo)
+        z = np.asarray(linear[todo] / np.maximum(w[todo], 1e-300)[:, None], np.float64)
+        out[todo] = nearest_familiar_distance(z, inv[todo], cen, familiar, np.arange(len(todo)))
     else:
         out[:] = np.nan
     counts = {"familiar_clusters": int(familiar.sum()), "novel_clusters": int((~familiar & (W > 1.5)).sum()),

@@ -551,7 +551,7 @@ def _tags(lake: Lake, ab: _Absorbed, mode: str, labels: np.ndarray) -> _Tags:
     else:
         cluster_of = assign_stable_ids(_previous_cluster_of(ab), labels, next_id=max_old + 1, weights=s.weight)
     n_labeled, counted = _labeled(lake, ab, mode)
-    novelty, tag_counts = micro_novelty(s.centroids(), s.weight, cluster_of, n_labeled)
+    novelty, tag_counts = micro_novelty(s.linear, s.weight, cluster_of, n_labeled)
     typ = np.full(s.m, np.nan)
     typ[: len(prev.typicality)] = prev.typicality
     # typicality is estimated when a micro-cluster is created (a rebuild or coarsening: for all)

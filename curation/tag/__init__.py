@@ -115,7 +115,7 @@ def run_tag(lake: Lake | str, *, run_id: str | None = None, with_typicality: boo
     p = load_summary(lake, 0.0, rows)
     s = p.summary
     n_labeled = labeled_per_micro(lake, s.m)
-    novelty, counts = micro_novelty(s.centroids(), s.weight, p.cluster_id, n_labeled)
+    novelty, counts = micro_novelty(s.linear, s.weight, p.cluster_id, n_labeled)
     moved = n_labeled != p.n_labeled
     # a retired table, or one written before it kept n_test: every row is written, in the new layout
     full = rows.retired or not all("n_test" in t.column_names and t.column("n_test").null_count == 0

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import scipy
 
+from curation.cluster import kernels as K
 from curation.cluster.store import read_micro_clusters
 from curation.cluster import StreamConfig
 from curation.cluster.index import (INDEX_DIR, Centroids, build_in_background, centroid_index, load_index,
@@ -180,3 +181,40 @@ def test_unique_ints_is_np_unique(seed: int) -> None:
             assert len(want) == len(got)
             for a, b in zip(want, got, strict=True):
                 assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
+
+
+@pytest.mark.unit
+@pytest.mark.parametrize("seed", range(4))
+def test_counting_kernels_equal_their_sorting_forms(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n, k = int(rng.integers(1, 3000)), int(rng.integers(1, 60))
+    keys = rng.integers(0, k, n)
+    assert np.array_equal(K.stable_order_nb(keys, k), np.argsort(keys, kind="stable"))
+    b = rng.integers(0, 25, n)
+    w = rng.random(n)
+    pa, pb, ps = K.pair_weights_nb(keys, k, b, 25, w)
+    up, inv = np.unique(keys * 25 + b, return_inverse=True)
+    order = np.lexsort((pb, pa))
+    assert np.array_equal((pa * 25 + pb)[order], up)
+    assert np.array_equal(ps[order], np.bincount(inv, weights=w))   # the same sums, bit for bit
+    lin = rng.normal(size=(n, 27)) * 5
+    wt = rng.integers(0, 9, n).astype(np.float64)
+    cen = lin / np.maximum(wt, 1e-300)[:, None]
+    assert np.array_equal(K.group_centroid_sum_nb(keys, k, lin, wt), K.group_sum_nb(keys, k, cen, wt))
+
+
+@pytest.mark.unit
+def test_micro_novelty_is_the_nearest_familiar_centroid() -> None:
+    from curation.cluster.novelty import cluster_centroids, micro_novelty, nearest_familiar_distance
+    rng = np.random.default_rng(5)
+    lin, w = _summary(rng, 3000)
+    cl = rng.integers(0, 200, 3000) * 3
+    lab = (rng.random(3000) < 0.05).astype(np.int64)
+    got, counts = micro_novelty(lin, w, cl, lab)
+    cen = lin / w[:, None]
+    _, ccen, inv = cluster_centroids(cen, cl, w)
+    familiar = np.bincount(inv, weights=lab) > 0
+    todo = np.flatnonzero(~familiar[inv])
+    want = np.zeros(3000)
+    want[todo] = nearest_familiar_distance(cen, inv, ccen, familiar, todo)
+    assert np.array_equal(got, want) and counts["familiar_clusters"] == int(familiar.sum())
