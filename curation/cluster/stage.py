@@ -202,7 +202,7 @@ def load_summary(lake: Lake, radius: float, rows: StoredRows | None = None, rese
     days = {c: r.array(c, np.int32, 0) for c in ("first_date", "last_date")}
     s = Summary(radius, r.array("weight", np.float64), r.matrix("linear", DIM, reserve),
                 r.matrix("square", N_SPREAD, reserve), r.array("radius_max", np.float64, 0.0), days["first_date"],
-                days["last_date"], r.objects("representative_state_id"), room=reserve > 0)
+                days["last_date"], r.strings("representative_state_id"), room=reserve > 0)
     kept = all("n_test" in p.column_names and p.column("n_test").null_count == 0 for p in r.parts)
     n_test = r.array("n_test", np.int64) if kept else test_states_per_micro(lake, m)
     out = Persisted(s, r.array("cluster_id", np.int64), r.array("typicality", np.float64, np.nan),
@@ -453,7 +453,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
         t1 = time.perf_counter()
         m_prev = len(prev.cluster_id)
         s_old = s
-        s, mic, rep, remap = absorb_within_budget(s, z, days, np.asarray(ids_t.column("state_id").to_pylist(), object),
+        s, mic, rep, remap = absorb_within_budget(s, z, days, ids_t.column("state_id").combine_chunks(),
                                                   cfg, backend, index=index)
         index = None
         for k in absorbed:
@@ -788,7 +788,7 @@ def summary_rows(s: Summary, prev: Persisted, run_id: str, *, rows: np.ndarray |
         "n_labeled": pa.array(n_labeled[sel], pa.int64()),
         "n_test": pa.array(n_test[sel], pa.int64()),
         "typicality": pa.array(typicality[sel], pa.float64(), from_pandas=True),
-        "representative_state_id": pa.array(s.representative[sel], pa.string()),
+        "representative_state_id": s.representative if rows is None else s.representative.take(pa.array(rows)),
         "first_date": _dates(s.first_day[sel]),
         "last_date": _dates(s.last_day[sel]),
         "created_run": pa.array(created, pa.string()),
@@ -832,7 +832,7 @@ def cluster_table(s: Summary, cluster_of: np.ndarray, n_labeled: np.ndarray, exa
         "n_labeled": pa.array(np.bincount(lab, weights=n_labeled.astype(float), minlength=k).astype(np.int64)),
         "is_singleton": pa.array(cnt < 1.5),
         "exact": pa.array(np.full(k, bool(exact))),
-        "representative_state_id": pa.array(s.representative[first_of].tolist(), pa.string()),
+        "representative_state_id": s.representative.take(pa.array(first_of)),
         "centroid_fut_xy": fut_col,
         "centroid_v": pa.array(cen[:, 25] / weights.k_v if weights.k_v else np.full(k, np.nan)),
         "centroid_a": pa.array(cen[:, 24] / weights.k_a if weights.k_a else np.full(k, np.nan)),

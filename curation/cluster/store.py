@@ -155,6 +155,27 @@ class StoredRows:
                 _put(out, ids, np.asarray(chunk.to_numpy(zero_copy_only=False), object))
         return out
 
+    def strings(self, name: str) -> pa.Array:
+        """(M,) string column ``name`` of the current rows, in micro-id order, as one Arrow array
+        (copied out of the parts: never a view of a memory-mapped file)."""
+        ids, values = [], []
+        for pid, current, part in zip(self._ids, self._current, self.parts, strict=True):
+            col = part.column(name)
+            if not current.all():
+                col, pid = col.filter(pa.array(current)), pid[current]
+            ids.append(pid)
+            values.extend(c.cast(pa.string()) for c in col.chunks)
+        if not values:
+            return pa.array([], pa.string())
+        order = np.concatenate(ids)
+        # copied: concat_arrays of one chunk would hand back that chunk, a view of the file
+        out = pa.concat_arrays(values) if len(values) > 1 else pa.concat_arrays([values[0], pa.array([], pa.string())])
+        if _consecutive(order) and int(order[0]) == 0:
+            return out
+        where = np.empty(len(order), np.int64)
+        where[order] = np.arange(len(order))
+        return out.take(pa.array(where))
+
     def matrix(self, name: str, width: int, reserve: int = 0) -> np.ndarray:
         """(M, width) list column ``name``, copied chunk by chunk into an array with ``reserve``
         rows of room after it (the view of its first M rows is returned)."""

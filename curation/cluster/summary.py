@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 
 from . import kernels as K
 from .radius_pairs import estimate_edges, radius_pairs_d
@@ -61,15 +62,21 @@ class Summary:
     rmax: np.ndarray                   # (M,) bound of any member's d to the centroid
     first_day: np.ndarray              # (M,) int32 days since 1970-01-01 of the earliest member
     last_day: np.ndarray               # (M,) int32 of the latest member
-    representative: np.ndarray         # (M,) object: state id of the member nearest the centroid when created
+    representative: pa.Array           # (M,) string: state id of the member nearest the centroid when created
     #: ``linear`` and ``square`` are the first rows of larger arrays reserved for the micro-clusters
     #: a night adds (``load_summary(reserve=...)``): :func:`absorb` writes them there
     room: bool = field(default=False, compare=False, repr=False)
 
+    def __post_init__(self) -> None:
+        # one Arrow string array (no Python string per micro-cluster); sequences of ids are converted
+        rep = self.representative
+        rep = rep if isinstance(rep, pa.Array) else pa.array(np.asarray(rep, object), pa.string())
+        self.representative = rep if rep.type == pa.string() else rep.cast(pa.string())
+
     @classmethod
     def empty(cls, radius: float) -> Summary:
         return cls(float(radius), np.zeros(0), np.zeros((0, DIM)), np.zeros((0, N_SPREAD)), np.zeros(0),
-                   np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, object))
+                   np.zeros(0, np.int32), np.zeros(0, np.int32), pa.array([], pa.string()))
 
     @property
     def m(self) -> int:
@@ -90,7 +97,7 @@ class Summary:
 
     def take(self, idx: np.ndarray) -> Summary:
         return Summary(self.radius, self.weight[idx], self.linear[idx], self.square[idx], self.rmax[idx],
-                       self.first_day[idx], self.last_day[idx], self.representative[idx])
+                       self.first_day[idx], self.last_day[idx], self.representative.take(pa.array(idx)))
 
 
 def squares(z: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
@@ -193,7 +200,7 @@ class AbsorbReport:
         return dict(self.__dict__)
 
 
-def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, cap: float = 2.0,
+def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray | pa.Array, *, cap: float = 2.0,
            backend: str = "local", index: CentroidIndex | None = None) -> tuple[Summary, np.ndarray, AbsorbReport]:
     """Add the states ``z`` (n, 27) (their dates as days since epoch, their ids) to the summary.
 
@@ -210,7 +217,8 @@ def absorb(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, *, 
     rest = np.flatnonzero(micro < 0)
     new = Summary.empty(s.radius)
     if len(rest):
-        new, leaf = _new_micro_clusters(s.radius, z[rest], day[rest], np.asarray(state_id, dtype=object)[rest])
+        ids = state_id if isinstance(state_id, pa.Array) else pa.array(np.asarray(state_id, object), pa.string())
+        new, leaf = _new_micro_clusters(s.radius, z[rest], day[rest], ids.take(pa.array(rest)))
         micro[rest] = s.m + leaf
         rep.new_micro_clusters = new.m
     out = _with_absorbed(s, z, day, micro, rep, new)
@@ -279,7 +287,7 @@ def _with_absorbed(s: Summary, z: np.ndarray, day: np.ndarray, micro: np.ndarray
     out = Summary(s.radius, np.concatenate([s.weight, new.weight]), _grown(s.linear, new.linear, s.room),
                   _grown(s.square, new.square, s.room), np.concatenate([s.rmax, new.rmax]),
                   np.concatenate([s.first_day, new.first_day]), np.concatenate([s.last_day, new.last_day]),
-                  np.concatenate([s.representative, new.representative]))
+                  pa.concat_arrays([s.representative, new.representative]))
     a = np.flatnonzero((micro >= 0) & (micro < m0))
     if len(a):
         j = micro[a]
@@ -301,7 +309,7 @@ def _with_absorbed(s: Summary, z: np.ndarray, day: np.ndarray, micro: np.ndarray
     return out
 
 
-def _new_micro_clusters(radius: float, zr: np.ndarray, day: np.ndarray, state_id: np.ndarray
+def _new_micro_clusters(radius: float, zr: np.ndarray, day: np.ndarray, state_id: pa.Array
                         ) -> tuple[Summary, np.ndarray]:
     """New micro-clusters of max d-radius ``radius`` (the bisection tree; radius 0: one per distinct
     vector) of the states ``zr``, numbered by their first state. Returns (them, (n,) each state's)."""
@@ -333,7 +341,7 @@ def _new_micro_clusters(radius: float, zr: np.ndarray, day: np.ndarray, state_id
     np.minimum.at(fd, state_leaf, dr)
     np.maximum.at(ld, state_leaf, dr)
     new = Summary(radius, wt, lin, _group_sum(state_leaf, k, squares(zr)), rmx if radius > 0 else np.zeros(k),
-                  fd, ld, state_id[firsts])
+                  fd, ld, state_id.take(pa.array(firsts)))
     return new, state_leaf
 
 
@@ -568,7 +576,7 @@ def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None,
     return np.where(mean > 0, 1.0 / np.maximum(mean, 1e-12), np.inf)
 
 
-def absorb_within_budget(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray, cfg: StreamConfig,
+def absorb_within_budget(s: Summary, z: np.ndarray, day: np.ndarray, state_id: np.ndarray | pa.Array, cfg: StreamConfig,
                          backend: str = "local", index: CentroidIndex | None = None
                          ) -> tuple[Summary, np.ndarray, AbsorbReport, np.ndarray | None]:
     """:func:`absorb`, then, when an exact summary has outgrown the exact budget
@@ -611,5 +619,6 @@ def coarsen(s: Summary, radius: float) -> tuple[Summary, np.ndarray]:
     np.maximum.at(ld, g, s.last_day)
     by = np.lexsort((np.arange(s.m), d, g))
     firsts = by[np.r_[0, np.flatnonzero(np.diff(g[by])) + 1]]
-    out = Summary(float(radius), weight, linear, _group_sum(g, k, s.square), rmax, fd, ld, s.representative[firsts])
+    out = Summary(float(radius), weight, linear, _group_sum(g, k, s.square), rmax, fd, ld,
+                  s.representative.take(pa.array(firsts)))
     return out, g

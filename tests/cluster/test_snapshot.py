@@ -159,6 +159,13 @@ def test_the_loaded_summary_holds_no_view_of_the_memory_mapped_snapshot(three_da
         assert all(a is not None and _owns_its_memory(a) for a in arrays.values()), \
             [k for k, a in arrays.items() if a is None or not _owns_its_memory(a)]
         assert np.array_equal(p.cluster_id, lake.read(VERSIONS).sort_by("micro_id").column("cluster_id"))
+        # the representatives (one Arrow string array) lie in none of the file's buffers either
+        mapped = [(b.address, b.address + b.size) for t in parts for c in t.column("representative_state_id").chunks
+                  for b in c.buffers() if b is not None]
+        for b in s.representative.buffers():
+            assert b is None or all(b.address + b.size <= lo or b.address >= hi for lo, hi in mapped)
+        stored = lake.read(VERSIONS).sort_by("micro_id").column("representative_state_id")
+        assert s.representative.to_pylist() == stored.to_pylist()
 
 
 def test_a_vacuum_keeps_the_snapshot_and_the_labels_record(three_days: Path, tmp_path: Path) -> None:
