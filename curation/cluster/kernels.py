@@ -193,14 +193,16 @@ def group_nearest_and_days_nb(lab: IntArray, d: FloatArray, first_day: IntArray,
 
 
 @nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
-def nearest_by_group_nb(z: FloatArray, order: IntArray, starts: IntArray, gcen: FloatArray, fcen: FloatArray,
-                        bcen: FloatArray, brad: FloatArray, bstart: IntArray, out: FloatArray) -> None:
-    """out[i] = min over f of d(z[i], fcen[f]) for every state i, exactly, by the triangle inequality
+def nearest_by_group_nb(z: FloatArray, weight: FloatArray, order: IntArray, starts: IntArray, gcen: FloatArray,
+                        fcen: FloatArray, bcen: FloatArray, brad: FloatArray, bstart: IntArray, out: FloatArray) -> None:
+    """out[i] = min over f of d(z_i, fcen[f]) for every state i, exactly, by the triangle inequality
     over groups of nearby states: order[starts[g]:starts[g + 1]] are the states of group g, gcen[g]
     a point near them (their centroid). With a = d(z_i, gcen_g) ≤ r (the group's radius) and
     D = min_f d(gcen_g, f): the answer is at most a + D, and d(z_i, f) ≥ d(gcen_g, f) − a, so only
     the f with d(gcen_g, f) ≤ D + 2r can be nearest; they are scanned by increasing d(gcen_g, f)
-    until that bound exceeds the best d found.
+    until that bound exceeds the best d found. z_i is row i of ``z``, or, with a ``weight`` (not
+    empty), the centroid ``z[i] / max(weight[i], 1e-300)`` of sums ``z``, formed for one group at a
+    time (bit for bit the division done beforehand, without an (n, 27) copy).
 
     The f lie in buckets: fcen[bstart[b]:bstart[b + 1]] are within brad[b] of bcen[b], so every f
     of bucket b is at least d(gcen_g, bcen_b) − brad[b] from gcen_g; D and the f within D + 2r are
@@ -208,13 +210,20 @@ def nearest_by_group_nb(z: FloatArray, order: IntArray, starts: IntArray, gcen: 
     answers as scanning them all)."""
     nf = fcen.shape[0]
     nbk = bcen.shape[0]
+    sums = weight.shape[0] > 0
     for g in nb.prange(starts.shape[0] - 1):
         lo, hi = starts[g], starts[g + 1]
+        zg = np.empty((hi - lo, z.shape[1]))
+        for t in range(lo, hi):
+            i = order[t]
+            w = max(weight[i], 1e-300) if sums else 1.0
+            for j in range(z.shape[1]):
+                zg[t - lo, j] = z[i, j] / w if sums else z[i, j]
         a = np.empty(hi - lo)
         r = 0.0
-        for t in range(lo, hi):
-            a[t - lo] = dist(z, order[t], gcen, g)
-            r = max(r, a[t - lo])
+        for t in range(hi - lo):
+            a[t] = dist(zg, t, gcen, g)
+            r = max(r, a[t])
         lb = np.empty(nbk)
         for q in range(nbk):
             lb[q] = dist(gcen, g, bcen, q) - brad[q]
@@ -239,18 +248,17 @@ def nearest_by_group_nb(z: FloatArray, order: IntArray, starts: IntArray, gcen: 
                     dgf[j] = dist(gcen, g, fcen, j)
         cand = np.flatnonzero(dgf <= limit)
         cand = cand[np.argsort(dgf[cand])]
-        for t in range(lo, hi):
-            i = order[t]
-            at = a[t - lo]
+        for t in range(hi - lo):
+            at = a[t]
             best = np.inf
             for f in cand:
                 # every later candidate is at least dgf[f] - at away (slack for rounding)
                 if dgf[f] - at > best + 1e-9 * (1.0 + best + at):
                     break
-                d = dist(z, i, fcen, f)
+                d = dist(zg, t, fcen, f)
                 if d < best:
                     best = d
-            out[i] = best
+            out[order[lo + t]] = best
 
 
 @nb.njit(parallel=True, nogil=True, cache=True, fastmath=False)
@@ -675,3 +683,4 @@ def pair_weights_nb(a: IntArray, ka: int, b: IntArray, kb: int, w: FloatArray
             slot[b[order[t]]] = -1
         lo = hi
     return pa[:m], pb[:m], ps[:m]
+

@@ -41,9 +41,10 @@ def cluster_centroids(z: np.ndarray, ids: np.ndarray, weight: np.ndarray | None 
 
 
 def nearest_familiar_distance(z: np.ndarray, inv: np.ndarray, centroids: np.ndarray, familiar: np.ndarray,
-                              rows: np.ndarray) -> np.ndarray:
+                              rows: np.ndarray, weight: np.ndarray | None = None) -> np.ndarray:
     """Exact min over the familiar clusters' centroids of the SPEC §3 distance, for the rows
-    ``rows`` of z (n, 27); inv: (n,) cluster index of each row, centroids: (k, 27), familiar: (k,)
+    ``rows`` of z (n, 27) (with ``weight`` (n,): z holds sums, and row i stands for its centroid
+    ``z[i] / weight[i]``); inv: (n,) cluster index of each row, centroids: (k, 27), familiar: (k,)
     bool. The rows of one cluster share a candidate scan ordered by the distance from their own
     centroid (the triangle inequality bounds the rest; d is a norm)."""
     out = np.full(len(z), np.nan)
@@ -54,7 +55,8 @@ def nearest_familiar_distance(z: np.ndarray, inv: np.ndarray, centroids: np.ndar
     groups, starts = unique_ints(inv[order], return_index=True)
     starts = np.append(starts, order.size).astype(np.int64)
     fcen, bcen, brad, bstart = _buckets(np.ascontiguousarray(centroids[familiar], dtype=np.float64))
-    nearest_by_group_nb(np.ascontiguousarray(z, dtype=np.float64), order.astype(np.int64), starts,
+    w = np.zeros(0) if weight is None else np.ascontiguousarray(weight, dtype=np.float64)
+    nearest_by_group_nb(np.ascontiguousarray(z, dtype=np.float64), w, order.astype(np.int64), starts,
                         np.ascontiguousarray(centroids[groups], dtype=np.float64), fcen, bcen, brad, bstart, out)
     return np.asarray(out[rows], np.float64)
 
@@ -102,7 +104,7 @@ def micro_novelty(linear: np.ndarray, weight: np.ndarray, cluster_of: np.ndarray
     n_labeled (M,) labeled states. A micro-cluster's centroid (``linear / weight``) stands for its
     members: exact for the exact summary (one micro-cluster per distinct state vector), within the
     micro-cluster's ``radius_max`` of each member's own value otherwise (d is a norm). The
-    centroids are formed only for the micro-clusters of clusters with no labeled member."""
+    centroids are formed from the sums as they are scanned: no (M, 27) copy."""
     uniq, inv = unique_ints(cluster_of, return_inverse=True)
     inv = np.asarray(inv.ravel(), np.int64)
     k = len(uniq)
@@ -114,8 +116,7 @@ def micro_novelty(linear: np.ndarray, weight: np.ndarray, cluster_of: np.ndarray
     out = np.zeros(len(w))
     todo = np.flatnonzero(~familiar[inv])
     if familiar.any():
-        z = np.asarray(linear[todo] / np.maximum(w[todo], 1e-300)[:, None], np.float64)
-        out[todo] = nearest_familiar_distance(z, inv[todo], cen, familiar, np.arange(len(todo)))
+        out[todo] = nearest_familiar_distance(linear, inv, cen, familiar, todo, weight=w)
     else:
         out[:] = np.nan
     counts = {"familiar_clusters": int(familiar.sum()), "novel_clusters": int((~familiar & (W > 1.5)).sum()),

@@ -116,8 +116,15 @@ def test_nearest_familiar_distance_by_buckets_equals_the_full_scan(seed: int) ->
     fb, bcen, brad, bstart = _buckets(f)
     assert len(bcen) > 30 and bstart[-1] == len(f) and np.all(np.diff(bstart) >= 0)
     got, full = np.full(len(z), np.nan), np.full(len(z), np.nan)
-    args = (z, order.astype(np.int64), starts, np.ascontiguousarray(cen[groups]))
-    nearest_by_group_nb(*args, fb, bcen, brad, bstart, got)
-    nearest_by_group_nb(*args, f, f[:1].copy(), np.array([np.inf]), np.array([0, len(f)], np.int64), full)
+    args = (order.astype(np.int64), starts, np.ascontiguousarray(cen[groups]))
+    nearest_by_group_nb(z, np.zeros(0), *args, fb, bcen, brad, bstart, got)
+    nearest_by_group_nb(z, np.zeros(0), *args, f, f[:1].copy(), np.array([np.inf]), np.array([0, len(f)], np.int64),
+                        full)
     assert np.array_equal(got[rows], full[rows])
+    # rows given as sums and weights: the centroids formed in the scan equal those divided beforehand
+    w = rng.integers(1, 9, len(z)).astype(np.float64)
+    sums, by_sums, divided = z * w[:, None], np.full(len(z), np.nan), np.full(len(z), np.nan)
+    nearest_by_group_nb(sums, w, *args, fb, bcen, brad, bstart, by_sums)
+    nearest_by_group_nb(sums / w[:, None], np.zeros(0), *args, fb, bcen, brad, bstart, divided)
+    assert np.array_equal(by_sums[rows], divided[rows])
     assert np.allclose(got[rows], pairwise(z[rows], f).min(axis=1), rtol=0, atol=1e-9)
