@@ -684,3 +684,14 @@ def pair_weights_nb(a: IntArray, ka: int, b: IntArray, kb: int, w: FloatArray
         lo = hi
     return pa[:m], pb[:m], ps[:m]
 
+
+
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def put_rows_nb(out: FloatArray, ids: IntArray, values: FloatArray, take: BoolArray) -> None:
+    """``out[ids[take]] = values[take]`` for (n, c) ``values``, without copying the rows taken."""
+    c = values.shape[1]
+    for i in range(len(ids)):
+        if take[i]:
+            r = ids[i]
+            for j in range(c):
+                out[r, j] = values[i, j]

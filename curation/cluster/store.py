@@ -39,6 +39,7 @@ import pyarrow.compute as pc
 from curation.errors import LakeError
 from curation.tables import MICRO_CLUSTER_VERSIONS, MICRO_CLUSTERS
 
+from . import kernels as K
 from .snapshot import Part, load_snapshot
 
 if TYPE_CHECKING:
@@ -79,6 +80,10 @@ class StoredRows:
     pos: np.ndarray = field(init=False)    # (M,) row of each micro-cluster in the parts, end to end
     _ids: list[np.ndarray] = field(init=False)
     _current: list[np.ndarray] = field(init=False)   # per part, (rows,) bool: the row is its micro-cluster's current one
+    # per (part, first row, rows) of a column chunk: its micro ids and the rows to take (None: all);
+    # the columns of a part share their chunks, so this is worked out once, not once per column
+    _plans: dict[tuple[int, int, int], tuple[np.ndarray, np.ndarray | None, bool]] = field(init=False,
+                                                                                         default_factory=dict)
 
     def __post_init__(self) -> None:
         self._ids = [np.asarray(p.column("micro_id").to_numpy(), np.int64) for p in self.parts]
@@ -115,44 +120,50 @@ class StoredRows:
             return -1
         return max(int(pc.max(p.column("revision")).as_py()) for p in self.parts if p.num_rows)
 
-    def _chunks(self, name: str) -> list[tuple[np.ndarray, pa.Array, np.ndarray | None]]:
-        """(micro ids, values, rows to take) of column ``name``, chunk by chunk, in revision order.
-        The rows to take are None (all of them) for a chunk of consecutive ids (copied as one
-        slice; a later chunk overwrites its superseded rows), else the chunk's current rows."""
+    def _chunks(self, name: str) -> list[tuple[np.ndarray, pa.Array, np.ndarray | None, bool]]:
+        """(micro ids, values, rows to take, whether the ids are consecutive) of column ``name``,
+        chunk by chunk, in revision order. The rows to take are None (all of them) for a chunk of
+        consecutive ids (copied as one slice; a later chunk overwrites its superseded rows), else
+        the chunk's current rows."""
         out = []
-        for ids, current, part in zip(self._ids, self._current, self.parts, strict=True):
+        for p, (ids, current, part) in enumerate(zip(self._ids, self._current, self.parts, strict=True)):
             at = 0
             for chunk in part.column(name).chunks:
                 n = len(chunk)
-                cid, cur = ids[at:at + n], current[at:at + n]
-                out.append((cid, chunk, None if _consecutive(cid) or bool(cur.all()) else cur))
+                plan = self._plans.get((p, at, n))
+                if plan is None:
+                    cid, cur = ids[at:at + n], current[at:at + n]
+                    run = _consecutive(cid)
+                    plan = self._plans[(p, at, n)] = (cid, None if run or bool(cur.all()) else cur, run)
+                out.append((plan[0], chunk, plan[1], plan[2]))
                 at += n
         return out
 
     def array(self, name: str, dtype: Any, fill: Any = None) -> np.ndarray:
         """(M,) column ``name`` of the current rows, copied (never a view of a memory-mapped file)."""
         out = np.empty(self.m, dtype)
-        for ids, chunk, take in self._chunks(name):
+        for ids, chunk, take, run in self._chunks(name):
             col = chunk.cast(pa.int32()) if pa.types.is_date(chunk.type) else chunk
             col = col.fill_null(fill) if fill is not None else col
             values = np.asarray(col.to_numpy(zero_copy_only=False), dtype)
-            _put(out, ids, values) if take is None else _put(out, ids[take], values[take])
+            _put(out, ids, values, run) if take is None else _put(out, ids[take], values[take])
         return out
 
     def objects(self, name: str, few: bool = False) -> np.ndarray:
         """(M,) object array of string column ``name`` (None for NULL). A column of ``few`` distinct
         values (run ids) goes through its dictionary: no Python string per row."""
         out = np.empty(self.m, object)
-        for ids, chunk, take in self._chunks(name):
+        for ids, chunk, take, run in self._chunks(name):
             if take is not None:
-                ids, chunk = ids[take], chunk.filter(pa.array(take))
+                ids, chunk, run = ids[take], chunk.filter(pa.array(take)), False
             if few and not pa.types.is_dictionary(chunk.type):
                 chunk = pc.dictionary_encode(chunk)
             if pa.types.is_dictionary(chunk.type):
                 values = np.asarray([*chunk.dictionary.to_pylist(), None], object)
-                _put(out, ids, values[np.asarray(chunk.indices.fill_null(len(chunk.dictionary)).to_numpy(), np.int64)])
+                _put(out, ids, values[np.asarray(chunk.indices.fill_null(len(chunk.dictionary)).to_numpy(), np.int64)],
+                     run)
             else:
-                _put(out, ids, np.asarray(chunk.to_numpy(zero_copy_only=False), object))
+                _put(out, ids, np.asarray(chunk.to_numpy(zero_copy_only=False), object), run)
         return out
 
     def strings(self, name: str) -> pa.Array:
@@ -180,13 +191,14 @@ class StoredRows:
         """(M, width) list column ``name``, copied chunk by chunk into an array with ``reserve``
         rows of room after it (the view of its first M rows is returned)."""
         buf = np.empty((self.m + max(int(reserve), 0), width))
-        for ids, chunk, take in self._chunks(name):
+        for ids, chunk, take, run in self._chunks(name):
             values = np.asarray(chunk.flatten(), np.float64)
             if chunk.null_count or len(values) != len(chunk) * width:
                 raise LakeError(f"micro_clusters.{name} must hold {width} values in every row",
                                 lake=str(self.lake.root), table=VERSIONS)
             values = values.reshape(len(chunk), width)
-            _put(buf, ids, values) if take is None else _put(buf, ids[take], values[take])
+            # the current rows straight from the file into place (no copy of them in between)
+            _put(buf, ids, values, run) if take is None else K.put_rows_nb(buf, ids, values, take)
         return buf[: self.m]
 
     def novelty(self, runs: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
@@ -236,9 +248,9 @@ def _consecutive(ids: np.ndarray) -> bool:
     return bool(n) and int(ids[-1]) - int(ids[0]) == n - 1 and (n < 3 or bool(np.all(np.diff(ids) == 1)))
 
 
-def _put(out: np.ndarray, ids: np.ndarray, values: np.ndarray) -> None:
-    """out[ids] = values; a run of consecutive ids as one slice copy."""
-    if _consecutive(ids):
+def _put(out: np.ndarray, ids: np.ndarray, values: np.ndarray, run: bool | None = None) -> None:
+    """out[ids] = values; a run of consecutive ids (``run``; None: checked here) as one slice copy."""
+    if _consecutive(ids) if run is None else run:
         out[int(ids[0]): int(ids[0]) + len(ids)] = values
     elif len(ids):
         out[ids] = values

@@ -257,6 +257,11 @@ def test_rows_appended_night_by_night_read_back_as_rewritten_ones(three_days: Pa
         lakes[name] = lake
         snap = load_snapshot(lake)
         assert snap is not None and StoredRows(lake, snap.parts).current().equals(_from_delta(lake).current())
+        # the columns as arrays, from the appended parts (copied row by row), equal the rows as a table
+        rows, table = StoredRows(lake, snap.parts), _from_delta(lake).current()
+        want = np.asarray(table.column("linear").combine_chunks().flatten(), np.float64).reshape(-1, 27)
+        assert np.array_equal(rows.matrix("linear", 27, reserve=5), want)
+        assert np.array_equal(rows.array("weight", np.float64), table.column("weight").to_numpy())
     assert compacted > 0
     a, b = lakes["rewrite"], lakes["append"]
     versions = b.read(VERSIONS)
