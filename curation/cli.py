@@ -520,6 +520,7 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
     from curation.cluster import DistanceWeights
     from curation.cluster.stage import run_cluster
     from curation.progress import rich_progress
+    from curation.runtime import reuse_freed_memory
 
     from curation.backends import check_backend
     from curation.nightly.config import ClusterSection
@@ -529,7 +530,7 @@ def cmd_cluster(args: argparse.Namespace) -> dict[str, Any]:
     weights = DistanceWeights(k_a=sec.k_a, k_v=sec.k_v, k_h=sec.k_h)
     cfg = sec.stream_config()
     backend = check_backend(args.backend)
-    with rich_progress(not args.quiet) as progress:
+    with rich_progress(not args.quiet) as progress, reuse_freed_memory():
         s = run_cluster(args.lake, weights=weights, full=args.full, config=cfg, progress=progress,
                         backend=backend)
     c = s.counts

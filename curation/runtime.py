@@ -20,9 +20,11 @@ the same effect by starting Python with :func:`tuned_environ`'s variables.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from typing import Any
 
 #: the tunables the command line runs with (name, value)
 MALLOC_TUNABLES: tuple[tuple[str, str], ...] = (
@@ -91,3 +93,48 @@ def reexec_with_tuned_allocator() -> None:
         os.execve(sys.executable, list(sys.orig_argv), env)
     except OSError:  # cannot restart (e.g. the interpreter moved): run with the defaults
         return
+
+
+#: mallopt(3) parameters (glibc's malloc.h) and glibc's defaults for them
+_M_TRIM_THRESHOLD = -1
+_M_MMAP_MAX = -4
+_DEFAULTS = {_M_MMAP_MAX: ("glibc.malloc.mmap_max", 65536), _M_TRIM_THRESHOLD: ("glibc.malloc.trim_threshold", 128 * 1024)}
+#: the trim threshold while freed memory is kept (mallopt takes a C int)
+_NEVER_TRIM = 2**31 - 1
+
+
+def _libc() -> Any:
+    import ctypes
+    import ctypes.util
+
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+
+
+@contextlib.contextmanager
+def reuse_freed_memory(environ: Mapping[str, str] | None = None) -> Iterator[bool]:
+    """While the block runs, glibc ``malloc`` keeps the memory its callers free and serves later
+    requests from it: no block gets a mapping of its own (``M_MMAP_MAX`` 0) and the heap is not
+    trimmed. A clustering run frees and allocates arrays of the summary's size many times over,
+    and each fresh mapping costs first-touch page faults (on a virtual machine, the kernel zeroing
+    pages the host must back) that reuse avoids (decision 0012). On exit glibc's settings come
+    back (those the user set in ``GLIBC_TUNABLES`` too) and the free memory goes back to the
+    kernel (``malloc_trim``). Only in a process that runs with the command's tunables
+    (:func:`allocator_tunables`), so never in a library caller's; yields whether it took effect."""
+    env = os.environ if environ is None else environ
+    active = bool(allocator_tunables(env))
+    libc = None
+    if active:
+        try:
+            libc = _libc()
+            active = bool(libc.mallopt(_M_MMAP_MAX, 0)) and bool(libc.mallopt(_M_TRIM_THRESHOLD, _NEVER_TRIM))
+        except (OSError, AttributeError):
+            active = False
+    try:
+        yield active
+    finally:
+        if active and libc is not None:
+            user = _parse(env.get("GLIBC_TUNABLES", ""))
+            for param, (name, default) in _DEFAULTS.items():
+                value = user.get(name, "")
+                libc.mallopt(param, min(int(value), _NEVER_TRIM) if value.isdigit() else default)
+            libc.malloc_trim(0)

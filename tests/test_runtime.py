@@ -60,3 +60,56 @@ def test_library_calls_do_not_restart(capsys: pytest.CaptureFixture[str]) -> Non
         main(["--version"])
     assert exc.value.code == 0
     assert capsys.readouterr().out.startswith("curation ")
+
+
+_REUSE_PROBE = """
+import ctypes, json, sys
+from curation import runtime
+
+class Info(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks",
+                                               "fsmblks", "uordblks", "fordblks", "keepcost")]
+
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = Info
+libc.malloc.restype = ctypes.c_void_p
+libc.free.argtypes = [ctypes.c_void_p]
+
+def mapped_after_malloc():
+    base = libc.mallinfo2().hblkhd
+    p = libc.malloc(64 << 20)
+    got = libc.mallinfo2().hblkhd - base
+    libc.free(p)
+    return got
+
+out = {"before": mapped_after_malloc()}
+with runtime.reuse_freed_memory({"GLIBC_TUNABLES": sys.argv[1]}) as active:
+    out["active"] = active
+    out["inside"] = mapped_after_malloc()
+    out["heap_kept"] = libc.mallinfo2().fordblks >= 64 << 20
+out["after"] = mapped_after_malloc()
+with runtime.reuse_freed_memory({}) as untuned:
+    out["untuned"] = untuned
+print(json.dumps(out))
+"""
+
+
+@pytest.mark.skipif(runtime.glibc_version() is None, reason="glibc's malloc only")
+def test_freed_memory_is_reused_while_a_clustering_runs() -> None:
+    """Inside ``reuse_freed_memory`` a large block comes from the heap and stays there once freed;
+    outside it (and in a process without the command's tunables, which it leaves alone) large
+    blocks are mapped on their own, as glibc does by default."""
+    import json
+
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6").mallinfo2  # noqa: B018 — glibc 2.33 or later
+    except (OSError, AttributeError):
+        pytest.skip("no mallinfo2")
+    got = json.loads(subprocess.run([sys.executable, "-c", _REUSE_PROBE, TUNED], capture_output=True, text=True,
+                                    check=True).stdout)
+    assert got["active"] is True and got["untuned"] is False
+    assert got["before"] >= 64 << 20 and got["after"] >= 64 << 20     # mapped on its own
+    assert got["inside"] == 0                                         # from the heap
+    assert got["heap_kept"]                                           # freed, kept for reuse

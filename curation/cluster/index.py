@@ -33,6 +33,8 @@ import numpy as np
 import scipy
 from scipy.spatial import cKDTree
 
+from . import kernels as K
+
 if TYPE_CHECKING:
     from curation.lake import Lake
 
@@ -43,7 +45,7 @@ AXES_SAMPLE = 200_000
 _CHUNK = 262_144
 #: where the index of the current summary lies, under the lake root
 INDEX_DIR = "index/micro_clusters"
-_FORMAT = 2
+_FORMAT = 3
 
 
 @dataclass
@@ -79,6 +81,9 @@ class CentroidIndex:
     tree: cKDTree
     mean: np.ndarray   # (27,)
     axes: np.ndarray   # (27, 27) orthonormal columns, by decreasing variance
+    #: (M,) the centroid (row of the summary) at each of the tree's points: the points lie in the
+    #: tree's leaf order (:func:`in_leaf_order`); None when they lie in the summary's order
+    rows: np.ndarray | None = None
 
     def rotate(self, x: np.ndarray) -> np.ndarray:
         return np.asarray((np.asarray(x, np.float64) - self.mean) @ self.axes)
@@ -91,12 +96,29 @@ class CentroidIndex:
         r = self.rotate(x)
         if ordered or len(r) < 2:
             d, idx = self.tree.query(r, **kwargs)
-            return np.asarray(d), np.asarray(idx)
+            return np.asarray(d), self._summary_rows(np.asarray(idx))
         order = spatial_order(r, self.cell())
         d, idx = (np.asarray(a) for a in self.tree.query(r[order], **kwargs))
         d_out, idx_out = np.empty_like(d), np.empty_like(idx)
-        d_out[order], idx_out[order] = d, idx
+        d_out[order], idx_out[order] = d, self._summary_rows(idx)
         return d_out, idx_out
+
+    def _summary_rows(self, idx: np.ndarray) -> np.ndarray:
+        """The tree's answers (point positions; M where a bounded query found none) as rows of
+        the summary (M kept)."""
+        if self.rows is None:
+            return idx
+        m = len(self.rows)
+        return np.where(idx < m, self.rows[np.minimum(idx, m - 1)], idx)
+
+    def points(self, rows: np.ndarray) -> np.ndarray:
+        """The tree's points (rotated centroids) of these rows of the summary."""
+        data = np.asarray(self.tree.data)
+        if self.rows is None:
+            return data[rows]
+        at = np.empty(len(self.rows), np.int64)
+        at[self.rows] = np.arange(len(self.rows))
+        return data[at[rows]]
 
     def order(self, x: np.ndarray) -> np.ndarray:
         """The order to search the rows of x (original axes) in: :func:`spatial_order`."""
@@ -126,11 +148,12 @@ def spatial_order(r: np.ndarray, cell: float) -> np.ndarray:
     return np.lexsort(cells[:, ::-1].T)
 
 
-def centroid_index(C: Any) -> CentroidIndex:
+def centroid_index(C: Any, leaf_order: bool = True) -> CentroidIndex:
     """:class:`CentroidIndex` over the centroids (rows of an array, or a summary's, or
     :class:`Centroids`). Its tree splits at the sliding midpoint rather than the median: as fast to
     build, and in the principal axes both the radius-bounded and the k-NN queries of the summary
-    are faster on it. The rotated copy is the index's only (M, 27) array."""
+    are faster on it. The rotated copy is the index's only (M, 27) array; with ``leaf_order`` (the
+    default) its rows are then moved into the tree's leaf order (:func:`in_leaf_order`)."""
     cen = C if isinstance(C, Centroids) else Centroids.of(C)
     m, dim = cen.linear.shape
     # the centroids are computed once, into the array that then holds them rotated, chunk by chunk
@@ -149,7 +172,33 @@ def centroid_index(C: Any) -> CentroidIndex:
             axes = v[:, ::-1]
     for a in range(0, m, _CHUNK):
         np.matmul(rotated[a:a + _CHUNK] - mean, axes, out=rotated[a:a + _CHUNK])
-    return CentroidIndex(cKDTree(rotated, balanced_tree=False), mean, axes)
+    index = CentroidIndex(cKDTree(rotated, balanced_tree=False), mean, axes)
+    return in_leaf_order(index) if leaf_order else index
+
+
+def in_leaf_order(index: CentroidIndex) -> CentroidIndex:
+    """Put the index's points, in place, into its tree's leaf order (the order of its
+    ``indices``), keeping the summary's row of each point in ``rows``; returns ``index``. A
+    leaf's points are then one run of memory rather than scattered over the summary's order, and
+    the summary's searches run about twice as fast (on the 2.6M-centroid tree: 0.9 → 0.45 s for
+    300k radius-bounded queries, 5.3–6.5 → 2.6–3.0 s for k = 21). The same nodes, splits and
+    points: every query answers as before, distances bit for bit (``tests/cluster/test_index.py``).
+    Moving 2.6M points takes about a second, so a night does it in the thread that saves the
+    index, once its own searches are done; nothing may search the index meanwhile."""
+    tree = index.tree
+    if index.rows is not None or tree.n == 0:
+        return index
+    st = tree.__getstate__()
+    order = np.asarray(st[7], np.int64)
+    data = st[1]
+    if not (isinstance(data, np.ndarray) and data.flags.c_contiguous and data.flags.writeable):
+        data = np.array(data, np.float64, order="C")
+    K.gather_rows_inplace_nb(data, order)
+    moved = cKDTree.__new__(cKDTree)
+    moved.__setstate__((st[0], data, st[2], st[3], st[4], st[5], st[6], np.arange(tree.n, dtype=np.intp),
+                        None, None))
+    index.tree, index.rows = moved, order
+    return index
 
 
 def summary_digest(linear: np.ndarray, weight: np.ndarray) -> str:
@@ -174,7 +223,7 @@ def indexes(index: CentroidIndex, C: Any, sample: int = 256) -> bool:
         return True
     rows = np.unique(np.linspace(0, m - 1, min(sample, m)).astype(np.int64))
     want = index.rotate(cen.rows(rows))
-    got = np.asarray(index.tree.data)[rows]
+    got = index.points(rows)
     return bool(np.allclose(got, want, rtol=1e-9, atol=1e-9))
 
 
@@ -204,30 +253,33 @@ class Background(Generic[T]):
         return self._out[0]
 
 
-def build_in_background(linear: np.ndarray, weight: np.ndarray) -> Background[CentroidIndex]:
+def build_in_background(linear: np.ndarray, weight: np.ndarray, leaf_order: bool = True) -> Background[CentroidIndex]:
     """Start building the index over these centroids (the arrays must not change meanwhile)."""
-    return Background(lambda: centroid_index(Centroids(linear, weight)), "centroid-index")
+    return Background(lambda: centroid_index(Centroids(linear, weight), leaf_order), "centroid-index")
 
 
 # ---- on disk ------------------------------------------------------------------------------------
 #: the cKDTree state arrays the file keeps (its state but the periodic box, which is never used)
 _STATE = ("tree", "data", "n", "m", "leafsize", "maxes", "mins", "indices")
 #: the arrays of the file, in their order: the metadata first
-_ARRAYS = ("meta", *(f"s_{k}" for k in _STATE), "mean", "axes")
+_ARRAYS = ("meta", *(f"s_{k}" for k in _STATE), "mean", "axes", "rows")
 _SUFFIX = ".npy-seq"
 
 
 def _state_arrays(index: CentroidIndex) -> dict[str, np.ndarray]:
+    index = in_leaf_order(index)
     st = index.tree.__getstate__()
     if len(st) != len(_STATE) + 2 or st[8] is not None or st[9] is not None:   # + boxsize, boxsize_data
         raise ValueError("unexpected cKDTree state layout")
     out = {f"s_{k}": np.asarray(v) for k, v in zip(_STATE, st[:8], strict=True)}
-    return out | {"mean": index.mean, "axes": index.axes}
+    return out | {"mean": index.mean, "axes": index.axes, "rows": index.rows}
 
 
 def save_index(lake: Lake, index: CentroidIndex, digest: str) -> None:
     """Write ``index`` (over the summary of ``digest``) as the lake's current index, replacing the
-    previous one. Written under a temporary name and moved into place. The file is the arrays of
+    previous one; its points in leaf order (an index whose points are in the summary's order is
+    put in leaf order first, :func:`in_leaf_order`). Written under a temporary name and moved
+    into place. The file is the arrays of
     :data:`_ARRAYS` one after another, each in numpy's ``.npy`` format (no archive to checksum:
     written and read at the speed of the disk)."""
     fs, folder = lake.fs, str(lake.path(*INDEX_DIR.split("/")))
@@ -263,7 +315,7 @@ def load_index(lake: Lake, digest: str) -> CentroidIndex | None:
         tree = cKDTree.__new__(cKDTree)
         st = [z[f"s_{k}"] for k in _STATE]
         tree.__setstate__((st[0], st[1], int(st[2]), int(st[3]), int(st[4]), st[5], st[6], st[7], None, None))
-        return CentroidIndex(tree, z["mean"], z["axes"])
+        return CentroidIndex(tree, z["mean"], z["axes"], z["rows"])
     except Exception as exc:  # noqa: BLE001 — a cache: an unreadable file means a build, logged
         log.warning("the saved centroid index at %s could not be read (%s): building it", path, exc)
         return None

@@ -695,3 +695,28 @@ def put_rows_nb(out: FloatArray, ids: IntArray, values: FloatArray, take: BoolAr
             r = ids[i]
             for j in range(c):
                 out[r, j] = values[i, j]
+
+
+@nb.njit(nogil=True, cache=True, fastmath=False)
+def gather_rows_inplace_nb(a: FloatArray, perm: IntArray) -> None:
+    """``a[:] = a[perm]`` for a permutation ``perm`` of the rows of (n, c) ``a``, in place: each
+    cycle of the permutation is followed once, with one row of scratch (no (n, c) copy)."""
+    n, c = a.shape
+    done = np.zeros(n, np.bool_)
+    tmp = np.empty(c)
+    for i in range(n):
+        if done[i]:
+            continue
+        for j in range(c):
+            tmp[j] = a[i, j]
+        cur = i
+        while True:
+            nxt = perm[cur]
+            done[cur] = True
+            if nxt == i:
+                for j in range(c):
+                    a[cur, j] = tmp[j]
+                break
+            for j in range(c):
+                a[cur, j] = a[nxt, j]
+            cur = nxt

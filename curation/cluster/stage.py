@@ -29,6 +29,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import logging
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from functools import partial
@@ -343,10 +344,14 @@ def run_cluster(
     labels, macro = _link(ab, mode, cfg, backend)
     timings["cluster_s"] = time.perf_counter() - t0
     # the summary's digest, and (the local backend) its index saved for the next run, meanwhile
-    saving = Background(partial(_save_index, lake, ab, backend == "local"), "save-index")
+    searched = threading.Event()     # set once the tags' searches of the night's index are done
+    saving = Background(partial(_save_index, lake, ab, backend == "local", searched), "save-index")
     # 3. stable ids, tags per micro-cluster
     t0 = time.perf_counter()
-    tags = _tags(lake, ab, mode, labels)
+    try:
+        tags = _tags(lake, ab, mode, labels, timings)
+    finally:
+        searched.set()
     timings["tags_s"] = time.perf_counter() - t0
     # 4. commit: summary, clusters, then the states' assignments
     t0 = time.perf_counter()
@@ -475,8 +480,9 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     new_micro = np.concatenate(micro) if micro else np.zeros(0, np.int64)
     pending = new_assign.append_column("micro_id", pa.array(new_micro, pa.int64()))
     # the index over the summary after the night, for typicality and the next night: built while
-    # the linkage runs
-    building = build_in_background(s.linear, s.weight) if s.m else None
+    # the linkage runs, its points in the summary's order (typicality searches it as soon as it is
+    # built; it is put in leaf order when it is saved)
+    building = build_in_background(s.linear, s.weight, leaf_order=False) if s.m else None
     return _Absorbed(s, prev, m_before, pending, absorbed, history_remap, old_clusters, old_prev_ids, building,
                      counted, stored)
 
@@ -498,10 +504,13 @@ def _saved_index(lake: Lake, s: Summary, timings: dict[str, float],
     return index
 
 
-def _save_index(lake: Lake, ab: _Absorbed, save: bool) -> tuple[str, float]:
+def _save_index(lake: Lake, ab: _Absorbed, save: bool, searched: threading.Event) -> tuple[str, float]:
     """(the digest of the summary's sums, seconds spent saving): with ``save``, the night's index
-    is saved for the next night under that digest; a failure is logged (it costs a build)."""
+    is saved for the next night under that digest, once ``searched`` says nothing searches it any
+    more (saving moves its points into leaf order, :func:`~curation.cluster.index.in_leaf_order`);
+    a failure is logged (it costs a build)."""
     digest = summary_digest(ab.summary.linear, ab.summary.weight)
+    searched.wait()
     t0 = time.perf_counter()
     if save and ab.index is not None:
         try:
@@ -542,21 +551,32 @@ class _Tags:
     labels_counted: str              # the version of ``labels`` that n_labeled counts
 
 
-def _tags(lake: Lake, ab: _Absorbed, mode: str, labels: np.ndarray) -> _Tags:
-    """Step 3: stable cluster ids, labeled states, novelty and typicality per micro-cluster."""
+def _tags(lake: Lake, ab: _Absorbed, mode: str, labels: np.ndarray, timings: dict[str, float]) -> _Tags:
+    """Step 3: stable cluster ids, labeled states, novelty and typicality per micro-cluster (their
+    seconds in ``timings``: ``tags_ids_s``, ``tags_labeled_s``, ``tags_novelty_s``,
+    ``tags_index_wait_s`` — the night's index, built beside the linkage — and ``tags_typicality_s``)."""
     s, prev = ab.summary, ab.prev
+    t0 = time.perf_counter()
     max_old = int(pc.max(ab.old_clusters.column("cluster_id")).as_py()) if ab.old_clusters.num_rows else -1
     if ab.old_prev_ids is not None:      # a rebuild: carry ids over state by state
         cluster_of = _stable_ids_by_state(ab.old_prev_ids, ab.pending, labels, max_old + 1)
     else:
         cluster_of = assign_stable_ids(_previous_cluster_of(ab), labels, next_id=max_old + 1, weights=s.weight)
+    t1 = time.perf_counter()
     n_labeled, counted = _labeled(lake, ab, mode)
+    t2 = time.perf_counter()
     novelty, tag_counts = micro_novelty(s.linear, s.weight, cluster_of, n_labeled)
+    t3 = time.perf_counter()
     typ = np.full(s.m, np.nan)
     typ[: len(prev.typicality)] = prev.typicality
     # typicality is estimated when a micro-cluster is created (a rebuild or coarsening: for all)
     redo = np.arange(ab.m_before, s.m) if mode == "incremental" and ab.history_remap is None else np.arange(s.m)
-    typ[redo] = summary_typicality(s, rows=redo, index=ab.index.result() if ab.index is not None else None)
+    index = ab.index.result() if ab.index is not None else None
+    t4 = time.perf_counter()
+    typ[redo] = summary_typicality(s, rows=redo, index=index)
+    t5 = time.perf_counter()
+    timings |= {"tags_ids_s": t1 - t0, "tags_labeled_s": t2 - t1, "tags_novelty_s": t3 - t2,
+                "tags_index_wait_s": t4 - t3, "tags_typicality_s": t5 - t4}
     return _Tags(cluster_of, n_labeled, novelty, typ, tag_counts, counted)
 
 
@@ -628,7 +648,9 @@ def _commit(lake: Lake, ab: _Absorbed, tags: _Tags, mode: str, exact: bool, run_
             timings["compact_s"] = time.perf_counter() - t0
         timings["segments_compacted"] = float(len(compact))
     timings["summary_rows_written"] = float(written)
+    t0 = time.perf_counter()
     digest, timings["index_save_s"] = saving.result()
+    timings["index_save_wait_s"] = time.perf_counter() - t0
     publish_snapshot(lake, files, version, digest, None if full or st is None else st.snapshot_files)
     ab.index = None
 

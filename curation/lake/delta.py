@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pyarrow as pa
+import pyarrow.compute as pc
 from deltalake import ColumnProperties, CommitProperties, DeltaTable, WriterProperties, write_deltalake
 from deltalake.exceptions import DeltaError, TableNotFoundError
 
@@ -119,6 +120,25 @@ def conform(data: pa.Table, schema: pa.Schema) -> pa.Table:
         else:
             cols.append(pa.nulls(data.num_rows, type=field.type))
     return pa.Table.from_arrays(cols, schema=schema.remove_metadata())
+
+
+def partition_files(table: DeltaTable, column: str) -> pa.Table | None:
+    """The data files of the table's version with their value of partition ``column``: ``file``
+    (the URI deltalake reads it from, as DuckDB's ``read_parquet(…, filename = true)`` names it),
+    ``value``; in partition order. None when deltalake's file list and its add actions do not
+    match file for file (the caller reads through deltalake instead)."""
+    from urllib.parse import unquote
+
+    uris = list(table.file_uris())
+    adds = pa.table(table.get_add_actions(flatten=True))
+    key = f"partition.{column}"
+    if key not in adds.column_names or adds.num_rows != len(uris):
+        return None
+    paths = adds.column("path").to_pylist()
+    if not all(u.endswith(unquote(p)) or u.endswith(p) for u, p in zip(uris, paths, strict=True)):
+        return None
+    out = pa.table({"file": pa.array(uris, pa.string()), "value": adds.column(key)})
+    return out.take(pc.sort_indices(out, sort_keys=[("value", "ascending")]))
 
 
 def in_partition_order(dataset: Any) -> Any:

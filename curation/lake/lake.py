@@ -16,8 +16,8 @@ from deltalake.exceptions import CommitFailedError
 from curation import tables
 from curation.errors import LakeError
 from curation.lake.panics import quiet_panics
-from curation.lake.delta import (METADATA_PREFIX, bad_commit_file, conform, is_store_failure, open_table, read_table, store_error,
-                                  write_table)
+from curation.lake.delta import (METADATA_PREFIX, bad_commit_file, conform, is_store_failure, open_table, partition_files,
+                                  read_table, store_error, write_table)
 from curation.lake.filesystems import (
     Files,
     filesystem,
@@ -223,6 +223,16 @@ class Lake(Files):
         t = self.delta(name)
         with self._store_errors(name, "cannot read"):
             return read_table(t, tables.SCHEMAS.get(name) or tables.RETIRED[name], columns, filters, dictionary)
+
+    def partition_files(self, name: str, column: str) -> pa.Table | None:
+        """Table ``name``'s data files (``file``: a path or URL DuckDB reads, after :meth:`register`)
+        and their value of partition ``column`` (``value``), or None when the table does not
+        exist or its files cannot be listed so (:func:`~curation.lake.delta.partition_files`)."""
+        t = self.delta(name)
+        if t is None:
+            return None
+        with self._store_errors(name, "cannot list"):
+            return partition_files(t, column)
 
     def drop(self, name: str) -> None:
         """Delete a retired table (:data:`curation.tables.RETIRED`) once its data lives on in the

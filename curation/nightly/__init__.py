@@ -33,6 +33,7 @@ from curation.logs import run_context
 from curation.nightly.config import NightlyConfig, load_config
 from curation.nightly.lock import EXIT_LOCKED, LakeLock, LockedError
 from curation.progress import ProgressFn
+from curation.runtime import reuse_freed_memory
 
 __all__ = ["EXIT_LOCKED", "LockedError", "NightlyConfig", "NightlySummary", "load_config", "run_nightly"]
 
@@ -147,10 +148,10 @@ def run_nightly(
             elif lake.has_table("trajectory_states"):
                 t0 = time.perf_counter()
                 c = cfg.cluster
-                cl = run_cluster(lake, tau=c.tau, weights=DistanceWeights(c.k_a, c.k_v, c.k_h),
-                                 config=c.stream_config(),
-                                 progress=progress, run_id=run_id,
-                                 backend=cfg.run.backend)
+                with reuse_freed_memory():
+                    cl = run_cluster(lake, tau=c.tau, weights=DistanceWeights(c.k_a, c.k_v, c.k_h),
+                                     config=c.stream_config(), progress=progress, run_id=run_id,
+                                     backend=cfg.run.backend)
                 summary.timings["cluster_s"] = time.perf_counter() - t0
                 log.info("cluster (%s): %s clusters in %.1f s", cl.mode, cl.counts.get("clusters"),
                          summary.timings["cluster_s"])

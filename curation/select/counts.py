@@ -148,11 +148,8 @@ def _members(lake: Lake, pool: CountsPool, clusters: np.ndarray) -> pa.Table:
     mc = pool.micro
     inside = pc.is_in(mc.column("cluster_id"), value_set=pa.array(clusters, pa.int64()))
     micro = mc.filter(inside)
-    a = lake.read("assignments", columns=["state_id", "date", "micro_id"],
-                  filters=pc.field("micro_id").isin(micro.column("micro_id")))
-    dates = pc.unique(a.column("date"))
-    st = lake.read("trajectory_states", columns=["state_id", "log_id", "timestamp_us", "vehicle_id"],
-                   filters=pc.field("date").isin(dates) & pc.field("state_id").isin(a.column("state_id")))
+    got = _members_duckdb(lake, micro.column("micro_id"))
+    a, st = got if got is not None else _members_arrow(lake, micro.column("micro_id"))
     j = a.join(st, "state_id", join_type="inner").join(micro, "micro_id", join_type="inner")
     if pool.test_share > 0 and j.num_rows:
         j = j.filter(pa.array(~test_split_mask(j.column("log_id"), pool.test_share)))
@@ -160,6 +157,51 @@ def _members(lake: Lake, pool: CountsPool, clusters: np.ndarray) -> pa.Table:
     return j.select(_MEMBERS.names).cast(_MEMBERS)
 
 
+def _members_duckdb(lake: Lake, micro_ids: pa.ChunkedArray) -> tuple[pa.Table, pa.Table] | None:
+    """((state_id, date, micro_id) of the states in ``micro_ids``, (state_id, log_id, timestamp_us,
+    vehicle_id) of those states): DuckDB's scans of the tables' files
+    (``sql/select/drawn_*.sql``), twice as fast as deltalake's pyarrow datasets on a 12M-state lake
+    (docs/benchmarks/streaming.md). None when a table's files cannot be listed with their dates."""
+    import duckdb
+
+    from curation import sqlfiles
+
+    afiles = lake.partition_files("assignments", "date")
+    sfiles = lake.partition_files("trajectory_states", "date")
+    if afiles is None or sfiles is None:
+        return None
+    con = duckdb.connect(":memory:")
+    try:
+        lake.register(con)
+        con.register("drawn", pa.table({"micro_id": micro_ids}))
+        con.register("files", afiles)
+        con.execute("SET VARIABLE files = ?", [afiles.column("file").to_pylist() or [""]])
+        a = con.sql(sqlfiles.load("select/drawn_assignments")).to_arrow_table() if afiles.num_rows else None
+        if a is None or a.num_rows == 0:
+            return _DRAWN.empty_table(), _STATES.empty_table()
+        sfiles = sfiles.filter(pc.is_in(sfiles.column("value"), value_set=pc.unique(a.column("date"))))
+        if sfiles.num_rows == 0:
+            return a.cast(_DRAWN), _STATES.empty_table()
+        con.register("members", a.select(["state_id"]))
+        con.execute("SET VARIABLE files = ?", [sfiles.column("file").to_pylist()])
+        st = con.sql(sqlfiles.load("select/drawn_states")).to_arrow_table()
+        return a.cast(_DRAWN), st.cast(_STATES)
+    finally:
+        con.close()
+
+
+def _members_arrow(lake: Lake, micro_ids: pa.ChunkedArray) -> tuple[pa.Table, pa.Table]:
+    """:func:`_members_duckdb`'s tables, read through deltalake's pyarrow datasets."""
+    a = lake.read("assignments", columns=["state_id", "date", "micro_id"], filters=pc.field("micro_id").isin(micro_ids))
+    dates = pc.unique(a.column("date"))
+    st = lake.read("trajectory_states", columns=["state_id", "log_id", "timestamp_us", "vehicle_id"],
+                   filters=pc.field("date").isin(dates) & pc.field("state_id").isin(a.column("state_id")))
+    return a.cast(_DRAWN), st.cast(_STATES)
+
+
+_DRAWN = pa.schema([("state_id", pa.string()), ("date", pa.date32()), ("micro_id", pa.int64())])
+_STATES = pa.schema([("state_id", pa.string()), ("log_id", pa.string()), ("timestamp_us", pa.int64()),
+                     ("vehicle_id", pa.string())])
 _MEMBERS = pa.schema([("state_id", pa.string()), ("log_id", pa.string()), ("timestamp_us", pa.int64()),
                       ("date", pa.date32()), ("vehicle_id", pa.string()), ("cluster_id", pa.int64()),
                       ("novelty", pa.float64())])

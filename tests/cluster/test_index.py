@@ -61,16 +61,19 @@ def test_queries_in_spatial_order_answer_as_in_the_given_order() -> None:
     q = np.vstack([near, rng.normal(0, 2.0, (2000, 27))])[rng.permutation(5000)]
     order = idx.order(q)
     assert sorted(order.tolist()) == list(range(len(q))) and not np.array_equal(order, np.arange(len(q)))
+    plain = centroid_index(Centroids(lin, w), leaf_order=False)     # the points in the summary's order
+    assert plain.rows is None and idx.rows is not None
+    assert np.array_equal(np.asarray(plain.tree.data)[idx.rows], idx.tree.data)
     for kw in ({"k": 8, "distance_upper_bound": 4.0}, {"k": 21}, {"k": 1}):
-        d0, i0 = idx.tree.query(idx.rotate(q), **kw)
-        d1, i1 = idx.query(q, **kw)
-        assert np.array_equal(d0, d1) and np.array_equal(i0, i1)
+        d0, i0 = plain.tree.query(plain.rotate(q), **kw)
+        for got in (idx.query(q, **kw), idx.query(q, ordered=True, **kw)):
+            assert np.array_equal(d0, got[0]) and np.array_equal(i0, got[1])
     from curation.cluster.summary import _d_rows, nearest_within
 
     C = Centroids(lin, w)
     got = nearest_within(C, q, 4.0, index=idx, chunk=700)
     want = -np.ones(len(q), np.int64)
-    d0, i0 = idx.tree.query(idx.rotate(q), k=8, distance_upper_bound=4.0 * (1 + 1e-9))
+    d0, i0 = plain.tree.query(plain.rotate(q), k=8, distance_upper_bound=4.0 * (1 + 1e-9))
     for r in range(len(q)):
         cand = i0[r][np.isfinite(d0[r])]
         if len(cand):

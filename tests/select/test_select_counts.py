@@ -204,3 +204,33 @@ def test_members_disagreeing_with_the_counts_fall_back_to_the_scan(tagged_lake: 
     assert s.counts["path"] == "scan"
     assert "disagree with the clustering summary's counts" in caplog.text
     assert json.loads((Path(s.manifest_dir) / "summary.json").read_text())["counts"]["path"] == "scan"
+
+
+def test_members_read_by_duckdb_equal_the_deltalake_read(tagged_lake: Path, monkeypatch: pytest.MonkeyPatch):
+    """The drawn clusters' members from DuckDB's scans of the tables' files equal deltalake's read,
+    and a lake whose files cannot be listed with their dates selects the same through deltalake."""
+    import pyarrow.compute as pc
+
+    from curation.select import counts
+
+    lake = Lake(tagged_lake)
+    pool = counts.counts_pool(lake, DEFAULT_TEST_SHARE)
+    assert pool is not None
+    micro = pool.micro.filter(pc.is_in(pool.micro.column("cluster_id"), value_set=pa.array(pool.cluster_id[::3])))
+    got = counts._members_duckdb(lake, micro.column("micro_id"))
+    assert got is not None
+    ref = counts._members_arrow(lake, micro.column("micro_id"))
+
+    def rows(t: pa.Table) -> pa.Table:
+        return t.sort_by([(n, "ascending") for n in t.column_names])
+
+    assert got[0].num_rows > 0
+    for a, b in zip(got, ref, strict=True):
+        assert a.schema == b.schema and rows(a).equals(rows(b))
+    files = lake.partition_files("trajectory_states", "date")
+    assert files is not None and files.num_rows == len(lake.delta("trajectory_states").file_uris())
+    fast = run_select(tagged_lake, 300, 0.5, 0.4, seed=2, run_id="duckdb")
+    monkeypatch.setattr(Lake, "partition_files", lambda self, name, column: None)
+    slow = run_select(tagged_lake, 300, 0.5, 0.4, seed=2, run_id="deltalake")
+    assert fast.counts["path"] == slow.counts["path"] == "counts"
+    assert _manifest(fast).equals(_manifest(slow))
