@@ -45,7 +45,7 @@ AXES_SAMPLE = 200_000
 _CHUNK = 262_144
 #: where the index of the current summary lies, under the lake root
 INDEX_DIR = "index/micro_clusters"
-_FORMAT = 3
+_FORMAT = 2
 
 
 @dataclass
@@ -183,8 +183,8 @@ def in_leaf_order(index: CentroidIndex) -> CentroidIndex:
     the summary's searches run about twice as fast (on the 2.6M-centroid tree: 0.9 → 0.45 s for
     300k radius-bounded queries, 5.3–6.5 → 2.6–3.0 s for k = 21). The same nodes, splits and
     points: every query answers as before, distances bit for bit (``tests/cluster/test_index.py``).
-    Moving 2.6M points takes about a second, so a night does it in the thread that saves the
-    index, once its own searches are done; nothing may search the index meanwhile."""
+    Moving 2.6M points takes about a second: a night does it in the thread that loads the index
+    beside the summary's load. Nothing may search the index meanwhile."""
     tree = index.tree
     if index.rows is not None or tree.n == 0:
         return index
@@ -253,8 +253,9 @@ class Background(Generic[T]):
         return self._out[0]
 
 
-def build_in_background(linear: np.ndarray, weight: np.ndarray, leaf_order: bool = True) -> Background[CentroidIndex]:
-    """Start building the index over these centroids (the arrays must not change meanwhile)."""
+def build_in_background(linear: np.ndarray, weight: np.ndarray, leaf_order: bool = False) -> Background[CentroidIndex]:
+    """Start building the index over these centroids (the arrays must not change meanwhile); its
+    points in the summary's order, as :func:`save_index` writes them, unless ``leaf_order``."""
     return Background(lambda: centroid_index(Centroids(linear, weight), leaf_order), "centroid-index")
 
 
@@ -262,24 +263,28 @@ def build_in_background(linear: np.ndarray, weight: np.ndarray, leaf_order: bool
 #: the cKDTree state arrays the file keeps (its state but the periodic box, which is never used)
 _STATE = ("tree", "data", "n", "m", "leafsize", "maxes", "mins", "indices")
 #: the arrays of the file, in their order: the metadata first
-_ARRAYS = ("meta", *(f"s_{k}" for k in _STATE), "mean", "axes", "rows")
+_ARRAYS = ("meta", *(f"s_{k}" for k in _STATE), "mean", "axes")
 _SUFFIX = ".npy-seq"
 
 
 def _state_arrays(index: CentroidIndex) -> dict[str, np.ndarray]:
-    index = in_leaf_order(index)
-    st = index.tree.__getstate__()
+    st = list(index.tree.__getstate__())
     if len(st) != len(_STATE) + 2 or st[8] is not None or st[9] is not None:   # + boxsize, boxsize_data
         raise ValueError("unexpected cKDTree state layout")
+    if index.rows is not None:       # points in leaf order: the file holds them in the summary's order
+        data = np.empty_like(np.asarray(st[1]))
+        data[index.rows] = st[1]
+        st[1], st[7] = data, np.asarray(index.rows, np.intp)
     out = {f"s_{k}": np.asarray(v) for k, v in zip(_STATE, st[:8], strict=True)}
-    return out | {"mean": index.mean, "axes": index.axes, "rows": index.rows}
+    return out | {"mean": index.mean, "axes": index.axes}
 
 
 def save_index(lake: Lake, index: CentroidIndex, digest: str) -> None:
     """Write ``index`` (over the summary of ``digest``) as the lake's current index, replacing the
-    previous one; its points in leaf order (an index whose points are in the summary's order is
-    put in leaf order first, :func:`in_leaf_order`). Written under a temporary name and moved
-    into place. The file is the arrays of
+    previous one: its points in the summary's order, as :func:`build_in_background` builds it (one
+    in leaf order is written as it was before :func:`in_leaf_order`; the loader puts them in leaf
+    order again). Written under a temporary name and moved into place. The
+    file is the arrays of
     :data:`_ARRAYS` one after another, each in numpy's ``.npy`` format (no archive to checksum:
     written and read at the speed of the disk)."""
     fs, folder = lake.fs, str(lake.path(*INDEX_DIR.split("/")))
@@ -296,9 +301,10 @@ def save_index(lake: Lake, index: CentroidIndex, digest: str) -> None:
             fs.rm(p)
 
 
-def load_index(lake: Lake, digest: str) -> CentroidIndex | None:
+def load_index(lake: Lake, digest: str, leaf_order: bool = True) -> CentroidIndex | None:
     """The lake's saved index if it indexes the summary of ``digest`` (and this scipy reads it),
-    else None."""
+    else None; with ``leaf_order``, its points put in leaf order (:func:`in_leaf_order`: a night
+    loads it in a thread beside the summary's load, so that second takes no time of its own)."""
     fs, folder = lake.fs, str(lake.path(*INDEX_DIR.split("/")))
     path = f"{folder}/{digest[:16]}{_SUFFIX}"
     try:
@@ -315,7 +321,8 @@ def load_index(lake: Lake, digest: str) -> CentroidIndex | None:
         tree = cKDTree.__new__(cKDTree)
         st = [z[f"s_{k}"] for k in _STATE]
         tree.__setstate__((st[0], st[1], int(st[2]), int(st[3]), int(st[4]), st[5], st[6], st[7], None, None))
-        return CentroidIndex(tree, z["mean"], z["axes"], z["rows"])
+        index = CentroidIndex(tree, z["mean"], z["axes"])
+        return in_leaf_order(index) if leaf_order else index
     except Exception as exc:  # noqa: BLE001 — a cache: an unreadable file means a build, logged
         log.warning("the saved centroid index at %s could not be read (%s): building it", path, exc)
         return None

@@ -29,7 +29,6 @@ from __future__ import annotations
 import datetime as dt
 import json
 import logging
-import threading
 import time
 from dataclasses import asdict, dataclass, field
 from functools import partial
@@ -344,14 +343,10 @@ def run_cluster(
     labels, macro = _link(ab, mode, cfg, backend)
     timings["cluster_s"] = time.perf_counter() - t0
     # the summary's digest, and (the local backend) its index saved for the next run, meanwhile
-    searched = threading.Event()     # set once the tags' searches of the night's index are done
-    saving = Background(partial(_save_index, lake, ab, backend == "local", searched), "save-index")
+    saving = Background(partial(_save_index, lake, ab, backend == "local"), "save-index")
     # 3. stable ids, tags per micro-cluster
     t0 = time.perf_counter()
-    try:
-        tags = _tags(lake, ab, mode, labels, timings)
-    finally:
-        searched.set()
+    tags = _tags(lake, ab, mode, labels, timings)
     timings["tags_s"] = time.perf_counter() - t0
     # 4. commit: summary, clusters, then the states' assignments
     t0 = time.perf_counter()
@@ -480,9 +475,9 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     new_micro = np.concatenate(micro) if micro else np.zeros(0, np.int64)
     pending = new_assign.append_column("micro_id", pa.array(new_micro, pa.int64()))
     # the index over the summary after the night, for typicality and the next night: built while
-    # the linkage runs, its points in the summary's order (typicality searches it as soon as it is
-    # built; it is put in leaf order when it is saved)
-    building = build_in_background(s.linear, s.weight, leaf_order=False) if s.m else None
+    # the linkage runs (its points in the summary's order, as it is saved: the next night's load
+    # puts them in leaf order)
+    building = build_in_background(s.linear, s.weight) if s.m else None
     return _Absorbed(s, prev, m_before, pending, absorbed, history_remap, old_clusters, old_prev_ids, building,
                      counted, stored)
 
@@ -504,13 +499,10 @@ def _saved_index(lake: Lake, s: Summary, timings: dict[str, float],
     return index
 
 
-def _save_index(lake: Lake, ab: _Absorbed, save: bool, searched: threading.Event) -> tuple[str, float]:
+def _save_index(lake: Lake, ab: _Absorbed, save: bool) -> tuple[str, float]:
     """(the digest of the summary's sums, seconds spent saving): with ``save``, the night's index
-    is saved for the next night under that digest, once ``searched`` says nothing searches it any
-    more (saving moves its points into leaf order, :func:`~curation.cluster.index.in_leaf_order`);
-    a failure is logged (it costs a build)."""
+    is saved for the next night under that digest; a failure is logged (it costs a build)."""
     digest = summary_digest(ab.summary.linear, ab.summary.weight)
-    searched.wait()
     t0 = time.perf_counter()
     if save and ab.index is not None:
         try:

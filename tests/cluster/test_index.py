@@ -45,8 +45,16 @@ def test_saved_index_answers_as_the_built_one(tmp_path: Path) -> None:
         a, b = built.query(q, **kw), got.query(q, **kw)
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
     assert np.array_equal(got.mean, built.mean) and np.array_equal(got.axes, built.axes)
+    # saved in the summary's order, loaded in leaf order
+    assert built.rows is None and got.rows is not None
+    save_index(lake, got, digest)                   # written as the build it came from
+    again = load_index(lake, digest, leaf_order=False)
+    assert again is not None and again.rows is None
+    assert np.array_equal(again.tree.data, built.tree.data) and np.array_equal(again.tree.indices, built.tree.indices)
+    a, b = built.query(q, k=21), again.query(q, k=21)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
     # the background build is the plain build
-    plain = centroid_index(Centroids(lin, w))
+    plain = centroid_index(Centroids(lin, w), leaf_order=False)
     assert np.array_equal(plain.tree.data, built.tree.data) and np.array_equal(plain.tree.indices, built.tree.indices)
 
 
