@@ -16,6 +16,9 @@ glibc reads tunables only when a process starts, so :func:`reexec_with_tuned_all
 the command-line process once with them set in ``GLIBC_TUNABLES`` (values the user already set
 there win). It does nothing off glibc, or when ``CURATION_TUNE_MALLOC=0``. A library caller gets
 the same effect by starting Python with :func:`tuned_environ`'s variables.
+
+The clustering stage runs inside :func:`reuse_freed_memory`: while it runs, ``malloc`` keeps what
+is freed for reuse instead of unmapping it (``mallopt``, which can change at run time).
 """
 
 from __future__ import annotations
