@@ -45,7 +45,7 @@ AXES_SAMPLE = 200_000
 _CHUNK = 262_144
 #: where the index of the current summary lies, under the lake root
 INDEX_DIR = "index/micro_clusters"
-_FORMAT = 2
+_FORMAT = 3
 
 
 @dataclass
@@ -148,31 +148,45 @@ def spatial_order(r: np.ndarray, cell: float) -> np.ndarray:
     return np.lexsort(cells[:, ::-1].T)
 
 
-def centroid_index(C: Any, leaf_order: bool = True) -> CentroidIndex:
+def centroid_index(C: Any, leaf_order: bool = True, order: np.ndarray | None = None) -> CentroidIndex:
     """:class:`CentroidIndex` over the centroids (rows of an array, or a summary's, or
     :class:`Centroids`). Its tree splits at the sliding midpoint rather than the median: as fast to
     build, and in the principal axes both the radius-bounded and the k-NN queries of the summary
-    are faster on it. The rotated copy is the index's only (M, 27) array; with ``leaf_order`` (the
-    default) its rows are then moved into the tree's leaf order (:func:`in_leaf_order`)."""
+    are faster on it. The rotated copy is the index's only (M, 27) array. ``order`` (a permutation
+    of the rows) is the order its points lie in memory (default: the rows' own); the tree, its
+    rotation and every answer are those of the default, but a tree whose points lie near its leaf
+    order — such as the previous night's leaf order with the new rows after it — searches about
+    twice as fast. With ``leaf_order`` (the default) the points are then moved into the tree's
+    exact leaf order (:func:`in_leaf_order`)."""
     cen = C if isinstance(C, Centroids) else Centroids.of(C)
     m, dim = cen.linear.shape
-    # the centroids are computed once, into the array that then holds them rotated, chunk by chunk
+    if order is not None:
+        order = np.asarray(order, np.int64)
+        if order.shape != (m,):
+            raise ValueError(f"order: {order.shape} for {m} centroids")
+    # the centroids are computed once, into the array that then holds them rotated, chunk by chunk;
+    # their mean is summed in the rows' own order whatever ``order`` is (the same rotation)
     rotated = np.empty((m, dim))
     total = np.zeros(dim)
     for a in range(0, m, _CHUNK):
         b = min(a + _CHUNK, m)
-        np.divide(cen.linear[a:b], np.maximum(cen.weight[a:b], 1e-300)[:, None], out=rotated[a:b])
-        total += rotated[a:b].sum(axis=0)
+        if order is None:
+            np.divide(cen.linear[a:b], np.maximum(cen.weight[a:b], 1e-300)[:, None], out=rotated[a:b])
+            total += rotated[a:b].sum(axis=0)
+        else:
+            rows = order[a:b]
+            np.divide(cen.linear[rows], np.maximum(cen.weight[rows], 1e-300)[:, None], out=rotated[a:b])
+            total += cen.rows(slice(a, b)).sum(axis=0)
     mean = total / max(m, 1)
     axes = np.eye(dim)
     if m > dim:
-        sample = rotated[:: max(1, m // AXES_SAMPLE)] - mean
+        sample = cen.rows(slice(None, None, max(1, m // AXES_SAMPLE))) - mean
         w, v = np.linalg.eigh(sample.T @ sample)
         if np.isfinite(v).all():
             axes = v[:, ::-1]
     for a in range(0, m, _CHUNK):
         np.matmul(rotated[a:a + _CHUNK] - mean, axes, out=rotated[a:a + _CHUNK])
-    index = CentroidIndex(cKDTree(rotated, balanced_tree=False), mean, axes)
+    index = CentroidIndex(cKDTree(rotated, balanced_tree=False), mean, axes, order)
     return in_leaf_order(index) if leaf_order else index
 
 
@@ -186,10 +200,12 @@ def in_leaf_order(index: CentroidIndex) -> CentroidIndex:
     Moving 2.6M points takes about a second: a night does it in the thread that loads the index
     beside the summary's load. Nothing may search the index meanwhile."""
     tree = index.tree
-    if index.rows is not None or tree.n == 0:
+    if tree.n == 0:
         return index
     st = tree.__getstate__()
     order = np.asarray(st[7], np.int64)
+    if index.rows is not None and bool(K.is_identity_nb(order)):
+        return index
     data = st[1]
     if not (isinstance(data, np.ndarray) and data.flags.c_contiguous and data.flags.writeable):
         data = np.array(data, np.float64, order="C")
@@ -197,7 +213,7 @@ def in_leaf_order(index: CentroidIndex) -> CentroidIndex:
     moved = cKDTree.__new__(cKDTree)
     moved.__setstate__((st[0], data, st[2], st[3], st[4], st[5], st[6], np.arange(tree.n, dtype=np.intp),
                         None, None))
-    index.tree, index.rows = moved, order
+    index.tree, index.rows = moved, order if index.rows is None else np.asarray(index.rows, np.int64)[order]
     return index
 
 
@@ -253,17 +269,22 @@ class Background(Generic[T]):
         return self._out[0]
 
 
-def build_in_background(linear: np.ndarray, weight: np.ndarray, leaf_order: bool = False) -> Background[CentroidIndex]:
-    """Start building the index over these centroids (the arrays must not change meanwhile); its
-    points in the summary's order, as :func:`save_index` writes them, unless ``leaf_order``."""
-    return Background(lambda: centroid_index(Centroids(linear, weight), leaf_order), "centroid-index")
+def build_in_background(linear: np.ndarray, weight: np.ndarray, leaf_order: bool = False,
+                        order: np.ndarray | None = None) -> Background[CentroidIndex]:
+    """Start building the index over these centroids (the arrays must not change meanwhile), its
+    points in memory in ``order`` (:func:`centroid_index`; default the rows' own), and in the
+    tree's leaf order after with ``leaf_order``."""
+    return Background(lambda: centroid_index(Centroids(linear, weight), leaf_order, order), "centroid-index")
 
 
 # ---- on disk ------------------------------------------------------------------------------------
 #: the cKDTree state arrays the file keeps (its state but the periodic box, which is never used)
 _STATE = ("tree", "data", "n", "m", "leafsize", "maxes", "mins", "indices")
 #: the arrays of the file, in their order: the metadata first
-_ARRAYS = ("meta", *(f"s_{k}" for k in _STATE), "mean", "axes")
+#: (``rows``: the summary's row of each of the tree's points; empty: the points lie in the summary's order)
+_ARRAYS = ("meta", *(f"s_{k}" for k in _STATE), "mean", "axes", "rows")
+#: the arrays after the metadata, by the formats read (2: no ``rows``, the points in the summary's order)
+_READS = {_FORMAT: _ARRAYS[1:], 2: _ARRAYS[1:-1]}
 _SUFFIX = ".npy-seq"
 
 
@@ -271,22 +292,17 @@ def _state_arrays(index: CentroidIndex) -> dict[str, np.ndarray]:
     st = list(index.tree.__getstate__())
     if len(st) != len(_STATE) + 2 or st[8] is not None or st[9] is not None:   # + boxsize, boxsize_data
         raise ValueError("unexpected cKDTree state layout")
-    if index.rows is not None:       # points in leaf order: the file holds them in the summary's order
-        data = np.empty_like(np.asarray(st[1]))
-        data[index.rows] = st[1]
-        st[1], st[7] = data, np.asarray(index.rows, np.intp)
     out = {f"s_{k}": np.asarray(v) for k, v in zip(_STATE, st[:8], strict=True)}
-    return out | {"mean": index.mean, "axes": index.axes}
+    rows = np.zeros(0, np.int64) if index.rows is None else np.asarray(index.rows, np.int64)
+    return out | {"mean": index.mean, "axes": index.axes, "rows": rows}
 
 
 def save_index(lake: Lake, index: CentroidIndex, digest: str) -> None:
     """Write ``index`` (over the summary of ``digest``) as the lake's current index, replacing the
-    previous one: its points in the summary's order, as :func:`build_in_background` builds it (one
-    in leaf order is written as it was before :func:`in_leaf_order`; the loader puts them in leaf
-    order again). Written under a temporary name and moved into place. The
-    file is the arrays of
-    :data:`_ARRAYS` one after another, each in numpy's ``.npy`` format (no archive to checksum:
-    written and read at the speed of the disk)."""
+    previous one: its points in the order they lie in (with the summary's row of each, when that
+    is not the summary's order; the loader puts them in leaf order). Written under a temporary name
+    and moved into place. The file is the arrays of :data:`_ARRAYS` one after another, each in
+    numpy's ``.npy`` format (no archive to checksum: written and read at the speed of the disk)."""
     fs, folder = lake.fs, str(lake.path(*INDEX_DIR.split("/")))
     meta = {"format": _FORMAT, "digest": digest, "scipy": scipy.__version__, "m": int(index.tree.n)}
     arrays = _state_arrays(index) | {"meta": np.array(json.dumps(meta))}
@@ -313,15 +329,18 @@ def load_index(lake: Lake, digest: str, leaf_order: bool = True) -> CentroidInde
         # a local lake: numpy reads the file itself (about 4x faster than through fsspec)
         with open(path, "rb") if lake.local else fs.open(path, "rb") as f:
             meta = json.loads(str(np.lib.format.read_array(f, allow_pickle=False)))
-            if (meta.get("format"), meta.get("digest"), meta.get("scipy")) != (_FORMAT, digest, scipy.__version__):
+            if meta.get("format") not in _READS or (meta.get("digest"), meta.get("scipy")) != (digest, scipy.__version__):
                 return None
-            z = {name: np.lib.format.read_array(f, allow_pickle=False) for name in _ARRAYS[1:]}
+            z = {name: np.lib.format.read_array(f, allow_pickle=False) for name in _READS[meta["format"]]}
             if f.read(1):
                 raise ValueError("data after the index's arrays")
         tree = cKDTree.__new__(cKDTree)
         st = [z[f"s_{k}"] for k in _STATE]
         tree.__setstate__((st[0], st[1], int(st[2]), int(st[3]), int(st[4]), st[5], st[6], st[7], None, None))
-        index = CentroidIndex(tree, z["mean"], z["axes"])
+        rows = z.get("rows", np.zeros(0, np.int64))
+        if len(rows) not in (0, tree.n):
+            raise ValueError("the index's rows do not match its points")
+        index = CentroidIndex(tree, z["mean"], z["axes"], np.asarray(rows, np.int64) if len(rows) else None)
         return in_leaf_order(index) if leaf_order else index
     except Exception as exc:  # noqa: BLE001 — a cache: an unreadable file means a build, logged
         log.warning("the saved centroid index at %s could not be read (%s): building it", path, exc)

@@ -698,6 +698,15 @@ def put_rows_nb(out: FloatArray, ids: IntArray, values: FloatArray, take: BoolAr
 
 
 @nb.njit(nogil=True, cache=True, fastmath=False)
+def is_identity_nb(perm: IntArray) -> bool:
+    """Whether ``perm[i] == i`` for every i."""
+    for i in range(len(perm)):
+        if perm[i] != i:
+            return False
+    return True
+
+
+@nb.njit(nogil=True, cache=True, fastmath=False)
 def gather_rows_inplace_nb(a: FloatArray, perm: IntArray) -> None:
     """``a[:] = a[perm]`` for a permutation ``perm`` of the rows of (n, c) ``a``, in place: each
     cycle of the permutation is followed once, with one row of scratch (no (n, c) copy)."""

@@ -444,6 +444,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     micro: list[np.ndarray] = []     # per date: micro-cluster of each state
     absorbed = {"states": 0, "absorbed": 0, "rejected_by_cap": 0, "new_micro_clusters": 0}
     history_remap: np.ndarray | None = None
+    leaf: np.ndarray | None = None
     t_read = t_absorb = 0.0
     batches = [dates] if mode == "incremental" else [[d] for d in dates]
     for b, batch in enumerate(batches):
@@ -453,6 +454,8 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
         t1 = time.perf_counter()
         m_prev = len(prev.cluster_id)
         s_old = s
+        if index is not None:     # the loaded tree's leaf order: the order the night's tree is built in
+            leaf = index.rows
         s, mic, rep, remap = absorb_within_budget(s, z, days, ids_t.column("state_id").combine_chunks(),
                                                   cfg, backend, index=index)
         index = None
@@ -475,9 +478,12 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
     new_micro = np.concatenate(micro) if micro else np.zeros(0, np.int64)
     pending = new_assign.append_column("micro_id", pa.array(new_micro, pa.int64()))
     # the index over the summary after the night, for typicality and the next night: built while
-    # the linkage runs (its points in the summary's order, as it is saved: the next night's load
-    # puts them in leaf order)
-    building = build_in_background(s.linear, s.weight) if s.m else None
+    # the linkage runs, its points in memory in the loaded tree's leaf order, the new micro-clusters
+    # after them (near the new tree's leaf order: searches twice as fast as in the summary's order;
+    # the next night's load puts them in its exact leaf order)
+    order = np.concatenate([leaf, np.arange(m_before, s.m)]) \
+        if leaf is not None and len(leaf) == m_before and s.m >= m_before and history_remap is None else None
+    building = build_in_background(s.linear, s.weight, order=order) if s.m else None
     return _Absorbed(s, prev, m_before, pending, absorbed, history_remap, old_clusters, old_prev_ids, building,
                      counted, stored)
 

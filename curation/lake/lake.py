@@ -17,7 +17,7 @@ from curation import tables
 from curation.errors import LakeError
 from curation.lake.panics import quiet_panics
 from curation.lake.delta import (METADATA_PREFIX, bad_commit_file, conform, is_store_failure, open_table, partition_files,
-                                  read_table, store_error, write_table)
+                                  read_table, store_error, write_table, writer_properties)
 from curation.lake.filesystems import (
     Files,
     filesystem,
@@ -252,6 +252,21 @@ class Lake(Files):
             return 0
         with self._store_errors(name, "cannot vacuum"), quiet_panics():
             return len(t.vacuum(retention_hours=int(keep_hours), dry_run=False, enforce_retention_duration=False))
+
+    def compact(self, name: str, min_files: int) -> int:
+        """Merge the data files of table ``name`` into one per partition (Delta OPTIMIZE, compact:
+        the same rows, not necessarily in their order; the replaced files stay until a :meth:`vacuum`) once it
+        holds ``min_files`` or more; returns the files replaced (0: none, or below ``min_files``).
+        A table appended a few rows at a time (the run log) is read file by file, and that cost
+        then grows with every commit."""
+        t = self.delta(name)
+        if t is None or min_files <= 0:
+            return 0
+        with self._store_errors(name, "cannot compact"), quiet_panics():
+            if len(t.file_uris()) < min_files:
+                return 0
+            got = t.optimize.compact(writer_properties=writer_properties(name))
+        return int(got.get("numFilesRemoved", 0))
 
     def write(
         self,

@@ -30,7 +30,7 @@ from curation.errors import EXIT_NOTHING_NEW, EXIT_OK
 from curation.failpoints import failpoint
 from curation.lake import Lake, new_run_id, record_run
 from curation.logs import run_context
-from curation.nightly.config import NightlyConfig, load_config
+from curation.nightly.config import NightlyConfig, RunSection, load_config
 from curation.nightly.lock import EXIT_LOCKED, LakeLock, LockedError
 from curation.progress import ProgressFn
 from curation.runtime import reuse_freed_memory
@@ -123,7 +123,7 @@ def run_nightly(
         if lock.took_over:
             summary.steps["stale_lock_taken_over"] = lock.took_over
         pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="vacuum")
-        vacuuming: Future[tuple[dict[str, int], float]] | None = None
+        vacuuming: Future[tuple[dict[str, int], dict[str, int], float]] | None = None
         try:
             t0 = time.perf_counter()
             st = run_states(lake, [date] if date else None, cfg.states,
@@ -161,7 +161,7 @@ def run_nightly(
                                             "resolution": cl.counts.get("resolution")}
                 did |= cl.mode != "nothing_new"
                 if did:      # the rewritten tables' replaced files go while the selection runs
-                    vacuuming = pool.submit(_timed_vacuum, lake, cfg.run.keep_hours)
+                    vacuuming = pool.submit(_timed_vacuum, lake, cfg.run)
 
                 failpoint("nightly.before_select")
                 newest, last_sel = _newest_states_run(lake), _last_selection(lake)
@@ -174,11 +174,9 @@ def run_nightly(
                     summary.steps["select"] = {"selected": sel.counts.get("selected"), "manifest": sel.manifest_dir}
                     did = True
             if vacuuming is None and did:
-                vacuuming = pool.submit(_timed_vacuum, lake, cfg.run.keep_hours)
+                vacuuming = pool.submit(_timed_vacuum, lake, cfg.run)
             if vacuuming is not None:
-                t0 = time.perf_counter()
-                summary.steps["vacuum"], summary.timings["vacuum_s"] = vacuuming.result()
-                summary.timings["vacuum_wait_s"] = time.perf_counter() - t0
+                _vacuumed(summary, vacuuming)
             summary.exit_code = EXIT_OK if did else EXIT_NOTHING_NEW
             status = "success" if did else "nothing_new"
             error = None
@@ -198,9 +196,13 @@ def run_nightly(
 #: the tables a night rewrites (whole, or now and then: the summary's rows at a compaction): each
 #: rewrite leaves a full copy of them behind
 REWRITTEN = ("micro_cluster_versions", "micro_novelty", "clusters")
+#: the tables appended a row or a few at a time whose every reader aggregates or sorts (a compaction
+#: keeps the rows, not necessarily their order), compacted once they hold ``run.compact_files``
+#: files; nothing reads them while the selection runs, beside which this is done
+COMPACTED = ("runs",)
 
 
-def _settle(vacuuming: Future[tuple[dict[str, int], float]] | None) -> None:
+def _settle(vacuuming: Future[tuple[dict[str, int], dict[str, int], float]] | None) -> None:
     """Wait for a vacuum still running when the night failed (under the lake's lock); its own
     failure is logged, the night's error is the one reported."""
     if vacuuming is None:
@@ -211,16 +213,49 @@ def _settle(vacuuming: Future[tuple[dict[str, int], float]] | None) -> None:
         log.warning("the vacuum of the rewritten tables failed too: %s", exc)
 
 
-def _timed_vacuum(lake: Lake, keep_hours: int) -> tuple[dict[str, int], float]:
+def _vacuumed(summary: NightlySummary, vacuuming: Future[tuple[dict[str, int], dict[str, int], float]]) -> None:
+    """Wait for the night's vacuum (and compaction) and record what it did in ``summary``."""
     t0 = time.perf_counter()
-    return vacuum_rewritten(lake, keep_hours), time.perf_counter() - t0
+    summary.steps["vacuum"], compacted, summary.timings["vacuum_s"] = vacuuming.result()
+    if compacted:
+        summary.steps["compacted"] = compacted
+    summary.timings["vacuum_wait_s"] = time.perf_counter() - t0
+
+
+def _timed_vacuum(lake: Lake, run: RunSection) -> tuple[dict[str, int], dict[str, int], float]:
+    """(files vacuumed per table, files compacted per table, seconds): :func:`compact_small` then
+    :func:`vacuum_rewritten`."""
+    t0 = time.perf_counter()
+    compacted = compact_small(lake, run.compact_files)
+    return vacuum_rewritten(lake, run.keep_hours), compacted, time.perf_counter() - t0
+
+
+def compact_small(lake: Lake, min_files: int) -> dict[str, int]:
+    """Compact each of :data:`COMPACTED` that holds ``min_files`` files or more (:meth:`Lake.compact`);
+    the files replaced per table compacted. A failure is logged: it only leaves the reads slower."""
+    out = {}
+    for name in COMPACTED:
+        try:
+            n = lake.compact(name, min_files)
+        except Exception as exc:  # noqa: BLE001 — maintenance: the table is as it was
+            log.warning("%s could not be compacted (%s): it is read file by file until it is", name, exc)
+            continue
+        if n:
+            out[name] = n
+    return out
 
 
 def vacuum_rewritten(lake: Lake, keep_hours: int) -> dict[str, int]:
     """Delete the files of :data:`REWRITTEN` that rewrites replaced more than ``keep_hours`` ago
-    (Delta vacuum): otherwise the lake's disk grows by a copy of the summary every night. Returns
-    the files deleted per table."""
-    return {name: lake.vacuum(name, keep_hours) for name in REWRITTEN if lake.has_table(name)}
+    (Delta vacuum): otherwise the lake's disk grows by a copy of the summary every night; and those
+    of :data:`COMPACTED` that compactions replaced (listed only where there were some). Returns the
+    files deleted per table."""
+    out = {name: lake.vacuum(name, keep_hours) for name in REWRITTEN if lake.has_table(name)}
+    for name in COMPACTED:
+        n = lake.vacuum(name, keep_hours) if lake.has_table(name) else 0
+        if n:
+            out[name] = n
+    return out
 
 
 def _record(lake: Lake, s: NightlySummary, cfg: NightlyConfig, started: dt.datetime, status: str,

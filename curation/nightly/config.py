@@ -43,6 +43,9 @@ class RunSection:
     keep_hours: int = setting(168, "files that the night's rewrites of the summary, novelty and clusters replaced are "
                                    "deleted once older than this (Delta vacuum; time travel reaches back this far); "
                                    "0 deletes them at once", ge=0)
+    compact_files: int = setting(16, "the run log (`runs`, a file per run) is compacted into one file (Delta "
+                                     "OPTIMIZE, beside the selection) once it holds this many files; the files it "
+                                     "replaced go with the vacuum after keep_hours; 0: never", ge=0)
 
     def __post_init__(self) -> None:
         validate(self)

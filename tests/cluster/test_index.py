@@ -2,6 +2,7 @@
 exactly what the plain computation gives."""
 from __future__ import annotations
 
+import json
 import logging
 import shutil
 from pathlib import Path
@@ -47,15 +48,71 @@ def test_saved_index_answers_as_the_built_one(tmp_path: Path) -> None:
     assert np.array_equal(got.mean, built.mean) and np.array_equal(got.axes, built.axes)
     # saved in the summary's order, loaded in leaf order
     assert built.rows is None and got.rows is not None
-    save_index(lake, got, digest)                   # written as the build it came from
+    save_index(lake, got, digest)                   # written in leaf order, with the summary's rows
     again = load_index(lake, digest, leaf_order=False)
-    assert again is not None and again.rows is None
-    assert np.array_equal(again.tree.data, built.tree.data) and np.array_equal(again.tree.indices, built.tree.indices)
+    assert again is not None and again.rows is not None and np.array_equal(again.rows, got.rows)
+    assert np.array_equal(np.asarray(built.tree.data)[again.rows], again.tree.data)
+    assert np.array_equal(again.tree.indices, np.arange(len(w)))
     a, b = built.query(q, k=21), again.query(q, k=21)
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
     # the background build is the plain build
     plain = centroid_index(Centroids(lin, w), leaf_order=False)
     assert np.array_equal(plain.tree.data, built.tree.data) and np.array_equal(plain.tree.indices, built.tree.indices)
+
+
+@pytest.mark.unit
+def test_an_index_built_in_another_memory_order_answers_as_the_plain_one(tmp_path: Path) -> None:
+    """A tree built over the centroids laid out in a given order (a night's: the loaded tree's leaf
+    order, then the new rows) has the plain build's rotation and answers, bit for bit; put in leaf
+    order, or saved and loaded, it still does."""
+    rng = np.random.default_rng(9)
+    lin, w = _summary(rng)
+    plain = centroid_index(Centroids(lin, w), leaf_order=False)
+    old = centroid_index(Centroids(lin[:3000], w[:3000]))        # yesterday's tree, in leaf order
+    assert old.rows is not None
+    order = np.concatenate([old.rows, np.arange(3000, len(w))])
+    q = Centroids(lin, w).rows(rng.integers(0, len(w), 2000)) + rng.normal(0, 0.15, (2000, 27))
+    lake = Lake(tmp_path / "lake")
+    digest = summary_digest(lin, w)
+    built = build_in_background(lin, w, order=order).result()
+    assert np.array_equal(built.rows, order) and np.array_equal(built.tree.data, np.asarray(plain.tree.data)[order])
+    assert np.array_equal(built.mean, plain.mean) and np.array_equal(built.axes, plain.axes)
+    save_index(lake, built, digest)
+    loaded = load_index(lake, digest)
+    assert loaded is not None and sorted(loaded.rows.tolist()) == list(range(len(w)))
+    assert np.array_equal(loaded.tree.indices, np.arange(len(w)))
+    for got in (built, centroid_index(Centroids(lin, w), order=order), loaded):
+        for kw in ({"k": 8, "distance_upper_bound": 4.0}, {"k": 21}, {"k": 1}):
+            want = plain.query(q, **kw)
+            have = got.query(q, **kw)
+            assert np.array_equal(want[0], have[0]) and np.array_equal(want[1], have[1])
+        assert np.array_equal(got.points(np.arange(50)), plain.points(np.arange(50)))
+    with pytest.raises(ValueError, match="order"):
+        centroid_index(Centroids(lin, w), order=order[:-1])
+
+
+@pytest.mark.unit
+def test_an_index_of_the_earlier_format_is_read(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Files written before the index kept its rows (format 2: the points in the summary's order)
+    are read as they were written."""
+    import curation.cluster.index as I
+
+    rng = np.random.default_rng(10)
+    lin, w = _summary(rng, 800)
+    lake = Lake(tmp_path / "lake")
+    digest = summary_digest(lin, w)
+    plain = centroid_index(Centroids(lin, w), leaf_order=False)
+    monkeypatch.setattr(I, "_FORMAT", 2)
+    monkeypatch.setattr(I, "_ARRAYS", I._ARRAYS[:-1])
+    save_index(lake, plain, digest)
+    monkeypatch.undo()
+    got = load_index(lake, digest, leaf_order=False)
+    assert got is not None and got.rows is None and np.array_equal(got.tree.data, plain.tree.data)
+    got = load_index(lake, digest)
+    assert got is not None and got.rows is not None
+    q = Centroids(lin, w).rows(slice(None)) + rng.normal(0, 0.1, (800, 27))
+    a, b = plain.query(q, k=5), got.query(q, k=5)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
 
 
 @pytest.mark.unit
@@ -168,6 +225,12 @@ def test_a_night_on_the_saved_index_equals_a_night_that_builds_it(three_days: Pa
                 used = "centroid index: the saved one" in caplog.text
                 assert used == (kind == "saved"), caplog.text
                 assert "index_load_s" in s.timings
+                # the night's tree was built in the loaded tree's leaf order (its rows saved with it)
+                (saved,) = list((lake / INDEX_DIR).iterdir())
+                with open(saved, "rb") as f:
+                    meta = json.loads(str(np.lib.format.read_array(f)))
+                got = load_index(Lake(lake), meta["digest"], leaf_order=False)
+                assert got is not None and (got.rows is not None) == used
         lakes[kind] = Lake(lake)
     for name, drop in (("micro_clusters", ["created_run", "updated_run"]), ("assignments", ["run_id", "states_run_id"]),
                        ("clusters", ["first_seen_run", "first_seen_at", "last_seen_run", "last_seen_at"])):
