@@ -165,18 +165,19 @@ def centroid_index(C: Any, leaf_order: bool = True, order: np.ndarray | None = N
         if order.shape != (m,):
             raise ValueError(f"order: {order.shape} for {m} centroids")
     # the centroids are computed once, into the array that then holds them rotated, chunk by chunk;
-    # their mean is summed in the rows' own order whatever ``order`` is (the same rotation)
+    # their mean is summed in the rows' own order whatever ``order`` is (the same rotation): with an
+    # order, through one chunk's scratch
     rotated = np.empty((m, dim))
     total = np.zeros(dim)
+    scratch = np.empty((min(m, _CHUNK), dim)) if order is not None else rotated
     for a in range(0, m, _CHUNK):
         b = min(a + _CHUNK, m)
-        if order is None:
-            np.divide(cen.linear[a:b], np.maximum(cen.weight[a:b], 1e-300)[:, None], out=rotated[a:b])
-            total += rotated[a:b].sum(axis=0)
-        else:
-            rows = order[a:b]
-            np.divide(cen.linear[rows], np.maximum(cen.weight[rows], 1e-300)[:, None], out=rotated[a:b])
-            total += cen.rows(slice(a, b)).sum(axis=0)
+        into = rotated[a:b] if order is None else scratch[: b - a]
+        np.divide(cen.linear[a:b], np.maximum(cen.weight[a:b], 1e-300)[:, None], out=into)
+        total += into.sum(axis=0)
+        if order is not None:
+            K.centroids_in_order_nb(cen.linear, np.asarray(cen.weight, np.float64), order, a, rotated[a:b])
+    del scratch
     mean = total / max(m, 1)
     axes = np.eye(dim)
     if m > dim:

@@ -698,6 +698,17 @@ def put_rows_nb(out: FloatArray, ids: IntArray, values: FloatArray, take: BoolAr
 
 
 @nb.njit(nogil=True, cache=True, fastmath=False)
+def centroids_in_order_nb(linear: FloatArray, weight: FloatArray, order: IntArray, lo: int, out: FloatArray) -> None:
+    """``out[t] = linear[order[lo + t]] / max(weight[order[lo + t]], 1e-300)`` for the rows of
+    ``out``: the centroids of those rows, bit for bit numpy's division, without copying the rows."""
+    for t in range(out.shape[0]):
+        r = order[lo + t]
+        w = max(weight[r], 1e-300)
+        for j in range(out.shape[1]):
+            out[t, j] = linear[r, j] / w
+
+
+@nb.njit(nogil=True, cache=True, fastmath=False)
 def is_identity_nb(perm: IntArray) -> bool:
     """Whether ``perm[i] == i`` for every i."""
     for i in range(len(perm)):

@@ -335,8 +335,9 @@ def run_cluster(
         return summary
 
     # 1. absorb the new dates (a rebuild: every date, one at a time, from an empty summary)
-    ab = _absorb_dates(lake, mode, dates, last, cfg, weights, backend, progress, timings, rows)
+    taken = [rows] if rows is not None else None
     del rows
+    ab = _absorb_dates(lake, mode, dates, last, cfg, weights, backend, progress, timings, taken)
     s = ab.summary
     # 2. average linkage cut at tau
     t0 = time.perf_counter()
@@ -402,9 +403,12 @@ class _Stored:
 
 def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, Any] | None, cfg: StreamConfig,
                   weights: DistanceWeights, backend: str, progress: ProgressFn | None,
-                  timings: dict[str, float], stored_rows: StoredRows | None = None) -> _Absorbed:
+                  timings: dict[str, float], stored_rows: list[StoredRows] | None = None) -> _Absorbed:
     """Step 1: read the dates' states and absorb them into the summary (a rebuild: from an empty
-    summary, one date at a time, so memory stays one date plus the summary)."""
+    summary, one date at a time, so memory stays one date plus the summary). ``stored_rows``: the
+    plan's stored rows, taken out of the list (the caller keeps no reference to them): they map the
+    snapshot's files, whose pages (1.4 GB at 2.6M micro-clusters) count in the process's RSS until
+    the last reference goes, so they go as soon as the summary is loaded, before the absorption."""
     t0 = time.perf_counter()
     old_prev_ids: pa.Table | None
     counted: str | None = None
@@ -423,7 +427,7 @@ def _absorb_dates(lake: Lake, mode: str, dates: list[dt.date], last: dict[str, A
         reserve = sum(n for d, (_, n) in inventory(lake, "trajectory_states").items() if d in set(dates)) \
             if radius > 0 and mode == "incremental" else 0
         counted = summary_metadata(lake).get(LABELS_COUNTED)
-        rows = stored_rows if stored_rows is not None else read_rows(lake)
+        rows = stored_rows.pop() if stored_rows else read_rows(lake)
         stored = _Stored(rows.retired, rows.revision, rows.snapshot_files)
         # the snapshot names its sums' digest: their saved index is read while the summary loads
         digest = rows.digest

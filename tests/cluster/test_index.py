@@ -292,3 +292,38 @@ def test_micro_novelty_is_the_nearest_familiar_centroid() -> None:
     want = np.zeros(3000)
     want[todo] = nearest_familiar_distance(cen, inv, ccen, familiar, todo)
     assert np.array_equal(got, want) and counts["familiar_clusters"] == int(familiar.sum())
+
+
+def test_the_stored_rows_are_released_before_the_absorption(three_days: Path, tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """The plan's stored rows map the snapshot's files (their pages count in the process's RSS):
+    nothing holds them once the summary is loaded, so they are gone when the absorption runs."""
+    import gc
+    import weakref
+
+    import curation.cluster.stage as stage
+
+    lake = tmp_path / "lake"
+    for d in ["2024-01-01", "2024-01-02"]:
+        add_day(three_days, lake, d)
+        run_states(lake)
+        if d == "2024-01-01":
+            run_cluster(lake, config=COARSE)
+    refs: list[weakref.ref] = []
+    alive: list[bool] = []
+    plan, absorb = stage._plan, stage.absorb_within_budget
+
+    def planned(*a, **k):
+        out = plan(*a, **k)
+        refs.append(weakref.ref(out[-1]))
+        return out
+
+    def absorbing(*a, **k):
+        gc.collect()
+        alive.append(refs[0]() is not None)
+        return absorb(*a, **k)
+
+    monkeypatch.setattr(stage, "_plan", planned)
+    monkeypatch.setattr(stage, "absorb_within_budget", absorbing)
+    s = run_cluster(lake, config=COARSE)
+    assert s.mode == "incremental" and alive == [False]
