@@ -251,7 +251,23 @@ class Lake(Files):
         if t is None:
             return 0
         with self._store_errors(name, "cannot vacuum"), quiet_panics():
-            return len(t.vacuum(retention_hours=int(keep_hours), dry_run=False, enforce_retention_duration=False))
+            # deltalake lists every replaced file past the retention, those an earlier vacuum already
+            # deleted too: the count is of the files still there
+            due = t.vacuum(retention_hours=int(keep_hours), dry_run=True, enforce_retention_duration=False)
+            if not due:
+                return 0
+            there = self._still_there(self.table_path(name), due)
+            t.vacuum(retention_hours=int(keep_hours), dry_run=False, enforce_retention_duration=False)
+        return there
+
+    def _still_there(self, table: Location, files: Sequence[str]) -> int:
+        """How many of ``files`` (relative to the table's folder) exist: a stat each on a local lake,
+        one listing of the folder on an object store."""
+        if not is_url(str(table)):
+            return sum(Path(table, f).exists() for f in files)
+        listed = {k.split("://", 1)[-1] for k in self.find(table)}
+        base = str(table).split("://", 1)[-1].rstrip("/")
+        return sum(f"{base}/{f.lstrip('/')}" in listed for f in files)
 
     def compact(self, name: str, min_files: int) -> int:
         """Merge the data files of table ``name`` into one per partition (Delta OPTIMIZE, compact:

@@ -42,6 +42,7 @@ def test_the_run_log_is_compacted_once_it_holds_enough_files(tmp_path: Path) -> 
     assert vacuum_rewritten(lake, 168) == {}                  # kept for a week (time travel)
     assert vacuum_rewritten(lake, 0) == {"runs": 6}
     assert _files_on_disk(lake, "runs") == 1
+    assert vacuum_rewritten(lake, 0) == {}                    # the files it deleted are not counted again
     assert compact_small(lake, 0) == {} and compact_small(lake, 1) == {}   # 0: never; one file: nothing to do
 
 

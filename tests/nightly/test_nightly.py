@@ -282,3 +282,6 @@ def test_a_night_deletes_the_rewritten_tables_old_files(logs: Path, tmp_path: Pa
         assert files_on_disk(lake, name) == current       # only the current version's files are left
     assert read_micro_clusters(Lake(lake)).num_rows > 0
     assert run_nightly(lake, config=keep).exit_code == EXIT_NOTHING_NEW   # nothing new: nothing vacuumed
+    # a vacuum counts the files it deleted, not those an earlier one did
+    assert {n: Lake(lake).vacuum(n, 0) for n in ("micro_cluster_versions", "micro_novelty", "clusters")} == \
+        {"micro_cluster_versions": 0, "micro_novelty": 0, "clusters": 0}

@@ -180,3 +180,18 @@ def test_concurrent_commits_on_s3_lose_nothing(s3_server: Any) -> None:
     assert runs.num_rows == 9 and lake.version("runs") == 8
     assert sorted(runs.column("run_id").to_pylist()) == sorted(["seed"] + [f"w{k}-{i}" for k in range(2)
                                                                             for i in range(4)])
+
+
+def test_the_run_log_is_compacted_and_vacuumed_on_s3(s3_server: Any) -> None:
+    """The run log's compaction and the vacuum of the files it replaced, on an object store: the
+    vacuum counts the files it found there, and a second one finds none."""
+    from curation.nightly import compact_small, vacuum_rewritten
+
+    lake = Lake(s3_server.url("compact/lake"), s3_server.options)
+    for i in range(5):
+        _write_runs_row(lake, f"r{i}")
+    assert compact_small(lake, 5) == {"runs": 5}
+    assert vacuum_rewritten(lake, 0) == {"runs": 5}
+    assert vacuum_rewritten(lake, 0) == {}
+    assert sorted(lake.read("runs").column("run_id").to_pylist()) == [f"r{i}" for i in range(5)]
+    assert len(lake.delta("runs").file_uris()) == 1
