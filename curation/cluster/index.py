@@ -17,7 +17,8 @@ search needs a k-d tree over every centroid, and building one is linear in the s
 
 The tree is scipy's ``cKDTree`` over the centroids in their principal axes (:class:`CentroidIndex`);
 the file holds its own state arrays in `.npy` format, one after another (no pickle, no archive), and
-the scipy version that wrote them.
+the scipy version that wrote them. The points are written in the tree's leaf order, so a local
+lake's next night memory-maps the file as it lies (read-only: the page cache's pages, no copy).
 """
 from __future__ import annotations
 
@@ -198,15 +199,17 @@ def in_leaf_order(index: CentroidIndex) -> CentroidIndex:
     the summary's searches run about twice as fast (on the 2.6M-centroid tree: 0.9 → 0.45 s for
     300k radius-bounded queries, 5.3–6.5 → 2.6–3.0 s for k = 21). The same nodes, splits and
     points: every query answers as before, distances bit for bit (``tests/cluster/test_index.py``).
-    Moving 2.6M points takes about a second: a night does it in the thread that loads the index
-    beside the summary's load. Nothing may search the index meanwhile."""
+    Moving 2.6M points takes about a second; an index :func:`save_index` wrote (and the night's
+    tree built with ``leaf_order``) lies in leaf order already and is returned as it is. Points
+    memory-mapped read-only are copied first. Nothing may search the index meanwhile."""
     tree = index.tree
     if tree.n == 0:
         return index
+    # (the tree's state is taken only when the points move: it copies the tree's nodes)
+    if index.rows is not None and bool(K.is_identity_nb(np.asarray(tree.indices, np.int64))):
+        return index
     st = tree.__getstate__()
     order = np.asarray(st[7], np.int64)
-    if index.rows is not None and bool(K.is_identity_nb(order)):
-        return index
     data = st[1]
     if not (isinstance(data, np.ndarray) and data.flags.c_contiguous and data.flags.writeable):
         data = np.array(data, np.float64, order="C")
@@ -300,39 +303,85 @@ def _state_arrays(index: CentroidIndex) -> dict[str, np.ndarray]:
 
 def save_index(lake: Lake, index: CentroidIndex, digest: str) -> None:
     """Write ``index`` (over the summary of ``digest``) as the lake's current index, replacing the
-    previous one: its points in the order they lie in (with the summary's row of each, when that
-    is not the summary's order; the loader puts them in leaf order). Written under a temporary name
+    previous one: its points in the tree's leaf order, with the summary's row of each (the loader
+    maps them as they lie). Written under a temporary name
     and moved into place. The file is the arrays of :data:`_ARRAYS` one after another, each in
     numpy's ``.npy`` format (no archive to checksum: written and read at the speed of the disk)."""
     fs, folder = lake.fs, str(lake.path(*INDEX_DIR.split("/")))
     meta = {"format": _FORMAT, "digest": digest, "scipy": scipy.__version__, "m": int(index.tree.n)}
     arrays = _state_arrays(index) | {"meta": np.array(json.dumps(meta))}
+    # the points are written in the tree's leaf order (the order of its ``indices``, which become
+    # the identity; the summary's row of each point goes with it), so the next night maps the file
+    # as it lies and searches it at full speed, moving nothing
+    perm = np.asarray(arrays["s_indices"], np.int64)
+    moved = len(perm) > 0 and not bool(K.is_identity_nb(perm))
+    if moved:
+        rows = arrays["rows"]
+        arrays["rows"] = perm.copy() if rows.size == 0 else np.asarray(rows, np.int64)[perm]
+        arrays["s_indices"] = np.arange(len(perm), dtype=arrays["s_indices"].dtype)
     fs.makedirs(folder, exist_ok=True)
     final, tmp = f"{folder}/{digest[:16]}{_SUFFIX}", f"{folder}/{digest[:16]}{_SUFFIX}.tmp"
     with fs.open(tmp, "wb") as f:
         for name in _ARRAYS:
-            np.lib.format.write_array(f, np.asarray(arrays[name]), allow_pickle=False)
+            if moved and name == "s_data":
+                _write_rows_in_order(f, np.asarray(arrays[name]), perm)
+            else:
+                np.lib.format.write_array(f, np.asarray(arrays[name]), allow_pickle=False)
     fs.mv(tmp, final)
     for p in fs.ls(folder, detail=False):
         if str(p).rstrip("/").split("/")[-1] != final.split("/")[-1]:
             fs.rm(p)
 
 
+def _write_rows_in_order(f: Any, data: np.ndarray, order: np.ndarray) -> None:
+    """Write ``data[order]`` (rows of a C-ordered 2-D array) to ``f`` as one ``.npy`` array, a
+    chunk of rows at a time (no copy of the whole)."""
+    header = {"descr": np.lib.format.dtype_to_descr(data.dtype), "fortran_order": False, "shape": data.shape}
+    np.lib.format.write_array_header_2_0(f, header) if len(repr(header)) > 60_000 \
+        else np.lib.format.write_array_header_1_0(f, header)
+    buf = np.empty((min(_CHUNK, len(order)), *data.shape[1:]), data.dtype)
+    for a in range(0, len(order), _CHUNK):
+        part = buf[: min(_CHUNK, len(order) - a)]
+        np.take(data, order[a:a + len(part)], axis=0, out=part)
+        f.write(memoryview(part).cast("B"))
+
+
+def _mapped_array(f: Any, path: str) -> np.ndarray:
+    """The next ``.npy`` array of the open file ``f`` (at ``path``), memory-mapped read-only; ``f``
+    is left after it."""
+    version = np.lib.format.read_magic(f)
+    if version not in ((1, 0), (2, 0)):
+        raise ValueError(f"an .npy array of version {version}")
+    read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+    shape, fortran, dtype = read_header(f)
+    if dtype.hasobject:
+        raise ValueError("an object array in the index")
+    start = f.tell()
+    size = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    f.seek(start + size)
+    if size == 0:
+        return np.zeros(shape, dtype)
+    return np.memmap(path, dtype=dtype, mode="r", offset=start, shape=shape, order="F" if fortran else "C")
+
+
 def load_index(lake: Lake, digest: str, leaf_order: bool = True) -> CentroidIndex | None:
     """The lake's saved index if it indexes the summary of ``digest`` (and this scipy reads it),
-    else None; with ``leaf_order``, its points put in leaf order (:func:`in_leaf_order`: a night
-    loads it in a thread beside the summary's load, so that second takes no time of its own)."""
+    else None. On a local lake its arrays are memory-mapped, read-only. With ``leaf_order``, points
+    that do not lie in leaf order (a file of an earlier writer) are put in it, in memory
+    (:func:`in_leaf_order`); those :func:`save_index` wrote already do."""
     fs, folder = lake.fs, str(lake.path(*INDEX_DIR.split("/")))
     path = f"{folder}/{digest[:16]}{_SUFFIX}"
     try:
         if not fs.exists(path):
             return None
-        # a local lake: numpy reads the file itself (about 4x faster than through fsspec)
+        # a local lake: the arrays are memory-mapped, read-only (no copy; the pages the previous
+        # night wrote are still in the page cache); else read through fsspec
         with open(path, "rb") if lake.local else fs.open(path, "rb") as f:
             meta = json.loads(str(np.lib.format.read_array(f, allow_pickle=False)))
             if meta.get("format") not in _READS or (meta.get("digest"), meta.get("scipy")) != (digest, scipy.__version__):
                 return None
-            z = {name: np.lib.format.read_array(f, allow_pickle=False) for name in _READS[meta["format"]]}
+            z = {name: _mapped_array(f, path) if lake.local else np.lib.format.read_array(f, allow_pickle=False)
+                 for name in _READS[meta["format"]]}
             if f.read(1):
                 raise ValueError("data after the index's arrays")
         tree = cKDTree.__new__(cKDTree)

@@ -46,9 +46,13 @@ def test_saved_index_answers_as_the_built_one(tmp_path: Path) -> None:
         a, b = built.query(q, **kw), got.query(q, **kw)
         assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
     assert np.array_equal(got.mean, built.mean) and np.array_equal(got.axes, built.axes)
-    # saved in the summary's order, loaded in leaf order
+    # built in the summary's order, written in leaf order with the summary's rows, and mapped as
+    # it lies (read-only: nothing moved or copied at the load)
     assert built.rows is None and got.rows is not None
-    save_index(lake, got, digest)                   # written in leaf order, with the summary's rows
+    assert isinstance(got.tree.data, np.memmap) and not got.tree.data.flags.writeable
+    assert np.array_equal(np.asarray(built.tree.data)[got.rows], got.tree.data)
+    assert np.array_equal(got.tree.indices, np.arange(len(w)))
+    save_index(lake, got, digest)                   # in leaf order already: written as it lies
     again = load_index(lake, digest, leaf_order=False)
     assert again is not None and again.rows is not None and np.array_equal(again.rows, got.rows)
     assert np.array_equal(np.asarray(built.tree.data)[again.rows], again.tree.data)
@@ -92,7 +96,7 @@ def test_an_index_built_in_another_memory_order_answers_as_the_plain_one(tmp_pat
 
 
 @pytest.mark.unit
-def test_an_index_of_the_earlier_format_is_read(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_an_index_of_the_earlier_format_is_read(tmp_path: Path) -> None:
     """Files written before the index kept its rows (format 2: the points in the summary's order)
     are read as they were written."""
     import curation.cluster.index as I
@@ -102,10 +106,15 @@ def test_an_index_of_the_earlier_format_is_read(tmp_path: Path, monkeypatch: pyt
     lake = Lake(tmp_path / "lake")
     digest = summary_digest(lin, w)
     plain = centroid_index(Centroids(lin, w), leaf_order=False)
-    monkeypatch.setattr(I, "_FORMAT", 2)
-    monkeypatch.setattr(I, "_ARRAYS", I._ARRAYS[:-1])
-    save_index(lake, plain, digest)
-    monkeypatch.undo()
+    # a format-2 file as its writer wrote it: the tree's state arrays as they lie, no rows
+    import scipy
+    folder = tmp_path / "lake" / I.INDEX_DIR
+    folder.mkdir(parents=True)
+    arrays = I._state_arrays(plain) | {"meta": np.array(json.dumps({"format": 2, "digest": digest,
+                                                                      "scipy": scipy.__version__, "m": 800}))}
+    with open(folder / f"{digest[:16]}{I._SUFFIX}", "wb") as f:
+        for name in I._ARRAYS[:-1]:
+            np.lib.format.write_array(f, np.asarray(arrays[name]), allow_pickle=False)
     got = load_index(lake, digest, leaf_order=False)
     assert got is not None and got.rows is None and np.array_equal(got.tree.data, plain.tree.data)
     got = load_index(lake, digest)
@@ -225,12 +234,15 @@ def test_a_night_on_the_saved_index_equals_a_night_that_builds_it(three_days: Pa
                 used = "centroid index: the saved one" in caplog.text
                 assert used == (kind == "saved"), caplog.text
                 assert "index_load_s" in s.timings
-                # the night's tree was built in the loaded tree's leaf order (its rows saved with it)
+                # the night's tree is saved with its points in its leaf order (the summary's row of
+                # each saved with them): the next night maps it as it lies, moving nothing
                 (saved,) = list((lake / INDEX_DIR).iterdir())
                 with open(saved, "rb") as f:
                     meta = json.loads(str(np.lib.format.read_array(f)))
                 got = load_index(Lake(lake), meta["digest"], leaf_order=False)
-                assert got is not None and (got.rows is not None) == used
+                assert got is not None and got.rows is not None
+                assert np.array_equal(got.tree.indices, np.arange(got.tree.n))
+                assert isinstance(got.tree.data, np.memmap)
         lakes[kind] = Lake(lake)
     for name, drop in (("micro_clusters", ["created_run", "updated_run"]), ("assignments", ["run_id", "states_run_id"]),
                        ("clusters", ["first_seen_run", "first_seen_at", "last_seen_run", "last_seen_at"])):
