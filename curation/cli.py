@@ -27,10 +27,12 @@ Handler = Callable[[argparse.Namespace], dict[str, Any]]
 
 
 def _version_text() -> str:
+    import pyarrow as pa
+
     from curation.runtime import allocator_tunables
 
     tunables = ":".join(f"{k}={v}" for k, v in allocator_tunables().items())
-    return f"curation {__version__} (allocator: {tunables or 'defaults'})"
+    return f"curation {__version__} (allocator: {tunables or 'defaults'}; arrow pool: {pa.default_memory_pool().backend_name})"
 
 
 class _Version(argparse.Action):
@@ -87,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="curation",
         description="Nightly data-lake curation for autonomous-driving fleets.",
     )
-    p.add_argument("--version", action=_Version, nargs=0, help="show the version and the allocator tunables in effect")
+    p.add_argument("--version", action=_Version, nargs=0, help="show the version, the allocator tunables and the Arrow memory pool in effect")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (_add_synth, _add_import, _add_states, _add_cluster, _add_tag, _add_select, _add_labels,
                 _add_sql, _add_nightly, _add_retrain, _add_experiment, _add_report, _add_export, _add_demo):

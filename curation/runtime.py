@@ -12,10 +12,18 @@ first-touch page faults on memory that glibc ``malloc`` hands back to the kernel
   raises it up to 32 MiB as large blocks are freed), so large buffers stay mapped on their own,
   THP-eligible, and grow by ``mremap`` instead of being copied by ``realloc``.
 
-glibc reads tunables only when a process starts, so :func:`reexec_with_tuned_allocator` restarts
-the command-line process once with them set in ``GLIBC_TUNABLES`` (values the user already set
-there win). It does nothing off glibc, or when ``CURATION_TUNE_MALLOC=0``. A library caller gets
-the same effect by starting Python with :func:`tuned_environ`'s variables.
+Arrow's own allocator (mimalloc, in pyarrow's wheels) keeps the pages that Arrow frees for Arrow
+alone, so what a Parquet decode or an IPC read frees is not what numpy allocates next, and the
+process faults in fresh pages for both. The command runs Arrow on the system allocator
+(``ARROW_DEFAULT_MEMORY_POOL=system``, :data:`ARROW_POOL`): Arrow's buffers then come from glibc's
+heap like every array's, and the clustering stage's kept memory serves both (night 25 of the
+streaming benchmark: 25.1 → 21.8 s, night 3 unchanged; ``docs/benchmarks/streaming.md``).
+
+glibc reads tunables only when a process starts (and Arrow its pool's variable when it first
+allocates), so :func:`reexec_with_tuned_allocator` restarts the command-line process once with
+them set in ``GLIBC_TUNABLES`` and the environment (values the user already set win). It does
+nothing off glibc, or when ``CURATION_TUNE_MALLOC=0``. A library caller gets the same effect by
+starting Python with :func:`tuned_environ`'s variables.
 
 The clustering stage runs inside :func:`reuse_freed_memory`: while it runs, ``malloc`` keeps what
 is freed for reuse instead of unmapping it (``mallopt``, which can change at run time).
@@ -34,6 +42,8 @@ MALLOC_TUNABLES: tuple[tuple[str, str], ...] = (
     ("glibc.malloc.hugetlb", "1"),
     ("glibc.malloc.mmap_threshold", "131072"),
 )
+#: the environment variable and value that put Arrow on the system allocator (glibc's heap)
+ARROW_POOL: tuple[str, str] = ("ARROW_DEFAULT_MEMORY_POOL", "system")
 #: set to ``0`` (or ``false``/``no``/``off``) to keep the allocator's defaults
 OPT_OUT = "CURATION_TUNE_MALLOC"
 
@@ -59,8 +69,9 @@ def _parse(tunables: str) -> dict[str, str]:
 
 
 def tuned_environ(environ: Mapping[str, str] | None = None, *, glibc: str | None = "auto") -> dict[str, str] | None:
-    """``environ`` with :data:`MALLOC_TUNABLES` added to ``GLIBC_TUNABLES``, or None when nothing
-    is to change (not glibc, opted out, or every tunable already set, by us or the user)."""
+    """``environ`` with :data:`MALLOC_TUNABLES` added to ``GLIBC_TUNABLES`` and :data:`ARROW_POOL`
+    set, or None when nothing is to change (not glibc, opted out, or everything already set, by us
+    or the user)."""
     env = dict(os.environ if environ is None else environ)
     if (glibc_version() if glibc == "auto" else glibc) is None:
         return None
@@ -69,10 +80,25 @@ def tuned_environ(environ: Mapping[str, str] | None = None, *, glibc: str | None
     current = env.get("GLIBC_TUNABLES", "")
     have = _parse(current)
     missing = [f"{k}={v}" for k, v in MALLOC_TUNABLES if k not in have]
-    if not missing:
+    pool = ARROW_POOL[0] not in env
+    if not missing and not pool:
         return None
-    env["GLIBC_TUNABLES"] = ":".join([t for t in current.split(":") if t] + missing)
+    if missing:
+        env["GLIBC_TUNABLES"] = ":".join([t for t in current.split(":") if t] + missing)
+    if pool:
+        env[ARROW_POOL[0]] = ARROW_POOL[1]
     return env
+
+
+def release_arrow_memory() -> None:
+    """Hand the memory Arrow's pool keeps back to the system, unless the pool is the system
+    allocator's: what Arrow freed is then glibc's free memory, which the next arrays reuse (a
+    trim would unmap it and they would fault in fresh pages)."""
+    import pyarrow as pa
+
+    pool = pa.default_memory_pool()
+    if pool.backend_name != "system":
+        pool.release_unused()
 
 
 def allocator_tunables(environ: Mapping[str, str] | None = None) -> dict[str, str]:

@@ -14,9 +14,12 @@ from curation import runtime
 TUNED = ":".join(f"{k}={v}" for k, v in runtime.MALLOC_TUNABLES)
 
 
+POOL = {runtime.ARROW_POOL[0]: runtime.ARROW_POOL[1]}
+
+
 def test_adds_the_tunables_to_an_empty_environment() -> None:
     env = runtime.tuned_environ({"PATH": "/bin"}, glibc="2.36")
-    assert env == {"PATH": "/bin", "GLIBC_TUNABLES": TUNED}
+    assert env == {"PATH": "/bin", "GLIBC_TUNABLES": TUNED, "ARROW_DEFAULT_MEMORY_POOL": "system"}
 
 
 def test_keeps_what_the_user_set() -> None:
@@ -25,10 +28,13 @@ def test_keeps_what_the_user_set() -> None:
     assert env is not None
     assert env["GLIBC_TUNABLES"] == "glibc.malloc.mmap_threshold=65536:glibc.rtld.nns=2:glibc.malloc.hugetlb=1"
     assert runtime.allocator_tunables(env) in ({}, {"glibc.malloc.mmap_threshold": "65536", "glibc.malloc.hugetlb": "1"})
+    env = runtime.tuned_environ({"ARROW_DEFAULT_MEMORY_POOL": "jemalloc"}, glibc="2.36")
+    assert env == {"GLIBC_TUNABLES": TUNED, "ARROW_DEFAULT_MEMORY_POOL": "jemalloc"}
+    assert runtime.tuned_environ({"GLIBC_TUNABLES": TUNED}, glibc="2.36") == {"GLIBC_TUNABLES": TUNED} | POOL
 
 
 @pytest.mark.parametrize("env, glibc", [
-    ({"GLIBC_TUNABLES": TUNED}, "2.36"),         # already tuned: no second restart
+    ({"GLIBC_TUNABLES": TUNED} | POOL, "2.36"),  # already tuned: no second restart
     ({"CURATION_TUNE_MALLOC": "0"}, "2.36"),     # opted out
     ({"CURATION_TUNE_MALLOC": "off"}, "2.36"),
     ({}, None),                                  # not glibc (musl, macOS, Windows)
@@ -38,7 +44,8 @@ def test_nothing_to_change(env: dict[str, str], glibc: str | None) -> None:
 
 
 def _version(cmd: list[str], **extra: str) -> str:
-    env = {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", runtime.OPT_OUT)} | extra
+    env = {k: v for k, v in os.environ.items() if k not in ("GLIBC_TUNABLES", runtime.OPT_OUT, runtime.ARROW_POOL[0])} \
+        | extra
     out = subprocess.run(cmd + ["--version"], env=env, capture_output=True, text=True, timeout=120, check=True)
     return out.stdout.strip()
 
@@ -46,11 +53,32 @@ def _version(cmd: list[str], **extra: str) -> str:
 @pytest.mark.skipif(runtime.glibc_version() is None, reason="the tunables are glibc's")
 def test_the_command_line_restarts_with_the_tuned_allocator() -> None:
     module = [sys.executable, "-m", "curation.cli"]
-    assert _version(module).endswith(f"(allocator: {TUNED})")
-    assert _version(module, CURATION_TUNE_MALLOC="0").endswith("(allocator: defaults)")
+    assert _version(module).endswith(f"(allocator: {TUNED}; arrow pool: system)")
+    untuned = _version(module, CURATION_TUNE_MALLOC="0")
+    assert "(allocator: defaults; arrow pool: " in untuned and not untuned.endswith("arrow pool: system)")
     script = Path(sys.executable).parent / "curation"  # the installed console script
     if script.exists():
-        assert _version([str(script)]).endswith(f"(allocator: {TUNED})")
+        assert _version([str(script)]).endswith(f"(allocator: {TUNED}; arrow pool: system)")
+
+
+def test_arrow_memory_is_released_unless_it_is_the_system_allocators(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Arrow's own pool hands its kept pages back; on the system allocator nothing is trimmed (what
+    Arrow freed is the heap's free memory, for the next arrays)."""
+    import pyarrow as pa
+
+    released = []
+
+    class Pool:
+        def __init__(self, name: str) -> None:
+            self.backend_name = name
+
+        def release_unused(self) -> None:
+            released.append(self.backend_name)
+
+    for name in ("mimalloc", "jemalloc", "system"):
+        monkeypatch.setattr(pa, "default_memory_pool", lambda name=name: Pool(name))
+        runtime.release_arrow_memory()
+    assert released == ["mimalloc", "jemalloc"]
 
 
 def test_library_calls_do_not_restart(capsys: pytest.CaptureFixture[str]) -> None:

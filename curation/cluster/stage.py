@@ -57,6 +57,7 @@ from curation.errors import ConfigError, LakeError
 from curation.failpoints import failpoint
 from curation.lake import Lake, new_run_id, record_run
 from curation.progress import ProgressFn
+from curation.runtime import release_arrow_memory
 from curation.splits import DEFAULT_TEST_SHARE, test_split_mask
 from curation.tables import ASSIGNMENTS, CLUSTERS, MICRO_CLUSTER_VERSIONS
 
@@ -208,9 +209,10 @@ def load_summary(lake: Lake, radius: float, rows: StoredRows | None = None, rese
     out = Persisted(s, r.array("cluster_id", np.int64), r.array("typicality", np.float64, np.nan),
                     r.objects("created_run", few=True), n_test, r.array("n_labeled", np.int64, 0),
                     r.objects("updated_run", few=True))
-    # the read's scratch (decoding) goes back to the system: Arrow's pool keeps freed pages
-    # otherwise, about as much again as the summary (2 GB at 2.7M micro-clusters)
-    pa.default_memory_pool().release_unused()
+    # the read's scratch (decoding) goes back: Arrow's own pool keeps freed pages otherwise, about
+    # as much again as the summary (2 GB at 2.7M micro-clusters); on the system allocator (the
+    # command's, curation.runtime) it is free memory of the heap already
+    release_arrow_memory()
     return out
 
 
@@ -352,7 +354,7 @@ def run_cluster(
     # 4. commit: summary, clusters, then the states' assignments
     t0 = time.perf_counter()
     _commit(lake, ab, tags, mode, macro.exact, run_id, cfg, weights, saving, timings)
-    pa.default_memory_pool().release_unused()
+    release_arrow_memory()
     timings["write_s"] = time.perf_counter() - t0
 
     counts = _counts(ab, tags, macro, mode, cfg)

@@ -90,6 +90,11 @@ def test_nearest_familiar_distance_is_exact(seed: int) -> None:
     got = nearest_familiar_distance(z, inv, cen, familiar, rows)
     brute = pairwise(z[rows], cen[familiar]).min(axis=1)
     assert np.allclose(got, brute, rtol=0, atol=1e-9)
+    # bit for bit the minimum of the distance kernel over every familiar centroid
+    from curation.cluster.kernels import nearest_of_nb
+    which, full = np.empty(len(rows), np.int64), np.empty(len(rows))
+    nearest_of_nb(np.ascontiguousarray(z[rows]), np.ascontiguousarray(cen[familiar]), which, full)
+    assert np.array_equal(got, full)
     assert np.isnan(nearest_familiar_distance(z, inv, cen, np.zeros(len(uniq), bool), rows)).all()
 
 
