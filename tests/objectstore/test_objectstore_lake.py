@@ -195,3 +195,26 @@ def test_the_run_log_is_compacted_and_vacuumed_on_s3(s3_server: Any) -> None:
     assert vacuum_rewritten(lake, 0) == {}
     assert sorted(lake.read("runs").column("run_id").to_pylist()) == [f"r{i}" for i in range(5)]
     assert len(lake.delta("runs").file_uris()) == 1
+
+
+def test_the_centroid_index_round_trips_on_s3(s3_server: Any) -> None:
+    """On an object store the index is written in its leaf order through the store's file and
+    read back (not mapped): the same answers as the tree it was saved from."""
+    import numpy as np
+
+    from curation.cluster.index import Centroids, centroid_index, load_index, save_index, summary_digest
+
+    rng = np.random.default_rng(2)
+    lin, w = rng.normal(0, 3, (3000, 27)), rng.integers(1, 5, 3000).astype(np.float64)
+    lin *= w[:, None]
+    lake = Lake(s3_server.url("index/lake"), s3_server.options)
+    built = centroid_index(Centroids(lin, w), leaf_order=False)     # points not in leaf order
+    digest = summary_digest(lin, w)
+    save_index(lake, built, digest)
+    got = load_index(lake, digest, leaf_order=False)
+    assert got is not None and not isinstance(got.tree.data, np.memmap)
+    assert np.array_equal(got.tree.indices, np.arange(3000)) and np.array_equal(np.asarray(built.tree.data)[got.rows],
+                                                                               got.tree.data)
+    q = lin[:500] / w[:500, None] + rng.normal(0, 0.2, (500, 27))
+    a, b = built.query(q, k=5), got.query(q, k=5)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
