@@ -20,6 +20,8 @@ N(0, (1 mm)²), every variant below is compared with that reference:
   night and linked once at the end;
 - **nightly**: as the job runs them — the clusters formed every night, from night 2 on by the
   incremental linkage (the previous clusters as blobs plus the night's new micro-clusters);
+- **the same, no cluster re-opened**: nightly with ``reopen_share = 0`` (a cluster of ``blob_min_states``
+  or more never splits), to show what re-opening the clusters a night grew by a large share buys;
 - **nightly vs at once** (order): the nightly labels against the 0.1 τ at-once labels of the same copy.
 
 Every variant is so measured on the same copies as the band, and each cell gives the median over
@@ -37,6 +39,7 @@ import json
 import os
 import statistics
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -75,10 +78,11 @@ def stream(z: np.ndarray, cfg: StreamConfig, nights: int = 1, group: float | Non
     micro: list[np.ndarray] = []
     ids = np.arange(len(z)).astype(str).astype(object)
     lab = np.zeros(0, np.int64)
-    incremental = 0
+    incremental = reopened = 0
     for part in np.array_split(np.arange(len(z)), nights):
         m_before = s.m
         s, mic, _, remap = absorb_within_budget(s, z[part], np.zeros(len(part), np.int32), ids[part], cfg)
+        fresh = np.bincount(mic, minlength=s.m)       # tonight's states per micro-cluster
         if remap is not None:
             micro = [remap[m] for m in micro]
         micro.append(mic)
@@ -88,18 +92,22 @@ def stream(z: np.ndarray, cfg: StreamConfig, nights: int = 1, group: float | Non
             prev = np.full(s.m, -1, np.int64)
             prev[:m_before] = lab
             lab, rep = cluster_summary_incremental(s, prev, cfg.tau, max_pairs=cfg.max_pairs,
-                                                   blob_min_states=cfg.blob_min_states)
+                                                   blob_min_states=cfg.blob_min_states,
+                                                   reopen_share=cfg.reopen_share, fresh=fresh)
             incremental += 1
+            reopened += rep.reopened
         else:
             lab, rep = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs)
     if not nightly_linkage:
         lab, rep = cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, group_radius=group)
     out = lab[np.concatenate(micro)]
     return out, {"micro_clusters": s.m, "radius": s.radius, "exact": rep.exact, "macro_radius": rep.macro_radius,
-                 "pairs": rep.pairs, "incremental_nights": incremental, "seconds": time.perf_counter() - t0}
+                 "pairs": rep.pairs, "incremental_nights": incremental, "reopened": reopened,
+                 "seconds": time.perf_counter() - t0}
 
 
-VARIANTS = ("band", "job", "forced", "grouped", "nights", "nightly", "nightly_vs_once", "nights_vs_once")
+VARIANTS = ("band", "job", "forced", "grouped", "nights", "nightly", "nightly_no_reopen", "nightly_vs_once",
+            "nights_vs_once")
 
 
 def _moved(z: np.ndarray, seed: int, a: argparse.Namespace) -> np.ndarray:
@@ -115,9 +123,11 @@ def _draw(zn: np.ndarray, ref: np.ndarray, a: argparse.Namespace, job: StreamCon
     g_lab, g_rep = stream(zn, forced, group=a.group * a.tau)
     n_lab, n_rep = stream(zn, forced, a.nights)
     i_lab, i_rep = stream(zn, forced, a.nights, nightly_linkage=True)
+    x_lab, x_rep = stream(zn, replace(forced, reopen_share=0.0), a.nights, nightly_linkage=True)
     return {"job": stats(ref, j_lab) | j_rep, "forced": stats(ref, f_lab) | f_rep,
             "grouped": stats(ref, g_lab) | g_rep, "nights": stats(ref, n_lab) | n_rep,
-            "nightly": stats(ref, i_lab) | i_rep, "nightly_vs_once": stats(f_lab, i_lab),
+            "nightly": stats(ref, i_lab) | i_rep, "nightly_no_reopen": stats(ref, x_lab) | x_rep,
+            "nightly_vs_once": stats(f_lab, i_lab),
             "nights_vs_once": stats(f_lab, n_lab), "load": os.getloadavg()[0]}
 
 
@@ -199,7 +209,7 @@ def _render(done: dict, a: argparse.Namespace, forced: StreamConfig) -> list[str
         f"Command: `python benchmarks/bench_streaming_quality.py --sizes {' '.join(map(str, a.sizes))}"
         f" --noise-seeds {a.noise_seeds}`; machine: {machine()}; commit {commit()}; {dt.date.today().isoformat()}; "
         f"load average {min(loads):.1f}–{max(loads):.1f}. τ = {a.tau:g}; {a.nights} nights; "
-        f"incremental linkage with blob_min_states = {forced.blob_min_states}.",
+        f"incremental linkage with blob_min_states = {forced.blob_min_states}, reopen_share = {forced.reopen_share}.",
         "",
         f"Every cell: ARI against exact UPGMA of the lake as generated, median over {a.noise_seeds} copies moved by "
         "1 mm (lowest–highest), then the lowest share of states whose singleton flag agrees. ✗: the median is below "
@@ -207,8 +217,9 @@ def _render(done: dict, a: argparse.Namespace, forced: StreamConfig) -> list[str
         "",
         "| states | exact path (s) | exact+1 mm: the band | job (resolution) | 0.1 τ, at once (micro-clusters) "
         f"| 0.1 τ grouped at {a.group:g} τ | 0.1 τ, nights, one linkage at the end "
-        "| 0.1 τ, nightly incremental linkage (the job) | order: nightly vs at once |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| 0.1 τ, nightly incremental linkage (the job) | the same, no cluster re-opened "
+        "| order: nightly vs at once |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         draws = [r["draws"][str(1000 + k)] for k in range(a.noise_seeds) if str(1000 + k) in r["draws"]]
@@ -221,7 +232,7 @@ def _render(done: dict, a: argparse.Namespace, forced: StreamConfig) -> list[str
             f"| {r['n']:,} | {r['exact_path']} ({_seconds(r.get('exact_s'))}) | {_cell(draws, 'band')} "
             f"| {_cell(draws, 'job', lo)} ({res}) | {_cell(draws, 'forced', lo)} ({mic:,.0f}) "
             f"| {_cell(draws, 'grouped', lo)} | {_cell(draws, 'nights', lo)} | {_cell(draws, 'nightly', lo)} "
-            f"| {_cell(draws, 'nightly_vs_once', lo)} |")
+            f"| {_cell(draws, 'nightly_no_reopen', lo)} | {_cell(draws, 'nightly_vs_once', lo)} |")
     return lines
 
 

@@ -42,6 +42,10 @@ class StreamConfig:
                                           "(cost follows the summary)", choices=("incremental", "full"))
     blob_min_states: int = setting(10, "incremental linkage: clusters of at least this many states enter as one blob; "
                                        "the micro-clusters of smaller ones are re-linked one by one", ge=1)
+    reopen_share: float = setting(0.25, "incremental linkage: a cluster that the states absorbed tonight grew by at "
+                                        "least this share is re-opened — its micro-clusters re-linked one by one, so "
+                                        "it may split; the most grown first, while the linkage's pairs stay within "
+                                        "twice those of the night's own points (0: never)", ge=0)
     compact_share: float = setting(0.5, "a run appends the summary rows it changed, then rewrites (compacts) the segment "
                                         "whose superseded rows are most, once they reach half this share of its rows, "
                                         "and more segments while the superseded rows exceed this share of all rows "
@@ -66,6 +70,6 @@ class StreamConfig:
 
 
 _FIELDS = ("tau", "exact_max_states", "exact_max_pairs", "resolution", "absorb_cap", "max_pairs", "linkage",
-           "blob_min_states", "compact_share", "compact_segment")
+           "blob_min_states", "reopen_share", "compact_share", "compact_segment")
 #: settings a run may change without rebuilding the summary (they only decide how tonight links or stores it)
-RUN_ONLY = ("max_pairs", "linkage", "blob_min_states", "compact_share", "compact_segment")
+RUN_ONLY = ("max_pairs", "linkage", "blob_min_states", "reopen_share", "compact_share", "compact_segment")

@@ -538,8 +538,10 @@ def _link(ab: _Absorbed, mode: str, cfg: StreamConfig, backend: str) -> tuple[np
     prev_ids = _previous_cluster_of(ab)
     if cfg.linkage == "incremental" and mode == "incremental" and ab.history_remap is None and s.radius > 0 \
             and (prev_ids[: ab.m_before] >= 0).all():
+        fresh = np.bincount(ab.pending.column("micro_id").to_numpy(), minlength=s.m)   # tonight's states
         return cluster_summary_incremental(s, prev_ids, cfg.tau, max_pairs=cfg.max_pairs,
-                                           blob_min_states=cfg.blob_min_states, backend=backend)
+                                           blob_min_states=cfg.blob_min_states, reopen_share=cfg.reopen_share,
+                                           fresh=fresh, backend=backend)
     return cluster_summary(s, cfg.tau, max_pairs=cfg.max_pairs, backend=backend)
 
 
@@ -721,7 +723,7 @@ def _counts(ab: _Absorbed, tags: _Tags, macro: MacroReport, mode: str, cfg: Stre
             f"micro-clusters of radius {s.radius:.3g} (= {s.radius / cfg.tau:.3g} tau)"
             + (f", grouped to {macro.macro_radius:.3g} for this run" if macro.macro_radius else "")
             + (f"; incremental linkage: {macro.blobs:,} clusters as blobs, {macro.macro_points - macro.blobs:,} "
-               "other points" if macro.linkage == "incremental" else "")),
+               f"other points, {macro.reopened:,} clusters re-opened" if macro.linkage == "incremental" else "")),
         "absorb": ab.counts, "linkage": {k: v for k, v in macro.to_dict().items() if k != "seconds"},
         **tags.counts,
     }

@@ -358,6 +358,7 @@ class MacroReport:
     exact: bool = False                # every point one distinct state, no grouping: exact UPGMA
     linkage: str = "full"              # 'full': over the whole summary; 'incremental': see cluster_summary_incremental
     blobs: int = 0                     # incremental: previous clusters entered as one blob each
+    reopened: int = 0                  # incremental: previous clusters re-linked micro-cluster by micro-cluster
     seconds: dict[str, float] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -488,18 +489,25 @@ def cluster_summary(s: Summary, tau: float, *, max_pairs: float = 30e6, backend:
 
 
 def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *, max_pairs: float = 30e6,
-                                blob_min_states: int = 10, backend: str = "local") -> tuple[np.ndarray, MacroReport]:
+                                blob_min_states: int = 10, reopen_share: float = 0.25,
+                                fresh: np.ndarray | None = None, backend: str = "local"
+                                ) -> tuple[np.ndarray, MacroReport]:
     """Average linkage cut at tau that continues from the previous night's clusters.
 
     ``previous`` (M,) is each micro-cluster's cluster in the previous run (any integer labels), -1
-    for the micro-clusters created since. Each previous cluster of at least ``blob_min_states``
-    states enters as one blob — its weight, centroid and spread summed from its micro-clusters, so
-    tonight's absorbed states count; the micro-clusters of smaller clusters (singletons, pairs: the
-    novel tail, where one blob would stand for too few states to model) and the new micro-clusters
-    (grouped for this run when their pairs exceed ``max_pairs``) enter as blobs of their own.
-    Average linkage over these blobs, cut at tau, lets new micro-clusters join clusters or form new
-    ones and lets clusters merge, but never splits a cluster of ``blob_min_states`` or more. The linkage's size follows
-    the number of clusters and of the night's new micro-clusters, not the summary's
+    for the micro-clusters created since; ``fresh`` (M,) the states each micro-cluster took in
+    tonight (None: none counted). Each previous cluster of at least ``blob_min_states`` states
+    enters as one blob — its weight, centroid and spread summed from its micro-clusters, so
+    tonight's absorbed states count — unless tonight's states in it are at least ``reopen_share``
+    of those it had before (0: never): such a cluster is *re-opened*. The micro-clusters of
+    re-opened clusters, of smaller clusters (singletons, pairs: the novel tail, where one blob would
+    stand for too few states to model) and the new micro-clusters (grouped for this run when their
+    pairs exceed ``max_pairs``) enter as blobs of their own. Average linkage over these blobs, cut
+    at tau, lets new micro-clusters join clusters or form new ones and lets clusters merge; only a
+    re-opened or small cluster may split, so the boundaries drawn while a cluster held few of its
+    states are drawn again once tonight's states are a large part of it. The linkage's size follows
+    the number of clusters and of the night's new or re-opened micro-clusters — the states of the
+    re-opened clusters are at most tonight's states / ``reopen_share`` — not the summary's
     (docs/decisions/0018).
 
     Returns ((M,) labels 0..k-1 in order of first micro-cluster, report)."""
@@ -509,11 +517,7 @@ def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *,
     if s.m == 0:
         return np.zeros(0, np.int64), rep
     t0 = time.perf_counter()
-    old = previous >= 0
-    if blob_min_states > 1 and old.any():
-        _, inv = unique_ints(previous[old], return_inverse=True)
-        small = np.bincount(inv.ravel(), weights=s.weight[old])[inv.ravel()] < blob_min_states
-        old[np.flatnonzero(old)[small]] = False
+    old = _blob_members(s, previous, blob_min_states, reopen_share, fresh, tau, max_pairs, rep)
     _, blob = unique_ints(previous[old], return_inverse=True)
     blob = blob.ravel()
     k = int(blob.max()) + 1 if len(blob) else 0
@@ -536,6 +540,71 @@ def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *,
     lab[old] = root[blob]
     lab[new] = root[k + (np.arange(len(new)) if group is None else group)]
     return _first_seen_labels(lab), rep
+
+
+#: re-opening may always take the linkage to this many τ-pairs (about a second of linkage)
+REOPEN_MIN_PAIRS = 1e6
+
+
+def _blob_members(s: Summary, previous: np.ndarray, blob_min_states: int, reopen_share: float,
+                  fresh: np.ndarray | None, tau: float, max_pairs: float, rep: MacroReport) -> np.ndarray:
+    """(M,) bool: the micro-clusters that enter tonight's linkage inside their previous cluster's
+    blob — not new, not of a cluster under ``blob_min_states`` states, not of a re-opened one
+    (:func:`cluster_summary_incremental`; the re-opened count goes to ``rep``). The clusters grown
+    the most re-open first, and only as many as keep the linkage's estimated τ-pairs within twice
+    those of the night's other free points (or :data:`REOPEN_MIN_PAIRS`) and within ``max_pairs``:
+    re-opening at most doubles the night's linkage and never makes the run group its points."""
+    old = previous >= 0
+    if not old.any():
+        return old
+    rows = np.flatnonzero(old)
+    _, inv = unique_ints(previous[rows], return_inverse=True)
+    inv = inv.ravel()
+    size = np.bincount(inv, weights=s.weight[rows])
+    drop = size < blob_min_states
+    if reopen_share > 0 and fresh is not None:
+        grew = np.bincount(inv, weights=np.asarray(fresh, np.float64)[rows], minlength=len(size))
+        share = grew / np.maximum(size - grew, 1e-300)
+        cand = np.flatnonzero(~drop & (grew > 0) & (share >= reopen_share))
+        cand = cand[np.argsort(-share[cand], kind="stable")]
+        free = ~old
+        free[rows[drop[inv]]] = True
+        k = _reopened_within(s, free, rows, inv, cand, tau, max_pairs)
+        drop[cand[:k]] = True
+        rep.reopened = k
+    old[rows[drop[inv]]] = False
+    return old
+
+
+def _reopened_within(s: Summary, free: np.ndarray, rows: np.ndarray, inv: np.ndarray, cand: np.ndarray,
+                     tau: float, max_pairs: float) -> int:
+    """How many of the candidate clusters ``cand`` (in order) may re-open: the longest prefix whose
+    micro-clusters, with the linkage's other free ones (``free``), keep the estimated τ-pairs within
+    twice those of the free ones alone (or :data:`REOPEN_MIN_PAIRS`, if more) and within ``max_pairs``
+    (0: no cap; bisection)."""
+    if len(cand) == 0:
+        return 0
+    rank = np.full(int(inv.max()) + 1, len(cand))
+    rank[cand] = np.arange(len(cand))
+    rank_of = rank[inv]
+
+    def pairs(k: int) -> float:
+        pts = free.copy()
+        pts[rows[rank_of < k]] = True
+        idx = np.flatnonzero(pts)
+        return estimate_edges(s.linear[idx] / np.maximum(s.weight[idx], 1e-300)[:, None], tau)
+
+    budget = max(2.0 * pairs(0), REOPEN_MIN_PAIRS)
+    if max_pairs > 0:
+        budget = min(budget, max_pairs)
+    if pairs(len(cand)) <= budget:
+        return len(cand)
+    lo, hi = 0, len(cand)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (mid, hi) if pairs(mid) <= budget else (lo, mid)
+    log.info("summary: %d of %d grown clusters re-opened (the rest would pass the pair budget)", lo, len(cand))
+    return lo
 
 
 def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None,

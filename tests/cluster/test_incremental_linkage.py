@@ -1,6 +1,6 @@
 """The incremental linkage of an approximate summary: the previous clusters enter as blobs, the
-night's new micro-clusters join them, form clusters of their own, or merge clusters; no cluster
-is ever split."""
+night's new micro-clusters join them, form clusters of their own, or merge clusters; a cluster
+splits only when it is re-opened (tonight's states are a large share of it) or small."""
 
 from __future__ import annotations
 
@@ -120,3 +120,66 @@ def test_clusters_below_blob_min_states_are_relinked_micro_cluster_by_micro_clus
     sizes = np.bincount(night1)
     _, rep10 = cluster_summary_incremental(s, prev, 10.0, blob_min_states=int(np.median(sizes)) + 1)
     assert 0 < rep10.blobs < len(sizes)
+
+
+def _line(rng: np.random.Generator, at: float, n: int) -> np.ndarray:
+    """n tight states whose first future point lies ``at`` metres along x (d between groups = the gap)."""
+    z = rng.normal(0.0, 0.01, (n, 27))
+    z[:, 0] += at
+    return z
+
+
+def _three_groups() -> tuple[Summary, np.ndarray, np.ndarray, np.ndarray]:
+    """Night 1: A at 0 and B at 9 (one cluster: their average distance 9 < τ). Night 2: as many
+    states again at A, and C at 17.5. Exact UPGMA of both nights merges B with C first (8.5), and
+    then A stands apart ({B, C} is 14.7 from it on average): {A}, {B, C}.
+    Returns (summary, night-1 labels padded with -1, tonight's states per micro-cluster, the
+    group of each micro-cluster: 0 A, 1 B, 2 C)."""
+    rng = np.random.default_rng(8)
+    s = absorb(Summary.empty(0.0), np.vstack([_line(rng, 0.0, 300), _line(rng, 9.0, 300)]))
+    night1, _ = cluster_summary(s, 10.0)
+    assert len(np.unique(night1)) == 1
+    m1, w1 = s.m, s.weight.copy()
+    s = absorb(s, np.vstack([_line(rng, 0.0, 300), _line(rng, 17.5, 600)]))
+    prev = np.full(s.m, -1, np.int64)
+    prev[:m1] = night1
+    fresh = s.weight.astype(np.float64)
+    fresh[:m1] -= w1
+    group = np.rint(s.centroids()[:, 0] / 9.0).astype(int)
+    return s, prev, fresh, group
+
+
+def test_a_cluster_a_night_grew_by_a_large_share_is_reopened_and_may_split() -> None:
+    """{A, B} grew by half tonight: it is re-opened, its micro-clusters linked one by one with the
+    night's, and the linkage gives what the full one does — A apart, B with C. Without re-opening
+    (``reopen_share`` 0, or no count of tonight's states) the blob {A, B} cannot split."""
+    s, prev, fresh, group = _three_groups()
+    full, _ = cluster_summary(s, 10.0)
+    assert full[group == 1][0] == full[group == 2][0] != full[group == 0][0]
+    lab, rep = cluster_summary_incremental(s, prev, 10.0, reopen_share=0.25, fresh=fresh)
+    assert rep.reopened == 1 and rep.blobs == 0
+    assert adjusted_rand_score(full, lab) == 1.0
+    for kept, rep0 in (cluster_summary_incremental(s, prev, 10.0, reopen_share=0.0, fresh=fresh),
+                       cluster_summary_incremental(s, prev, 10.0)):
+        assert rep0.reopened == 0 and rep0.blobs == 1
+        assert kept[group == 0][0] == kept[group == 1][0] != kept[group == 2][0]
+
+
+def test_a_cluster_grown_by_less_than_the_share_stays_one_blob() -> None:
+    """Half of {A, B}'s states again tonight is under a share of 0.6: nothing is re-opened, and the
+    linkage is the one without re-opening, bit for bit."""
+    s, prev, fresh, _ = _three_groups()
+    lab, rep = cluster_summary_incremental(s, prev, 10.0, reopen_share=0.6, fresh=fresh)
+    kept, _ = cluster_summary_incremental(s, prev, 10.0, reopen_share=0.0)
+    assert rep.reopened == 0 and rep.blobs == 1
+    assert np.array_equal(lab, kept)
+
+
+def test_reopening_stays_within_the_pair_budget() -> None:
+    """Re-opening {A, B} would give the linkage the pairs A–B and B–C: under a budget of one pair,
+    nothing is re-opened, and the linkage is the one without re-opening."""
+    s, prev, fresh, _ = _three_groups()
+    lab, rep = cluster_summary_incremental(s, prev, 10.0, max_pairs=1, reopen_share=0.25, fresh=fresh)
+    kept, _ = cluster_summary_incremental(s, prev, 10.0, max_pairs=1, reopen_share=0.0)
+    assert rep.reopened == 0 and rep.blobs == 1 and rep.macro_radius == 0.0
+    assert np.array_equal(lab, kept)
