@@ -408,16 +408,17 @@ def _linkage_on_ray(C: np.ndarray, V: np.ndarray, W: np.ndarray, ii: np.ndarray,
 
 
 def _macro_points(C: np.ndarray, V: np.ndarray, W: np.ndarray, tau: float, max_pairs: float,
-                  rep: MacroReport, group_radius: float | None = None
+                  rep: MacroReport, group_radius: float | None = None, edges: float | None = None
                   ) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
     """Group the micro-clusters for this run when their pairs within tau exceed ``max_pairs`` (or
-    at ``group_radius`` when given: to measure the agreement at a run's grouping).
+    at ``group_radius`` when given: to measure the agreement at a run's grouping); ``edges``: those
+    pairs, when the caller has estimated them on these points.
 
     Returns (group of each micro-cluster or None, centroids, spreads, weights) of the points to
     cluster. A group's spread is its members' mean spread plus the spread of their centroids."""
     if group_radius:
         leaf, R, Wg, _, Vb, eps = micro_clusters(C, W, group_radius)
-    elif max_pairs <= 0 or len(C) < 2 or estimate_edges(C, tau) <= max_pairs:
+    elif max_pairs <= 0 or len(C) < 2 or (estimate_edges(C, tau) if edges is None else edges) <= max_pairs:
         return None, C, V, W
     else:
         leaf, R, Wg, _, Vb, eps = micro_clusters(C, W, 0.02 * tau, 0.0, max_points=None, eps_max=0.3 * tau,
@@ -517,7 +518,7 @@ def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *,
     if s.m == 0:
         return np.zeros(0, np.int64), rep
     t0 = time.perf_counter()
-    old = _blob_members(s, previous, blob_min_states, reopen_share, fresh, tau, max_pairs, rep)
+    old, edges = _blob_members(s, previous, blob_min_states, reopen_share, fresh, tau, max_pairs, rep)
     _, blob = unique_ints(previous[old], return_inverse=True)
     blob = blob.ravel()
     k = int(blob.max()) + 1 if len(blob) else 0
@@ -528,7 +529,7 @@ def cluster_summary_incremental(s: Summary, previous: np.ndarray, tau: float, *,
     Vb = spreads_of(Wb, Lb, _group_sum(blob_of, k, s.square))
     new = np.flatnonzero(~old)
     sn = s.take(new)
-    group, Cn, Vn, Wn = _macro_points(sn.centroids(), sn.spreads(), sn.weight, tau, max_pairs, rep)
+    group, Cn, Vn, Wn = _macro_points(sn.centroids(), sn.spreads(), sn.weight, tau, max_pairs, rep, edges=edges)
     C = np.vstack([Lb / np.maximum(Wb, 1e-300)[:, None], Cn])
     V = np.vstack([Vb, Vn])
     W = np.concatenate([Wb, Wn])
@@ -547,16 +548,19 @@ REOPEN_MIN_PAIRS = 1e6
 
 
 def _blob_members(s: Summary, previous: np.ndarray, blob_min_states: int, reopen_share: float,
-                  fresh: np.ndarray | None, tau: float, max_pairs: float, rep: MacroReport) -> np.ndarray:
-    """(M,) bool: the micro-clusters that enter tonight's linkage inside their previous cluster's
+                  fresh: np.ndarray | None, tau: float, max_pairs: float, rep: MacroReport
+                  ) -> tuple[np.ndarray, float | None]:
+    """((M,) bool: the micro-clusters that enter tonight's linkage inside their previous cluster's
     blob — not new, not of a cluster under ``blob_min_states`` states, not of a re-opened one
     (:func:`cluster_summary_incremental`; the re-opened count goes to ``rep``). The clusters grown
     the most re-open first, and only as many as keep the linkage's estimated τ-pairs within twice
     those of the night's other free points (or :data:`REOPEN_MIN_PAIRS`) and within ``max_pairs``:
-    re-opening at most doubles the night's linkage and never makes the run group its points."""
+    re-opening at most doubles the night's linkage and never makes the run group its points.
+    Also returns the estimated τ-pairs of the other micro-clusters when re-opening estimated them.)"""
     old = previous >= 0
+    edges: float | None = None
     if not old.any():
-        return old
+        return old, edges
     rows = np.flatnonzero(old)
     _, inv = unique_ints(previous[rows], return_inverse=True)
     inv = inv.ravel()
@@ -569,42 +573,47 @@ def _blob_members(s: Summary, previous: np.ndarray, blob_min_states: int, reopen
         cand = cand[np.argsort(-share[cand], kind="stable")]
         free = ~old
         free[rows[drop[inv]]] = True
-        k = _reopened_within(s, free, rows, inv, cand, tau, max_pairs)
+        k, edges = _reopened_within(s, free, rows, inv, cand, tau, max_pairs)
         drop[cand[:k]] = True
         rep.reopened = k
     old[rows[drop[inv]]] = False
-    return old
+    return old, edges
 
 
 def _reopened_within(s: Summary, free: np.ndarray, rows: np.ndarray, inv: np.ndarray, cand: np.ndarray,
-                     tau: float, max_pairs: float) -> int:
+                     tau: float, max_pairs: float) -> tuple[int, float | None]:
     """How many of the candidate clusters ``cand`` (in order) may re-open: the longest prefix whose
     micro-clusters, with the linkage's other free ones (``free``), keep the estimated τ-pairs within
     twice those of the free ones alone (or :data:`REOPEN_MIN_PAIRS`, if more) and within ``max_pairs``
-    (0: no cap; bisection)."""
+    (0: no cap; bisection). Returns (that many, the estimated pairs of the linkage's free points
+    with them: what ``_macro_points`` would estimate again, or None)."""
     if len(cand) == 0:
-        return 0
+        return 0, None
     rank = np.full(int(inv.max()) + 1, len(cand))
     rank[cand] = np.arange(len(cand))
     rank_of = rank[inv]
+    known: dict[int, float] = {}
 
     def pairs(k: int) -> float:
-        pts = free.copy()
-        pts[rows[rank_of < k]] = True
-        idx = np.flatnonzero(pts)
-        return estimate_edges(s.linear[idx] / np.maximum(s.weight[idx], 1e-300)[:, None], tau)
+        if k not in known:
+            pts = free.copy()
+            pts[rows[rank_of < k]] = True
+            idx = np.flatnonzero(pts)
+            known[k] = estimate_edges(s.linear[idx] / np.maximum(s.weight[idx], 1e-300)[:, None], tau)
+        return known[k]
 
-    budget = max(2.0 * pairs(0), REOPEN_MIN_PAIRS)
-    if max_pairs > 0:
-        budget = min(budget, max_pairs)
+    cap = max_pairs if max_pairs > 0 else np.inf
+    if pairs(len(cand)) <= min(REOPEN_MIN_PAIRS, cap):
+        return len(cand), known[len(cand)]
+    budget = min(max(2.0 * pairs(0), REOPEN_MIN_PAIRS), cap)
     if pairs(len(cand)) <= budget:
-        return len(cand)
+        return len(cand), known[len(cand)]
     lo, hi = 0, len(cand)
     while hi - lo > 1:
         mid = (lo + hi) // 2
         lo, hi = (mid, hi) if pairs(mid) <= budget else (lo, mid)
     log.info("summary: %d of %d grown clusters re-opened (the rest would pass the pair budget)", lo, len(cand))
-    return lo
+    return lo, known[lo]
 
 
 def summary_typicality(s: Summary, k: int = 20, rows: np.ndarray | None = None,
