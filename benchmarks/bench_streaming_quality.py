@@ -116,19 +116,25 @@ def _moved(z: np.ndarray, seed: int, a: argparse.Namespace) -> np.ndarray:
 
 
 def _draw(zn: np.ndarray, ref: np.ndarray, a: argparse.Namespace, job: StreamConfig, forced: StreamConfig) -> dict:
-    """Every streaming variant on the moved lake ``zn``, against the reference (the band, exact
-    UPGMA of the same copy, is measured after: :func:`_band`)."""
-    j_lab, j_rep = stream(zn, job)
-    f_lab, f_rep = stream(zn, forced)
-    g_lab, g_rep = stream(zn, forced, group=a.group * a.tau)
-    n_lab, n_rep = stream(zn, forced, a.nights)
-    i_lab, i_rep = stream(zn, forced, a.nights, nightly_linkage=True)
-    x_lab, x_rep = stream(zn, replace(forced, reopen_share=0.0), a.nights, nightly_linkage=True)
-    return {"job": stats(ref, j_lab) | j_rep, "forced": stats(ref, f_lab) | f_rep,
-            "grouped": stats(ref, g_lab) | g_rep, "nights": stats(ref, n_lab) | n_rep,
-            "nightly": stats(ref, i_lab) | i_rep, "nightly_no_reopen": stats(ref, x_lab) | x_rep,
-            "nightly_vs_once": stats(f_lab, i_lab),
-            "nights_vs_once": stats(f_lab, n_lab), "load": os.getloadavg()[0]}
+    """The streaming variants (``a.variants``, default all) on the moved lake ``zn``, against the
+    reference (the band, exact UPGMA of the same copy, is measured after: :func:`_band`)."""
+    runs = {"job": lambda: stream(zn, job), "forced": lambda: stream(zn, forced),
+            "grouped": lambda: stream(zn, forced, group=a.group * a.tau),
+            "nights": lambda: stream(zn, forced, a.nights),
+            "nightly": lambda: stream(zn, forced, a.nights, nightly_linkage=True),
+            "nightly_no_reopen": lambda: stream(zn, replace(forced, reopen_share=0.0), a.nights, nightly_linkage=True)}
+    want = set(a.variants or runs)
+    want |= {"forced", "nightly"} if "nightly_vs_once" in want else set()
+    want |= {"forced", "nights"} if "nights_vs_once" in want else set()
+    labs, out = {}, {}
+    for name, run in runs.items():
+        if name in want:
+            labs[name], rep = run()
+            out[name] = stats(ref, labs[name]) | rep
+    for name, (x, y) in {"nightly_vs_once": ("forced", "nightly"), "nights_vs_once": ("forced", "nights")}.items():
+        if x in labs and y in labs and (not a.variants or name in a.variants):
+            out[name] = stats(labs[x], labs[y])
+    return out | {"load": os.getloadavg()[0]}
 
 
 def _band(zn: np.ndarray, ref: np.ndarray, a: argparse.Namespace) -> dict:
@@ -161,6 +167,8 @@ def main() -> None:
                     help="above this many states the reference is exact UPGMA by levels forced on (no pair budget)")
     ap.add_argument("--skip-band", action="store_true",
                     help="measure the streaming variants only (exact of each moved copy, the band, later)")
+    ap.add_argument("--variants", nargs="+", choices=[v for v in VARIANTS if v != "band"], default=None,
+                    help="measure only these streaming variants (default: all; the others read 'not run')")
     ap.add_argument("--tau", type=float, default=10.0)
     ap.add_argument("--group", type=float, default=0.3, help="grouping radius of the 'grouped' variant, in tau")
     ap.add_argument("--json", type=Path, default=Path(".bench/streaming_quality.json"),
@@ -187,13 +195,14 @@ def main() -> None:
         for k in range(a.noise_seeds):
             seed = str(1000 + k)
             d = row["draws"].get(seed)
-            if d is not None and "band" in d:
+            wanted = [v for v in (a.variants or VARIANTS) if v != "band"]
+            if d is not None and ("band" in d or a.skip_band) and all(v in d for v in wanted):
                 continue
             zn = _moved(z, 1000 + k, a)
-            if d is None:       # the streaming variants first, kept: the band's exact run is the long one
-                d = row["draws"][seed] = _draw(zn, ref, a, job, forced)
+            if d is None or not all(v in d for v in wanted):   # the streaming variants first, kept:
+                d = row["draws"][seed] = (d or {}) | _draw(zn, ref, a, job, forced)   # the band is the long run
                 a.json.write_text(json.dumps(done, indent=1))
-            if not a.skip_band:
+            if not a.skip_band and "band" not in d:
                 d["band"] = _band(zn, ref, a)
                 a.json.write_text(json.dumps(done, indent=1))
             print(n, seed, json.dumps({v: round(d[v]["ari"], 4) for v in VARIANTS if v in d}), flush=True)
@@ -225,12 +234,13 @@ def _render(done: dict, a: argparse.Namespace, forced: StreamConfig) -> list[str
         draws = [r["draws"][str(1000 + k)] for k in range(a.noise_seeds) if str(1000 + k) in r["draws"]]
         bands = [d["band"]["ari"] for d in draws if "band" in d]
         lo = min(bands) if bands else None
-        j = draws[0]["job"]
-        res = "exact" if j["exact"] else f"{j['radius'] / a.tau:.2g} τ"
-        mic = statistics.median(d["forced"]["micro_clusters"] for d in draws)
+        j = draws[0].get("job")
+        res = "not run" if j is None else "exact" if j["exact"] else f"{j['radius'] / a.tau:.2g} τ"
+        forced_draws = [d["forced"]["micro_clusters"] for d in draws if "forced" in d]
+        mic = f"{statistics.median(forced_draws):,.0f}" if forced_draws else "not run"
         lines.append(
             f"| {r['n']:,} | {r['exact_path']} ({_seconds(r.get('exact_s'))}) | {_cell(draws, 'band')} "
-            f"| {_cell(draws, 'job', lo)} ({res}) | {_cell(draws, 'forced', lo)} ({mic:,.0f}) "
+            f"| {_cell(draws, 'job', lo)} ({res}) | {_cell(draws, 'forced', lo)} ({mic}) "
             f"| {_cell(draws, 'grouped', lo)} | {_cell(draws, 'nights', lo)} | {_cell(draws, 'nightly', lo)} "
             f"| {_cell(draws, 'nightly_no_reopen', lo)} | {_cell(draws, 'nightly_vs_once', lo)} |")
     return lines

@@ -38,7 +38,8 @@ class StreamConfig:
                                      "micro-clusters once more (a coarser resolution, reported in the run)", ge=0)
     linkage: str = setting("incremental", "approximate summary, night by night: 'incremental' links the night's new "
                                           "micro-clusters with the existing clusters (one blob each; clusters may merge, "
-                                          "never split; cost follows the night), 'full' re-links every micro-cluster "
+                                          "split only when re-opened; cost follows the night), 'full' re-links every "
+                                          "micro-cluster "
                                           "(cost follows the summary)", choices=("incremental", "full"))
     blob_min_states: int = setting(10, "incremental linkage: clusters of at least this many states enter as one blob; "
                                        "the micro-clusters of smaller ones are re-linked one by one", ge=1)
